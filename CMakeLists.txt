@@ -1,0 +1,70 @@
+cmake_minimum_required(VERSION 3.18)
+project(groundslam VERSION 0.1.0 LANGUAGES CXX)
+
+# Release unless the user chose otherwise (never forced over -DCMAKE_BUILD_TYPE).
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+find_program(CCACHE_PROGRAM ccache)
+if(CCACHE_PROGRAM AND NOT CMAKE_CXX_COMPILER_LAUNCHER)
+  set(CMAKE_CXX_COMPILER_LAUNCHER "${CCACHE_PROGRAM}")
+endif()
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+
+option(GROUNDSLAM_BUILD_TESTS "Build the unit and end-to-end tests" ON)
+option(GROUNDSLAM_BUILD_BENCH "Build the benchmarks" ON)
+
+find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+find_package(yaml-cpp REQUIRED)
+find_package(nlohmann_json 3 REQUIRED)
+find_package(CLI11 REQUIRED)
+find_package(OpenMP REQUIRED)
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(XXHASH REQUIRED IMPORTED_TARGET libxxhash)
+
+# Warnings per target, not globally.
+function(groundslam_warnings target)
+  target_compile_options(${target} PRIVATE -Wall -Wextra -Wpedantic -Wno-unused-parameter)
+endfunction()
+
+# groundslam_stage(NAME SOURCES... [LIBS ...]): the thin main of build/bin/groundslam-NAME.
+function(groundslam_stage name)
+  cmake_parse_arguments(ARG "" "" "SOURCES;LIBS" ${ARGN})
+  add_executable(groundslam-${name} ${ARG_SOURCES})
+  target_link_libraries(groundslam-${name} PRIVATE ${ARG_LIBS})
+  groundslam_warnings(groundslam-${name})
+endfunction()
+
+if(GROUNDSLAM_BUILD_TESTS)
+  enable_testing()
+  find_package(GTest REQUIRED)
+  include(GoogleTest)
+endif()
+
+# groundslam_test(NAME SOURCES... LIBS ...): a GoogleTest binary registered with ctest.
+function(groundslam_test name)
+  if(NOT GROUNDSLAM_BUILD_TESTS)
+    return()
+  endif()
+  cmake_parse_arguments(ARG "" "" "SOURCES;LIBS" ${ARGN})
+  add_executable(${name} ${ARG_SOURCES})
+  target_link_libraries(${name} PRIVATE ${ARG_LIBS} groundslam_testing GTest::gtest GTest::gtest_main)
+  set_target_properties(${name} PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/tests)
+  groundslam_warnings(${name})
+  gtest_discover_tests(${name} WORKING_DIRECTORY ${CMAKE_SOURCE_DIR}
+    PROPERTIES ENVIRONMENT "GROUNDSLAM_BIN=${CMAKE_BINARY_DIR}/bin;GROUNDSLAM_SOURCE=${CMAKE_SOURCE_DIR}"
+    DISCOVERY_TIMEOUT 60)
+endfunction()
+
+add_subdirectory(pipeline)
+add_subdirectory(io)
+add_subdirectory(stages)
+if(GROUNDSLAM_BUILD_TESTS)
+  add_subdirectory(tests)
+endif()

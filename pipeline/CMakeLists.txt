@@ -1,0 +1,20 @@
+# The core every stage shares: geometry, config, the stage runtime.
+add_library(groundslam_pipeline STATIC
+  config.cpp
+  files.cpp
+  geometry.cpp
+  log.cpp
+  qa.cpp
+  runtime.cpp)
+target_include_directories(groundslam_pipeline PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(groundslam_pipeline
+  PUBLIC Eigen3::Eigen yaml-cpp nlohmann_json::nlohmann_json OpenMP::OpenMP_CXX
+  PRIVATE CLI11::CLI11 PkgConfig::XXHASH)
+target_compile_definitions(groundslam_pipeline PRIVATE
+  GROUNDSLAM_CONFIG_DIR="${PROJECT_SOURCE_DIR}/config"
+  GROUNDSLAM_VERSION="${PROJECT_VERSION}")
+groundslam_warnings(groundslam_pipeline)
+
+groundslam_test(pipeline_test
+  SOURCES config_test.cpp files_test.cpp geometry_test.cpp
+  LIBS groundslam_pipeline)
