@@ -52,12 +52,14 @@ int run_stage(int argc, char** argv, const StageSpec& spec, const ConfigHooks& h
   std::vector<std::string> sets;
   int threads = 0, floor = -1;
   bool print_config = false;
-  if (spec.needs_session)
-    app.add_option("--session", session, "recorded session: a native session folder or a KITTI sequence folder")
-        ->required();
-  if (spec.needs_work)
-    app.add_option("--work", work, "work dir: one folder per stage; this stage writes WORK/" + spec.name + "/")
-        ->required();
+  // --session and --work are accepted by every stage (the make rules pass
+  // them alike) and required where the stage needs them.
+  app.add_option("--session", session, "recorded session: a native session folder or a KITTI sequence folder")
+      ->required(spec.needs_session);
+  app.add_option("--work", work,
+                 spec.needs_work ? "work dir: one folder per stage; this stage writes WORK/" + spec.name + "/"
+                                 : "work dir (unused by this stage)")
+      ->required(spec.needs_work);
   app.add_option("--config", config_file,
                  "YAML config, one section per stage (default: config/kitti.yaml for KITTI "
                  "folders, the built-in defaults otherwise)");

@@ -1,5 +1,7 @@
 # One folder per executable; each adds its library, its main and its tests.
-foreach(stage info simulate evaluate)
+set(GROUNDSLAM_STAGES "info;simulate;evaluate;odometry"
+    CACHE STRING "Stage folders to build (all by default)")
+foreach(stage ${GROUNDSLAM_STAGES})
   if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${stage}/CMakeLists.txt)
     add_subdirectory(${stage})
   endif()

@@ -1,0 +1,47 @@
+# groundslam: the two set-up commands (make demo, make test) and the runs.
+# See README.md.
+
+SHELL := /bin/bash
+BUILD ?= build
+BUILD_TYPE ?= Release
+JOBS ?= $(shell nproc)
+BIN := $(abspath $(BUILD))/bin
+ROOT := $(abspath .)
+DEMO ?= $(ROOT)/demo
+
+.PHONY: all deps build test demo map maps bench ablation clean
+
+all: build
+
+deps:
+	@scripts/install-deps
+
+$(BUILD)/CMakeCache.txt: | deps
+	cmake -S . -B $(BUILD) -DCMAKE_BUILD_TYPE=$(BUILD_TYPE)
+
+build: deps $(BUILD)/CMakeCache.txt
+	cmake --build $(BUILD) -j$(JOBS)
+
+test: build
+	cd $(BUILD) && ctest --output-on-failure -j$(JOBS) --timeout 1200
+
+# The main job on the embedded default: a simulated multi-floor garage
+# through every stage that exists.
+demo: build
+	@if [ ! -f $(DEMO)/session/session.yaml ]; then \
+	  $(BIN)/groundslam-simulate --preset garage-demo --seed 1 --out $(DEMO)/session || exit $$?; fi
+	@$(MAKE) --no-print-directory map SESSION=$(DEMO)/session WORK=$(DEMO)/work
+	@scripts/show-results $(DEMO)/work
+
+map: build
+	@$(MAKE) --no-print-directory -f pipeline/groundslam.mk map SESSION="$(SESSION)" WORK="$(WORK)" \
+	  $(if $(CONFIG),CONFIG="$(CONFIG)") BIN="$(BIN)"
+
+maps: build
+	@test -n "$(SESSIONS)" -a -n "$(OUT)" || { echo "usage: make maps SESSIONS=DIR OUT=DIR [CONFIG=FILE]"; exit 2; }
+	@rc=0; $(MAKE) --no-print-directory -f pipeline/maps.mk SESSIONS="$(SESSIONS)" OUT="$(OUT)" \
+	  $(if $(CONFIG),CONFIG="$(CONFIG)") BIN="$(BIN)" || rc=$$?; \
+	  scripts/maps-summary "$(SESSIONS)" "$(OUT)"; exit $$rc
+
+clean:
+	rm -rf $(BUILD)

@@ -1,0 +1,94 @@
+# The stage chain over one session, as file targets (DESIGN.md, "Data flow").
+#
+#   make -f pipeline/groundslam.mk map SESSION=DIR WORK=DIR [CONFIG=FILE] [BIN=DIR]
+#
+# Each stage's done-marker is WORK/<stage>/qa.json, written last and
+# atomically by the stage (and removed when it starts), so a failed or killed
+# stage leaves nothing make takes for done. A stage depends on
+#   - its config section, WORK/.config/<stage>.yaml: the effective config the
+#     stage's own binary prints, rewritten only when its content changes, so
+#     editing one section reruns exactly the stages that read it;
+#   - its binary;
+#   - the done-markers of the stages it reads;
+#   - the session's index file.
+# Stages not built yet are skipped and named; the chain goes on with what
+# exists.
+
+SHELL := /bin/bash
+.DELETE_ON_ERROR:
+.SUFFIXES:
+
+ifndef SESSION
+$(error SESSION=DIR is required)
+endif
+ifndef WORK
+$(error WORK=DIR is required)
+endif
+
+GS_ROOT := $(abspath $(dir $(lastword $(MAKEFILE_LIST)))/..)
+BIN ?= $(GS_ROOT)/build/bin
+SESSION := $(abspath $(SESSION))
+WORK := $(abspath $(WORK))
+THREADS ?=
+LOG_LEVEL ?= info
+
+# A KITTI-layout folder runs with config/kitti.yaml unless CONFIG is given.
+ifeq ($(CONFIG),)
+  ifneq ($(and $(wildcard $(SESSION)/times.txt),$(wildcard $(SESSION)/velodyne)),)
+    CONFIG := $(GS_ROOT)/config/kitti.yaml
+  else
+    CONFIG := $(GS_ROOT)/config/default.yaml
+  endif
+endif
+CONFIG := $(abspath $(CONFIG))
+SESSION_INDEX := $(firstword $(wildcard $(SESSION)/session.yaml $(SESSION)/times.txt))
+ifeq ($(SESSION_INDEX),)
+  $(error $(SESSION): not a session (no session.yaml, no times.txt))
+endif
+
+# The chain, in order, and what each stage reads (besides the session).
+CHAIN := deskew odometry keyframe-export ground-fit associate optimize loop-close assemble-map
+reads.deskew :=
+reads.odometry := deskew
+reads.keyframe-export := deskew odometry
+reads.ground-fit := keyframe-export
+reads.associate := keyframe-export ground-fit
+reads.optimize := keyframe-export associate
+reads.loop-close := keyframe-export associate optimize
+reads.assemble-map := deskew odometry optimize loop-close associate
+reads.evaluate := odometry optimize loop-close
+reads.report := $(CHAIN) evaluate
+
+built = $(wildcard $(BIN)/groundslam-$(1))
+BUILT := $(foreach s,$(CHAIN),$(if $(call built,$(s)),$(s)))
+MISSING := $(foreach s,$(CHAIN) evaluate report,$(if $(call built,$(s)),,$(s)))
+HAS_GT := $(wildcard $(SESSION)/ground_truth.tum $(SESSION)/../../poses/$(notdir $(SESSION)).txt)
+FINAL := $(BUILT) $(if $(and $(HAS_GT),$(call built,evaluate)),evaluate) $(if $(call built,report),report)
+
+done = $(WORK)/$(1)/qa.json
+COMMON = --session $(SESSION) --work $(WORK) --log-level $(LOG_LEVEL) $(if $(THREADS),--threads $(THREADS))
+
+.PHONY: map config-check
+map: config-check $(foreach s,$(FINAL),$(call done,$(s)))
+	@echo "groundslam: $(SESSION) -> $(WORK)"
+	@$(if $(strip $(MISSING)),echo "groundslam: not built yet, skipped: $(MISSING)")
+
+# Every section first, so a config error stops the run before any stage.
+config-check: $(foreach s,$(FINAL),$(WORK)/.config/$(s).yaml)
+
+$(WORK)/.config/%.yaml: $(CONFIG) $(BIN)/groundslam-% | $(WORK)/.config
+	@$(BIN)/groundslam-$* --session $(SESSION) --work $(WORK) --config $(CONFIG) --print-config > $@.tmp.$$$$ \
+	  && { cmp -s $@.tmp.$$$$ $@ && rm -f $@.tmp.$$$$ || mv -f $@.tmp.$$$$ $@; } \
+	  || { rc=$$?; rm -f $@.tmp.$$$$; exit $$rc; }
+
+$(WORK)/.config:
+	@mkdir -p $@
+
+# One rule per stage: the done-markers of the built stages it reads.
+define stage_rule
+$(call done,$(1)): $(WORK)/.config/$(1).yaml $(BIN)/groundslam-$(1) $(SESSION_INDEX) \
+    $(foreach r,$(reads.$(1)),$(if $(filter $(r),$(FINAL)),$(call done,$(r))))
+	@echo "groundslam: running $(1)"
+	@$(BIN)/groundslam-$(1) $(COMMON) --config $(WORK)/.config/$(1).yaml
+endef
+$(foreach s,$(FINAL),$(eval $(call stage_rule,$(s))))
