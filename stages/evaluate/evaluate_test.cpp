@@ -393,7 +393,11 @@ TEST(EndToEnd, BinaryOnASmallSession) {
   EXPECT_EQ(testing::schema_errors(doc, "ate.schema.json"), "");
   EXPECT_EQ(doc["trajectories"], printed["trajectories"]);
   EXPECT_TRUE(fs::exists(tmp / "work" / "evaluate" / "ate.md"));
-  EXPECT_TRUE(fs::exists(tmp / "work" / "evaluate" / "qa.json"));
+  std::ifstream qa(tmp / "work" / "evaluate" / "qa.json");
+  ASSERT_TRUE(qa.good());
+  const nlohmann::json qa_doc = nlohmann::json::parse(qa);
+  EXPECT_EQ(testing::schema_errors(qa_doc, "qa.schema.json"), "");
+  EXPECT_EQ(qa_doc["quality"]["trajectories"]["odometry"]["name"], "ICP-Odom");
 
   // Two files, no session.
   const auto pair = testing::run(testing::bin("evaluate").string() + " --reference " +
