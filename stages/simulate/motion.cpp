@@ -1,0 +1,180 @@
+#include "stages/simulate/motion.hpp"
+
+#include <algorithm>
+#include <cmath>
+
+namespace gs::sim {
+
+Motion::Motion(std::vector<Eigen::Vector3d> control_site, double knot_s, double t0_s)
+    : ctrl_(std::move(control_site)), knot_(knot_s), t0_(t0_s) {
+  while (ctrl_.size() < 4) ctrl_.push_back(ctrl_.empty() ? Eigen::Vector3d::Zero() : ctrl_.back());
+  // Heading at rest: the direction of the next move (or of the last one, at the end).
+  const int n = static_cast<int>(ctrl_.size());
+  std::vector<double> yaw(n, 0.0);
+  std::vector<bool> known(n, false);
+  for (int k = n - 2; k >= 0; --k) {
+    const Eigen::Vector2d d = (ctrl_[k + 1] - ctrl_[k]).head<2>();
+    if (d.norm() > 1e-9) {
+      yaw[k] = std::atan2(d.y(), d.x());
+      known[k] = true;
+    } else if (known[k + 1]) {
+      yaw[k] = yaw[k + 1];
+      known[k] = true;
+    }
+  }
+  for (int k = 1; k < n; ++k)
+    if (!known[k] && known[k - 1]) {
+      yaw[k] = yaw[k - 1];
+      known[k] = true;
+    }
+  rest_yaw_ = yaw;
+}
+
+// Uniform cubic B-spline basis and its derivatives w.r.t. the local parameter s ∈ [0, 1].
+static void basis(double s, int k, double b[4]) {
+  const double s2 = s * s, s3 = s2 * s, u = 1.0 - s;
+  switch (k) {
+    case 0:
+      b[0] = u * u * u / 6.0;
+      b[1] = (3 * s3 - 6 * s2 + 4) / 6.0;
+      b[2] = (-3 * s3 + 3 * s2 + 3 * s + 1) / 6.0;
+      b[3] = s3 / 6.0;
+      break;
+    case 1:
+      b[0] = -0.5 * u * u;
+      b[1] = 1.5 * s2 - 2 * s;
+      b[2] = -1.5 * s2 + s + 0.5;
+      b[3] = 0.5 * s2;
+      break;
+    default:
+      b[0] = u;
+      b[1] = 3 * s - 2;
+      b[2] = -3 * s + 1;
+      b[3] = s;
+      break;
+  }
+}
+
+Eigen::Vector3d Motion::derivative(double t, int k) const {
+  const double u = (std::clamp(t, t_begin(), t_end()) - t0_) / knot_;
+  const int j = std::clamp(static_cast<int>(std::floor(u)), 0, segments() - 1);
+  double b[4];
+  basis(u - j, k, b);
+  Eigen::Vector3d p = Eigen::Vector3d::Zero();
+  for (int i = 0; i < 4; ++i) p += b[i] * ctrl_[j + i];
+  return p / std::pow(knot_, k);
+}
+
+Eigen::Matrix3d Motion::rotation(const Eigen::Vector3d& v, double t) const {
+  const double h = v.head<2>().norm();
+  double yaw, pitch = 0.0;
+  if (h > 1e-9) {
+    yaw = std::atan2(v.y(), v.x());
+    pitch = -std::atan2(v.z(), h);  // R = Rz(yaw) Ry(pitch): x axis along v, nose up is pitch < 0
+  } else {
+    const double u = (std::clamp(t, t_begin(), t_end()) - t0_) / knot_;
+    yaw = rest_yaw_[std::clamp(static_cast<int>(std::floor(u)), 0, static_cast<int>(rest_yaw_.size()) - 1)];
+  }
+  return (Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitZ()) * Eigen::AngleAxisd(pitch, Eigen::Vector3d::UnitY()))
+      .toRotationMatrix();
+}
+
+MotionState Motion::state(double t) const {
+  MotionState s;
+  s.v_site = derivative(t, 1);
+  s.a_site = derivative(t, 2);
+  s.T_site_base.translation() = derivative(t, 0);
+  const Eigen::Matrix3d R = rotation(s.v_site, t);
+  s.T_site_base.linear() = R;
+  // Rates of yaw ψ = atan2(vy, vx) and pitch θ = -atan2(vz, h), h = |v_xy|;
+  // ω_site = ψ̇ e_z + θ̇ Rz(ψ) e_y. Below 1 mm/s the vehicle is at rest or
+  // leaving rest on a straight line, where both rates are zero.
+  const Eigen::Vector3d& v = s.v_site;
+  const Eigen::Vector3d& a = s.a_site;
+  const double h = v.head<2>().norm();
+  if (h > 1e-3) {
+    const double yaw_rate = (v.x() * a.y() - v.y() * a.x()) / (h * h);
+    const double h_dot = (v.x() * a.x() + v.y() * a.y()) / h;
+    const double pitch_rate = -(h * a.z() - v.z() * h_dot) / (h * h + v.z() * v.z());
+    const Eigen::Vector3d e_y_yawed(-v.y() / h, v.x() / h, 0.0);  // Rz(ψ) e_y
+    const Eigen::Vector3d omega_site = yaw_rate * Eigen::Vector3d::UnitZ() + pitch_rate * e_y_yawed;
+    s.omega_base = R.transpose() * omega_site;
+  }
+  return s;
+}
+
+ImuTruth imu_truth(const Motion& motion, double t, const Eigen::Isometry3d& T_base_imu) {
+  const MotionState s = motion.state(t);
+  const Eigen::Matrix3d R = s.T_site_base.linear();
+  // Angular acceleration by a central difference of ω (ω is C0 with kinks at
+  // the knots; h is small enough that only samples within 1e-4 s of a knot see them).
+  const double h = 1e-4;
+  const double ta = std::max(motion.t_begin(), t - h), tb = std::min(motion.t_end(), t + h);
+  const Eigen::Vector3d omega_dot =
+      tb > ta ? Eigen::Vector3d((motion.state(tb).omega_base - motion.state(ta).omega_base) / (tb - ta))
+              : Eigen::Vector3d::Zero();
+  const Eigen::Vector3d& w = s.omega_base;
+  const Eigen::Vector3d r = T_base_imu.translation();
+  // Specific force f = R⁻¹(a − g), g = (0, 0, −g0), plus the lever arm's
+  // tangential and centripetal terms: p_imu = p + R r ⇒ p̈_imu = a + R(ω̇×r + ω×(ω×r)).
+  const Eigen::Vector3d f_base =
+      R.transpose() * (s.a_site + kGravity * Eigen::Vector3d::UnitZ()) + omega_dot.cross(r) + w.cross(w.cross(r));
+  ImuTruth out;
+  out.gyro_imu = T_base_imu.linear().transpose() * w;
+  out.accel_imu = T_base_imu.linear().transpose() * f_base;
+  return out;
+}
+
+std::vector<Eigen::Vector3d> control_points(const std::vector<Eigen::Vector3d>& wp,
+                                            const std::vector<double>& speed_mps, double knot_s,
+                                            double still_s, int ramp_knots) {
+  std::vector<Eigen::Vector3d> out;
+  if (wp.empty()) return out;
+  // Cumulative arc length at each waypoint, and the corner speeds: a vehicle
+  // slows to half speed at a turn of 90° or more.
+  std::vector<double> s_wp(wp.size(), 0.0);
+  for (size_t i = 1; i < wp.size(); ++i) s_wp[i] = s_wp[i - 1] + (wp[i] - wp[i - 1]).norm();
+  const double length = s_wp.back();
+  auto segment_of = [&](double s) {
+    size_t i = 0;
+    while (i + 2 < wp.size() && s >= s_wp[i + 1]) ++i;
+    return i;
+  };
+  auto point_at = [&](double s) -> Eigen::Vector3d {
+    const size_t i = segment_of(s);
+    const double l = s_wp[i + 1] - s_wp[i];
+    const double f = l > 0 ? std::clamp((s - s_wp[i]) / l, 0.0, 1.0) : 0.0;
+    return wp[i] + f * (wp[i + 1] - wp[i]);
+  };
+  const double v_max = *std::max_element(speed_mps.begin(), speed_mps.end());
+  const double accel = v_max / (ramp_knots * knot_s);  // speed change rate [m/s²]
+  std::vector<std::pair<double, double>> corners;      // (s, speed limit)
+  for (size_t i = 1; i + 1 < wp.size(); ++i) {
+    const Eigen::Vector2d a = (wp[i] - wp[i - 1]).head<2>(), b = (wp[i + 1] - wp[i]).head<2>();
+    if (a.norm() < 1e-9 || b.norm() < 1e-9) continue;
+    const double turn = std::acos(std::clamp(a.normalized().dot(b.normalized()), -1.0, 1.0));
+    const double v_seg = std::min(speed_mps[i - 1], speed_mps[i]);
+    corners.emplace_back(s_wp[i], v_seg * (1.0 - 0.5 * std::min(1.0, turn / (M_PI / 2))));
+  }
+
+  const int still = 3 + static_cast<int>(std::ceil(still_s / knot_s));
+  for (int i = 0; i < still; ++i) out.push_back(wp.front());
+  // Walk the polyline in time steps of one knot; the speed follows the
+  // segment's speed, limited by the acceleration, by braking distance to the
+  // next corners and to the end.
+  double s = 0.0, v = 0.0;
+  while (length - s > 1e-6) {
+    double target = speed_mps[std::min(segment_of(s), speed_mps.size() - 1)];
+    target = std::min(target, std::sqrt(2.0 * accel * std::max(0.0, length - s)));
+    for (const auto& [s_c, v_c] : corners)
+      if (s_c > s) target = std::min(target, std::sqrt(v_c * v_c + 2.0 * accel * (s_c - s)));
+    v = std::clamp(target, v - accel * knot_s, v + accel * knot_s);
+    v = std::max(v, 0.25);  // always progress
+    s = std::min(length, s + v * knot_s);
+    out.push_back(point_at(s));
+  }
+  for (int i = 0; i < still; ++i) out.push_back(wp.back());
+  return out;
+}
+
+}  // namespace gs::sim

@@ -1,0 +1,62 @@
+// The vehicle's true motion: a uniform cubic B-spline of the base frame's
+// position in the site frame, in time. Cubic B-splines are C2, so velocity
+// and acceleration are continuous and the IMU derived from them is
+// consistent. The base's x axis points along the velocity (yaw and pitch from
+// the tangent, no roll: ramps have no cross slope), z up, on the driving surface.
+#pragma once
+
+#include <Eigen/Core>
+#include <Eigen/Geometry>
+#include <vector>
+
+namespace gs::sim {
+
+struct MotionState {
+  Eigen::Isometry3d T_site_base = Eigen::Isometry3d::Identity();
+  Eigen::Vector3d v_site = Eigen::Vector3d::Zero();      // base origin velocity [m/s]
+  Eigen::Vector3d a_site = Eigen::Vector3d::Zero();      // base origin acceleration [m/s²]
+  Eigen::Vector3d omega_base = Eigen::Vector3d::Zero();  // angular velocity in the base frame [rad/s]
+};
+
+class Motion {
+ public:
+  Motion() = default;
+  // Control points P_i (site frame) spaced `knot_s` apart in time, starting at
+  // `t0_s`. Segment j ∈ [0, n-4] covers [t0 + j·knot, t0 + (j+1)·knot].
+  Motion(std::vector<Eigen::Vector3d> control_site, double knot_s, double t0_s = 0.0);
+
+  double t_begin() const { return t0_; }
+  double t_end() const { return t0_ + knot_ * static_cast<double>(segments()); }
+  int segments() const { return static_cast<int>(ctrl_.size()) - 3; }
+
+  MotionState state(double t) const;
+  Eigen::Isometry3d T_site_base(double t) const { return state(t).T_site_base; }
+  // d^k p / dt^k at t, k ∈ {0, 1, 2}.
+  Eigen::Vector3d derivative(double t, int k) const;
+
+ private:
+  Eigen::Matrix3d rotation(const Eigen::Vector3d& v, double t) const;
+  std::vector<Eigen::Vector3d> ctrl_;
+  std::vector<double> rest_yaw_;  // heading to use while at rest, per segment
+  double knot_ = 1.0, t0_ = 0.0;
+};
+
+// True IMU readings for an IMU at T_base_imu: angular velocity and specific
+// force (gravity included: at rest it reads +g up) in the IMU frame.
+struct ImuTruth {
+  Eigen::Vector3d gyro_imu = Eigen::Vector3d::Zero();   // [rad/s]
+  Eigen::Vector3d accel_imu = Eigen::Vector3d::Zero();  // [m/s²]
+};
+constexpr double kGravity = 9.80665;  // [m/s²]
+ImuTruth imu_truth(const Motion& motion, double t, const Eigen::Isometry3d& T_base_imu);
+
+// Control points from a polyline of waypoints (site frame), walked at
+// `speed_mps[i]` on segment i: each segment is split into equal steps of
+// about speed·knot, so its corners are control points and the spline rounds
+// them. The vehicle is at rest for `still_s` at both ends and ramps its speed
+// up and down over `ramp_knots` knots on the first and last segment.
+std::vector<Eigen::Vector3d> control_points(const std::vector<Eigen::Vector3d>& waypoints_site,
+                                            const std::vector<double>& speed_mps, double knot_s,
+                                            double still_s, int ramp_knots = 4);
+
+}  // namespace gs::sim

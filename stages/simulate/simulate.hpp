@@ -1,0 +1,240 @@
+// groundslam-simulate: synthetic sessions with exact ground truth (issue 3).
+//
+// A site (a multi-level parking garage or a campus) is built from boxes, a
+// route is driven through it as a C2 B-spline (motion.hpp), and a spinning
+// multi-beam LiDAR, an IMU and wheel odometry are simulated along it, with
+// the sensor's systematic errors: incidence-angle range bias and beam
+// elevation calibration error (both on by default, at fixed physical
+// magnitudes), range noise, dropouts at grazing incidence, motion distortion.
+//
+// Frames: the site frame has level 0's floor at z = 0, x east, z up. The
+// world frame of the session (ground_truth.tum, SessionMeta::levels) is the
+// first scan's LiDAR frame levelled: its origin at the LiDAR's position at the
+// first stamp, z up, x along the LiDAR's heading. With the LiDAR mounted
+// level (the default) the first ground-truth pose is the identity.
+#pragma once
+
+#include <Eigen/Geometry>
+#include <cstdint>
+#include <filesystem>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "io/session.hpp"
+#include "pipeline/cloud.hpp"
+#include "stages/simulate/motion.hpp"
+#include "stages/simulate/scene.hpp"
+
+namespace gs::sim {
+
+struct WorldConfig {
+  std::string site = "garage";        // garage | campus
+  int levels = 3;                     // garage levels, 0 on top, driven downwards
+  double level_height_m = 3.0;        // floor-to-floor height [m]
+  double slab_thickness_m = 0.3;      // floor / ceiling slab thickness [m]
+  double ramp_slope = 0.12;           // rise over run of the ramps between levels
+  double size_x_m = 90.0;             // site extent east-west [m] (garage: at least 50)
+  double car_probability = 0.75;      // chance that a parking slot holds a car
+  double campus_hill_height_m = 3.0;  // campus: height of the road's crest [m]
+  double campus_hill_length_m = 80.0; // campus: length of the gradually sloped section [m]
+  int campus_buildings = 24;          // campus: number of box buildings
+  template <class V> void visit(V& v) {
+    v.choice("site", site, {"garage", "campus"}, "garage | campus");
+    v("levels", levels, "garage levels, 0 on top, driven downwards");
+    v("level_height_m", level_height_m, "floor-to-floor height [m]");
+    v("slab_thickness_m", slab_thickness_m, "floor / ceiling slab thickness [m]");
+    v("ramp_slope", ramp_slope, "rise over run of the ramps between levels");
+    v("size_x_m", size_x_m, "site extent east-west [m] (garage: at least 50)");
+    v("car_probability", car_probability, "chance that a parking slot holds a car");
+    v("campus_hill_height_m", campus_hill_height_m, "campus: height of the road's crest [m]");
+    v("campus_hill_length_m", campus_hill_length_m, "campus: length of the gradually sloped section [m]");
+    v("campus_buildings", campus_buildings, "campus: number of box buildings");
+  }
+};
+
+struct SensorConfig {
+  int beams = 16;                             // number of beams (rings)
+  std::vector<double> vertical_angles_deg;    // nominal beam elevations; empty: uniform over the fov
+  double fov_up_deg = 15.0;                   // elevation of the top beam when uniform [deg]
+  double fov_down_deg = -15.0;                // elevation of the bottom beam when uniform [deg]
+  int columns = 900;                          // firings per revolution
+  double rate_hz = 10.0;                      // revolutions (scans) per second
+  double min_range_m = 0.5;                   // returns closer than this are dropped [m]
+  double max_range_m = 100.0;                 // returns farther than this are lost [m]
+  std::string spin = "ccw";                   // ccw | cw seen from above
+  double start_azimuth_deg = 180.0;           // azimuth of a sweep's first firing [deg]
+  bool motion_distortion = true;              // each firing from the pose at its own time
+  std::vector<double> mount_xyz_m = {1.2, 0.0, 1.8};   // LiDAR origin in the base frame [m]
+  std::vector<double> mount_rpy_deg = {0.0, 0.0, 0.0}; // LiDAR roll, pitch, yaw on the base [deg]
+  template <class V> void visit(V& v) {
+    v("beams", beams, "number of beams (rings)");
+    v("vertical_angles_deg", vertical_angles_deg, "nominal beam elevations; empty: uniform over the fov");
+    v("fov_up_deg", fov_up_deg, "elevation of the top beam when uniform [deg]");
+    v("fov_down_deg", fov_down_deg, "elevation of the bottom beam when uniform [deg]");
+    v("columns", columns, "firings per revolution");
+    v("rate_hz", rate_hz, "revolutions (scans) per second");
+    v("min_range_m", min_range_m, "returns closer than this are dropped [m]");
+    v("max_range_m", max_range_m, "returns farther than this are lost [m]");
+    v.choice("spin", spin, {"ccw", "cw"}, "ccw | cw seen from above");
+    v("start_azimuth_deg", start_azimuth_deg, "azimuth of a sweep's first firing [deg]");
+    v("motion_distortion", motion_distortion, "each firing from the pose at its own time");
+    v("mount_xyz_m", mount_xyz_m, "LiDAR origin in the base frame [m]");
+    v("mount_rpy_deg", mount_rpy_deg, "LiDAR roll, pitch, yaw on the base [deg]");
+  }
+};
+
+// The sensor's errors. The defaults are physical magnitudes fixed once
+// (issue 3): never tune them to make a downstream target pass.
+struct ErrorsConfig {
+  double range_noise_m = 0.02;         // 1σ Gaussian range noise [m]
+  double angle_noise_deg = 0.0;        // 1σ jitter of the true beam direction [deg]
+  bool range_bias = true;              // incidence-angle range bias (Laconte et al.)
+  std::string bias_law = "quadratic";  // bias(α) = sign·max·g(α/90°): linear g=x | quadratic g=x² | cosine g=1−cos α
+  double bias_max_m = 0.2;             // bias magnitude at grazing incidence (α = 90°) [m]
+  double bias_sign = 1.0;              // +1: ranges measured too long, −1: too short
+  bool elevation_error = true;         // beam elevation calibration error
+  double elevation_offset_deg = -0.2;  // true − reported elevation, common to all beams [deg]
+  double elevation_spread_deg = 0.05;  // 1σ per-beam true − reported elevation [deg]
+  double dropout_grazing = 0.5;        // dropout probability at grazing incidence
+  double dropout_power = 4.0;          // dropout probability = grazing·(α/90°)^power
+  template <class V> void visit(V& v) {
+    v("range_noise_m", range_noise_m, "1 sigma Gaussian range noise [m]");
+    v("angle_noise_deg", angle_noise_deg, "1 sigma jitter of the true beam direction [deg]");
+    v("range_bias", range_bias, "incidence-angle range bias (Laconte et al.)");
+    v.choice("bias_law", bias_law, {"linear", "quadratic", "cosine"},
+             "bias(a) = sign*max*g(a/90deg): linear g=x | quadratic g=x^2 | cosine g=1-cos a");
+    v("bias_max_m", bias_max_m, "bias magnitude at grazing incidence [m]");
+    v("bias_sign", bias_sign, "+1: ranges measured too long, -1: too short");
+    v("elevation_error", elevation_error, "beam elevation calibration error");
+    v("elevation_offset_deg", elevation_offset_deg, "true - reported elevation, common to all beams [deg]");
+    v("elevation_spread_deg", elevation_spread_deg, "1 sigma per-beam true - reported elevation [deg]");
+    v("dropout_grazing", dropout_grazing, "dropout probability at grazing incidence");
+    v("dropout_power", dropout_power, "dropout probability = grazing*(a/90deg)^power");
+  }
+};
+
+struct TrajectoryConfig {
+  double speed_mps = 4.0;         // cruising speed in the aisles [m/s]
+  double ramp_speed_mps = 3.0;    // speed on ramps [m/s]
+  double knot_s = 1.5;            // B-spline knot interval [s]
+  double still_s = 2.0;           // standing still at the start and the end [s]
+  bool loop_each_level = true;    // garage: a loop on every level (false: the shortest route)
+  int max_scans = 0;              // simulate only the first N scans (0: the whole route)
+  template <class V> void visit(V& v) {
+    v("speed_mps", speed_mps, "cruising speed in the aisles [m/s]");
+    v("ramp_speed_mps", ramp_speed_mps, "speed on ramps [m/s]");
+    v("knot_s", knot_s, "B-spline knot interval [s]");
+    v("still_s", still_s, "standing still at the start and the end [s]");
+    v("loop_each_level", loop_each_level, "garage: a loop on every level (false: the shortest route)");
+    v("max_scans", max_scans, "simulate only the first N scans (0: the whole route)");
+  }
+};
+
+struct ImuConfig {
+  bool enabled = true;                                   // write imu.csv
+  double rate_hz = 100.0;                                // sample rate [Hz]
+  double gyro_noise = 0.002;                             // 1σ white noise per sample [rad/s]
+  double accel_noise = 0.02;                             // 1σ white noise per sample [m/s²]
+  double gyro_bias = 0.001;                              // 1σ of the constant per-axis bias [rad/s]
+  double accel_bias = 0.02;                              // 1σ of the constant per-axis bias [m/s²]
+  std::vector<double> mount_xyz_m = {0.4, 0.1, 0.5};     // IMU origin in the base frame [m]
+  std::vector<double> mount_rpy_deg = {0.0, 0.0, 90.0};  // IMU roll, pitch, yaw on the base [deg]
+  template <class V> void visit(V& v) {
+    v("enabled", enabled, "write imu.csv");
+    v("rate_hz", rate_hz, "sample rate [Hz]");
+    v("gyro_noise", gyro_noise, "1 sigma white noise per sample [rad/s]");
+    v("accel_noise", accel_noise, "1 sigma white noise per sample [m/s^2]");
+    v("gyro_bias", gyro_bias, "1 sigma of the constant per-axis bias [rad/s]");
+    v("accel_bias", accel_bias, "1 sigma of the constant per-axis bias [m/s^2]");
+    v("mount_xyz_m", mount_xyz_m, "IMU origin in the base frame [m]");
+    v("mount_rpy_deg", mount_rpy_deg, "IMU roll, pitch, yaw on the base [deg]");
+  }
+};
+
+struct WheelConfig {
+  bool enabled = true;        // write wheel.csv
+  double rate_hz = 100.0;     // sample rate [Hz]
+  double scale_error = 0.01;  // measured = (1 + scale_error)·true + noise
+  double noise_mps = 0.02;    // 1σ white noise per sample [m/s]
+  template <class V> void visit(V& v) {
+    v("enabled", enabled, "write wheel.csv");
+    v("rate_hz", rate_hz, "sample rate [Hz]");
+    v("scale_error", scale_error, "measured = (1 + scale_error) * true + noise");
+    v("noise_mps", noise_mps, "1 sigma white noise per sample [m/s]");
+  }
+};
+
+struct SimulateConfig {
+  int seed = 1;                 // random seed (cars, beam errors, noise); --seed overrides
+  WorldConfig world;            // the site
+  SensorConfig sensor;          // the LiDAR
+  ErrorsConfig errors;          // the LiDAR's errors
+  TrajectoryConfig trajectory;  // the route and its timing
+  ImuConfig imu;                // the IMU
+  WheelConfig wheel;            // wheel odometry
+  template <class V> void visit(V& v) {
+    v("seed", seed, "random seed (cars, beam errors, noise); --seed overrides");
+    v.section("world", world, "the site");
+    v.section("sensor", sensor, "the LiDAR");
+    v.section("errors", errors, "the LiDAR's errors");
+    v.section("trajectory", trajectory, "the route and its timing");
+    v.section("imu", imu, "the IMU");
+    v.section("wheel", wheel, "wheel odometry");
+  }
+};
+
+// garage | garage-demo | garage-small | campus; ConfigError otherwise.
+SimulateConfig preset_config(const std::string& preset);
+const std::vector<std::string>& preset_names();
+// Checks ranges and consistency; ConfigError naming the key.
+void validate(const SimulateConfig& config);
+
+// The site and the route through it.
+struct Site {
+  Scene scene;
+  Motion motion;                        // base frame in the site frame
+  std::vector<double> level_floor_z_m;  // floor height of each level, site frame
+};
+Site build_site(const SimulateConfig& config);
+
+// Derived sensor quantities.
+Eigen::Isometry3d T_base_lidar(const SimulateConfig& config);
+Eigen::Isometry3d T_base_imu(const SimulateConfig& config);
+std::vector<double> nominal_elevations_deg(const SensorConfig& sensor);
+// True elevations: nominal + offset + per-beam spread (seeded by config.seed).
+std::vector<double> true_elevations_deg(const SimulateConfig& config);
+// Range bias at incidence angle α [rad] (0 when the bias is off) [m].
+double range_bias_m(const ErrorsConfig& errors, double incidence_rad);
+
+// Scan stamps (sweep starts) along the route.
+std::vector<double> scan_stamps(const SimulateConfig& config, const Motion& motion);
+// T_world_site: the world frame is the first scan's LiDAR frame, levelled.
+Eigen::Isometry3d T_world_site(const SimulateConfig& config, const Motion& motion, double first_stamp);
+// Level of the base at time t (-1 when not within 0.15 m of a level's floor).
+int level_at(const Site& site, double t);
+
+// One raw scan: points in the LiDAR frame at each firing's time, `t`
+// relative to `stamp`. `rng_seed` makes it reproducible.
+PointCloud simulate_scan(const SimulateConfig& config, const Site& site, double stamp, uint64_t rng_seed);
+// The per-scan seed from (seed, scan index).
+uint64_t scan_seed(int seed, size_t scan_index);
+
+std::vector<io::ImuSample> simulate_imu(const SimulateConfig& config, const Motion& motion);
+std::vector<io::WheelSample> simulate_wheel(const SimulateConfig& config, const Motion& motion);
+io::SessionMeta session_meta(const SimulateConfig& config, const Site& site, double first_stamp,
+                             const std::string& preset);
+
+struct SimulateResult {
+  size_t scans = 0;
+  size_t points = 0;
+  double route_length_m = 0.0;
+  double duration_s = 0.0;
+};
+// Writes the whole session into `out_dir` (session.yaml last: the
+// completion marker). Refuses (ConfigError) a folder holding anything but an
+// earlier run of simulate. Uses OpenMP over scans.
+SimulateResult simulate_session(const SimulateConfig& config, const std::filesystem::path& out_dir,
+                                const std::string& preset = "custom");
+
+}  // namespace gs::sim
