@@ -5,6 +5,9 @@
 #include <cmath>
 
 namespace gs::evaluate {
+namespace {
+constexpr double kCollinearRatio = 0.01;  // √(σ₁/σ₀) below this: rotation about the path ill-posed
+}
 
 Alignment align_se3(const std::vector<Eigen::Vector3d>& p_ref,
                     const std::vector<Eigen::Vector3d>& p_est) {
@@ -42,8 +45,11 @@ Alignment align_se3(const std::vector<Eigen::Vector3d>& p_ref,
   out.singular_values = svd.singularValues();
   // The rotation is unique when rank(Σ) >= 2 (Umeyama, Lemma); below that the
   // points lie on a line (or a point) and any rotation about it fits as well.
+  // Nearly so in practice: a short straight drive whose sideways spread
+  // (√σ₁) is under 1 % of its spread along the path (√σ₀) leaves the rotation
+  // about the path to centimetre-level wiggles and the estimate's noise.
   const double s0 = out.singular_values(0);
-  out.degenerate = !(s0 > 0.0) || out.singular_values(1) <= 1e-12 * s0;
+  out.degenerate = !(s0 > 0.0) || out.singular_values(1) <= kCollinearRatio * kCollinearRatio * s0;
 
   double sum_sq = 0.0;
   for (size_t i = 0; i < n; ++i) sum_sq += (p_ref[i] - out.T_ref_est * p_est[i]).squaredNorm();

@@ -14,7 +14,7 @@ struct Alignment {
   double rms_m = 0.0;                  // RMS of |p_ref − T_ref_est · p_est| after alignment [m]
   Eigen::Vector3d singular_values = Eigen::Vector3d::Zero();  // of the cross-covariance, descending
   bool reflection_fixed = false;       // det(U)·det(V) < 0: the nearest rotation was taken
-  bool degenerate = false;             // points (nearly) collinear: rotation about the line not unique
+  bool degenerate = false;             // points (nearly) collinear: rotation about the line ill-posed
 };
 
 // The rigid T minimizing Σ |p_ref_i − T · p_est_i|² over all pairs.

@@ -329,6 +329,9 @@ std::string table(const Evaluation& ev) {
                    r.rpe.available ? strf("%.3f", r.rpe.trans_pct) : "n/a",
                    r.rpe.available ? strf("%.4f", r.rpe.rot_deg_per_m) : "n/a"});
     if (!r.rpe.reason.empty()) notes += "- " + r.name + ": " + r.rpe.reason + "\n";
+    if (r.ate.alignment.degenerate)
+      notes += "- " + r.name + ": the path is (nearly) a straight line: the alignment's rotation "
+               "about it, hence roll/pitch/yaw, is ill-determined\n";
   }
   std::string out = markdown(ate) + "\nRelative error over segments (KITTI metric):\n\n" + markdown(rpe);
   if (!notes.empty()) out += "\n" + notes;

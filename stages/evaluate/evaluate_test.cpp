@@ -91,6 +91,16 @@ TEST(AlignSe3, FlagsCollinearPoints) {
   EXPECT_TRUE(align_se3(p, p).degenerate);
 }
 
+TEST(AlignSe3, FlagsANearlyStraightDrive) {
+  // 5 m straight ahead with millimetre sideways wiggle: roll about the path is
+  // left to the wiggle.
+  std::vector<Vector3d> p;
+  for (int i = 0; i < 10; ++i) p.emplace_back(0.55 * i, 0.002 * std::sin(i), 0.001 * std::cos(2 * i));
+  EXPECT_TRUE(align_se3(p, p).degenerate);
+  p.back().y() += 0.5;  // a real turn
+  EXPECT_FALSE(align_se3(p, p).degenerate);
+}
+
 TEST(Metrics, EulerXyzRecoversTheAngles) {
   const Vector3d rpy = euler_xyz(rot_xyz(0.1, -0.4, 2.5));
   EXPECT_NEAR(rpy.x(), 0.1, 1e-12);
