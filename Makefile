@@ -9,7 +9,7 @@ BIN := $(abspath $(BUILD))/bin
 ROOT := $(abspath .)
 DEMO ?= $(ROOT)/demo
 
-.PHONY: all deps build test demo map maps bench ablation clean
+.PHONY: all deps build test demo map maps maps-only bench ablation clean
 
 all: build
 
@@ -38,6 +38,10 @@ map: build
 	  $(if $(CONFIG),CONFIG="$(CONFIG)") BIN="$(BIN)"
 
 maps: build
+	@$(MAKE) --no-print-directory maps-only SESSIONS="$(SESSIONS)" OUT="$(OUT)" $(if $(CONFIG),CONFIG="$(CONFIG)")
+
+# maps without the build step (the tests run it while the build is in use).
+maps-only:
 	@test -n "$(SESSIONS)" -a -n "$(OUT)" || { echo "usage: make maps SESSIONS=DIR OUT=DIR [CONFIG=FILE]"; exit 2; }
 	@rc=0; $(MAKE) --no-print-directory -f pipeline/maps.mk SESSIONS="$(SESSIONS)" OUT="$(OUT)" \
 	  $(if $(CONFIG),CONFIG="$(CONFIG)") BIN="$(BIN)" || rc=$$?; \

@@ -71,7 +71,7 @@ COMMON = --session $(SESSION) --work $(WORK) --log-level $(LOG_LEVEL) $(if $(THR
 .PHONY: map config-check
 map: config-check $(foreach s,$(FINAL),$(call done,$(s)))
 	@echo "groundslam: $(SESSION) -> $(WORK)"
-	@$(if $(strip $(MISSING)),echo "groundslam: not built yet, skipped: $(MISSING)")
+	@$(if $(strip $(MISSING)),echo "groundslam: not built yet (skipped): $(MISSING)")
 
 # Every section first, so a config error stops the run before any stage.
 config-check: $(foreach s,$(FINAL),$(WORK)/.config/$(s).yaml)

@@ -25,7 +25,7 @@ session-$(call name,$(1)):
 	@mkdir -p $(OUT)/$(call name,$(1))
 	@rm -f $(OUT)/$(call name,$(1))/.exit
 	@echo "groundslam: mapping $(1)"
-	@start=$$$$(date +%s); \
+	+@start=$$$$(date +%s); \
 	  $(MAKE) --no-print-directory -f $(GS_ROOT)/pipeline/groundslam.mk map SESSION=$(1) \
 	    WORK=$(OUT)/$(call name,$(1)) $(if $(CONFIG),CONFIG=$(CONFIG)) $(if $(BIN),BIN=$(BIN)) \
 	    > $(OUT)/$(call name,$(1))/make.log 2>&1; rc=$$$$?; \

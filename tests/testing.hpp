@@ -45,3 +45,13 @@ std::string schema_errors(const nlohmann::json& doc, const std::string& schema_f
       GTEST_SKIP() << "../shared/data is not beside the project (it is not part of " \
                       "the project); real-data test skipped";                        \
   } while (0)
+
+namespace gs::testing {
+
+// A small native session written by the tests: a spinning 16-beam LiDAR
+// moving forward 0.3 m a scan through a closed box room (20 × 12 × 4 m with
+// two pillars), exact geometry, no noise, per-point time but no motion
+// distortion, ground truth included. Returns the session folder.
+std::filesystem::path write_box_session(const std::filesystem::path& dir, int scans);
+
+}  // namespace gs::testing

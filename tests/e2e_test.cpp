@@ -1,0 +1,187 @@
+// End to end: `make map` over a tiny session, through every stage that is
+// built; a rerun does nothing; touching the config reruns nothing; editing
+// one stage's section reruns exactly that stage and the stages after it; a
+// stage whose done-marker is gone (a killed run) is run again.
+#include <gtest/gtest.h>
+
+#include <fstream>
+#include <regex>
+#include <set>
+
+#include "pipeline/files.hpp"
+#include "tests/testing.hpp"
+
+namespace fs = std::filesystem;
+using gs::testing::run;
+using gs::testing::TempDir;
+
+namespace {
+
+std::set<std::string> stages_run(const std::string& make_output) {
+  std::set<std::string> ran;
+  const std::regex line("groundslam: running ([a-z-]+)");
+  for (std::sregex_iterator it(make_output.begin(), make_output.end(), line), end; it != end; ++it)
+    ran.insert((*it)[1]);
+  return ran;
+}
+
+bool built(const std::string& stage) { return fs::exists(gs::testing::bin(stage)); }
+
+struct MapRun {
+  int exit_code;
+  std::set<std::string> ran;
+  std::string out;
+};
+
+MapRun make_map(const fs::path& session, const fs::path& work, const fs::path& config) {
+  const std::string cmd = "make --no-print-directory -f " + (gs::testing::source_dir() / "pipeline/groundslam.mk").string() +
+                          " map SESSION=" + session.string() + " WORK=" + work.string() +
+                          " CONFIG=" + config.string() + " BIN=" + gs::testing::bin("x").parent_path().string() +
+                          " LOG_LEVEL=warn";
+  const auto r = run(cmd);
+  return {r.exit_code, stages_run(r.out), r.out};
+}
+
+// The effective config of every built stage, as one file.
+std::string full_config(const std::vector<std::string>& stages) {
+  std::string text;
+  for (const auto& s : stages) {
+    const auto r = run(gs::testing::bin(s).string() + " --print-config");
+    EXPECT_EQ(r.exit_code, 0) << r.out;
+    text += r.out;
+  }
+  return text;
+}
+
+// Changes the first number in `section` of a config text (adds 1 % to it).
+std::string bump_first_number(const std::string& text, const std::string& section) {
+  const auto at = text.find("\n" + section + ":\n") == std::string::npos ? text.find(section + ":\n")
+                                                                         : text.find("\n" + section + ":\n");
+  EXPECT_NE(at, std::string::npos) << section;
+  const std::regex number(": ([0-9]+\\.[0-9]+)  #");
+  std::smatch m;
+  std::string tail = text.substr(at);
+  EXPECT_TRUE(std::regex_search(tail, m, number)) << section;
+  const double v = std::stod(m[1]) * 1.01;
+  return text.substr(0, at) + m.prefix().str() + ": " + std::to_string(v) + "  #" + m.suffix().str();
+}
+
+TEST(EndToEnd, MapIsIncremental) {
+  std::vector<std::string> chain;
+  for (const char* s : {"deskew", "odometry", "keyframe-export", "ground-fit", "associate", "optimize",
+                        "loop-close", "assemble-map", "evaluate", "report"})
+    if (built(s)) chain.push_back(s);
+  if (chain.empty()) GTEST_SKIP() << "no pipeline stage is built yet";
+
+  TempDir dir;
+  const fs::path session = gs::testing::write_box_session(dir.path(), 3);
+  const fs::path work = dir / "work", config = dir / "config.yaml";
+  std::ofstream(config) << full_config(chain);
+
+  auto first = make_map(session, work, config);
+  ASSERT_EQ(first.exit_code, 0) << first.out;
+  EXPECT_EQ(first.ran, std::set<std::string>(chain.begin(), chain.end())) << first.out;
+  for (const auto& s : chain) {
+    const auto qa = nlohmann::json::parse(gs::read_file(work / s / "qa.json"));
+    EXPECT_EQ(gs::testing::schema_errors(qa, "qa.schema.json"), "") << s;
+  }
+
+  auto again = make_map(session, work, config);
+  ASSERT_EQ(again.exit_code, 0) << again.out;
+  EXPECT_TRUE(again.ran.empty()) << again.out;
+
+  // Touching the config without changing it reruns nothing.
+  fs::last_write_time(config, fs::file_time_type::clock::now());
+  auto touched = make_map(session, work, config);
+  ASSERT_EQ(touched.exit_code, 0) << touched.out;
+  EXPECT_TRUE(touched.ran.empty()) << touched.out;
+
+  // Editing the last stage's section reruns just it.
+  const std::string last = chain.back();
+  std::ofstream(config) << bump_first_number(full_config(chain), last);
+  auto edited = make_map(session, work, config);
+  ASSERT_EQ(edited.exit_code, 0) << edited.out;
+  EXPECT_EQ(edited.ran, std::set<std::string>{last}) << edited.out;
+
+  // A stage killed before its done-marker: it runs again, and so does what reads it.
+  fs::remove(work / last / "qa.json");
+  auto resumed = make_map(session, work, config);
+  ASSERT_EQ(resumed.exit_code, 0) << resumed.out;
+  EXPECT_EQ(resumed.ran, std::set<std::string>{last}) << resumed.out;
+
+  // An odometry edit reruns odometry and everything after it, not deskew.
+  if (built("odometry")) {
+    std::ofstream(config) << bump_first_number(full_config(chain), "odometry");
+    auto odo = make_map(session, work, config);
+    ASSERT_EQ(odo.exit_code, 0) << odo.out;
+    EXPECT_TRUE(odo.ran.count("odometry")) << odo.out;
+    EXPECT_FALSE(odo.ran.count("deskew")) << odo.out;
+  }
+}
+
+TEST(EndToEnd, ConfigErrorStopsBeforeAnyStage) {
+  if (!built("evaluate")) GTEST_SKIP() << "evaluate is not built yet";
+  TempDir dir;
+  const fs::path session = gs::testing::write_box_session(dir.path(), 2);
+  std::ofstream(dir / "bad.yaml") << "evaluate:\n  no_such_key: 1\n";
+  auto r = make_map(session, dir / "work", dir / "bad.yaml");
+  EXPECT_NE(r.exit_code, 0);
+  EXPECT_NE(r.out.find("no_such_key"), std::string::npos) << r.out;
+  EXPECT_TRUE(r.ran.empty()) << r.out;
+}
+
+TEST(EndToEnd, MapsRunsEverySessionAndSummarizes) {
+  if (!built("evaluate")) GTEST_SKIP() << "evaluate is not built yet";
+  TempDir dir;
+  gs::testing::write_box_session(dir / "sessions" / "a", 2);
+  gs::testing::write_box_session(dir / "sessions" / "b", 2);
+  const fs::path broken = gs::testing::write_box_session(dir / "sessions" / "broken", 2);
+  std::ofstream(broken / "session.yaml") << "format: nonsense\n";
+  const std::string cmd = "make --no-print-directory -C " + gs::testing::source_dir().string() +
+                          " -k -j2 maps-only SESSIONS=" + (dir / "sessions").string() + " OUT=" + (dir / "out").string() +
+                          " BIN=" + gs::testing::bin("x").parent_path().string();
+  const auto r = run(cmd);
+  EXPECT_NE(r.exit_code, 0) << r.out;  // one session failed
+  EXPECT_NE(r.out.find("a_box-session: ok"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("b_box-session: ok"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("broken_box-session: FAILED"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("expected groundslam.session"), std::string::npos) << r.out;  // the cause, in the summary
+  EXPECT_TRUE(fs::exists(dir / "out" / "a_box-session" / "evaluate" / "qa.json"));
+}
+
+}  // namespace
+
+namespace {
+
+const char* kAllStages[] = {"simulate", "deskew", "odometry", "keyframe-export", "ground-fit", "associate",
+                            "optimize", "loop-close", "assemble-map", "evaluate", "report", "info", "import"};
+
+// config/default.yaml documents every key of every built stage with its
+// default: it holds each stage's --print-config verbatim.
+TEST(ConfigFiles, DefaultYamlIsInStepWithTheStructs) {
+  const std::string text = gs::read_file(gs::testing::source_dir() / "config" / "default.yaml");
+  int checked = 0;
+  for (const char* s : kAllStages) {
+    if (!built(s)) continue;
+    const auto r = run(gs::testing::bin(s).string() + " --print-config");
+    ASSERT_EQ(r.exit_code, 0) << s << ": " << r.out;
+    EXPECT_NE(text.find(r.out), std::string::npos)
+        << "config/default.yaml is stale for " << s << " (run scripts/gen-default-config):\n" << r.out;
+    ++checked;
+  }
+  EXPECT_GT(checked, 0);
+}
+
+// Every profile loads in every built stage.
+TEST(ConfigFiles, EveryProfileLoads) {
+  for (const auto& e : fs::directory_iterator(gs::testing::source_dir() / "config")) {
+    if (e.path().extension() != ".yaml") continue;
+    for (const char* s : kAllStages) {
+      if (!built(s)) continue;
+      const auto r = run(gs::testing::bin(s).string() + " --config " + e.path().string() + " --print-config");
+      EXPECT_EQ(r.exit_code, 0) << e.path() << " in " << s << ": " << r.out;
+    }
+  }
+}
+
+}  // namespace
