@@ -127,11 +127,10 @@ ImuTruth imu_truth(const Motion& motion, double t, const Eigen::Isometry3d& T_ba
 
 std::vector<Eigen::Vector3d> control_points(const std::vector<Eigen::Vector3d>& wp,
                                             const std::vector<double>& speed_mps, double knot_s,
-                                            double still_s, int ramp_knots) {
+                                            double still_s, double accel, double corner_speed) {
   std::vector<Eigen::Vector3d> out;
   if (wp.empty()) return out;
-  // Cumulative arc length at each waypoint, and the corner speeds: a vehicle
-  // slows to half speed at a turn of 90° or more.
+  // Cumulative arc length at each waypoint, and the corner speeds.
   std::vector<double> s_wp(wp.size(), 0.0);
   for (size_t i = 1; i < wp.size(); ++i) s_wp[i] = s_wp[i - 1] + (wp[i] - wp[i - 1]).norm();
   const double length = s_wp.back();
@@ -146,15 +145,13 @@ std::vector<Eigen::Vector3d> control_points(const std::vector<Eigen::Vector3d>& 
     const double f = l > 0 ? std::clamp((s - s_wp[i]) / l, 0.0, 1.0) : 0.0;
     return wp[i] + f * (wp[i + 1] - wp[i]);
   };
-  const double v_max = *std::max_element(speed_mps.begin(), speed_mps.end());
-  const double accel = v_max / (ramp_knots * knot_s);  // speed change rate [m/s²]
   std::vector<std::pair<double, double>> corners;      // (s, speed limit)
   for (size_t i = 1; i + 1 < wp.size(); ++i) {
     const Eigen::Vector2d a = (wp[i] - wp[i - 1]).head<2>(), b = (wp[i + 1] - wp[i]).head<2>();
     if (a.norm() < 1e-9 || b.norm() < 1e-9) continue;
     const double turn = std::acos(std::clamp(a.normalized().dot(b.normalized()), -1.0, 1.0));
     const double v_seg = std::min(speed_mps[i - 1], speed_mps[i]);
-    corners.emplace_back(s_wp[i], v_seg * (1.0 - 0.5 * std::min(1.0, turn / (M_PI / 2))));
+    corners.emplace_back(s_wp[i], v_seg * (1.0 - (1.0 - corner_speed) * std::min(1.0, turn / (M_PI / 2))));
   }
 
   const int still = 3 + static_cast<int>(std::ceil(still_s / knot_s));

@@ -51,12 +51,13 @@ constexpr double kGravity = 9.80665;  // [m/s²]
 ImuTruth imu_truth(const Motion& motion, double t, const Eigen::Isometry3d& T_base_imu);
 
 // Control points from a polyline of waypoints (site frame), walked at
-// `speed_mps[i]` on segment i: each segment is split into equal steps of
-// about speed·knot, so its corners are control points and the spline rounds
-// them. The vehicle is at rest for `still_s` at both ends and ramps its speed
-// up and down over `ramp_knots` knots on the first and last segment.
+// `speed_mps[i]` on segment i: one control point per knot interval at the
+// distance driven in it, so straight stretches stay straight and the spline
+// rounds the corners. The speed changes at most `accel_mps2`, slows to
+// `corner_speed`·speed through a 90° turn (less for gentler turns), and the
+// vehicle is at rest for `still_s` at both ends.
 std::vector<Eigen::Vector3d> control_points(const std::vector<Eigen::Vector3d>& waypoints_site,
                                             const std::vector<double>& speed_mps, double knot_s,
-                                            double still_s, int ramp_knots = 4);
+                                            double still_s, double accel_mps2, double corner_speed);
 
 }  // namespace gs::sim

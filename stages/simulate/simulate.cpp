@@ -29,7 +29,7 @@ SimulateConfig preset_config(const std::string& preset) {
   if (preset == "garage") {
     // 3 levels, 64 beams like the HDL-64E (+2° .. −24.8°), 1,800 columns.
     c.world.levels = 3;
-    c.world.size_x_m = 110.0;
+    c.world.size_x_m = 80.0;
     c.sensor.beams = 64;
     c.sensor.fov_up_deg = 2.0;
     c.sensor.fov_down_deg = -24.8;
@@ -38,7 +38,11 @@ SimulateConfig preset_config(const std::string& preset) {
   } else if (preset == "garage-demo") {
     // 32 beams like the HDL-32E (+10.67° .. −30.67°).
     c.world.levels = 3;
-    c.world.size_x_m = 64.0;
+    c.world.size_x_m = 60.0;
+    c.trajectory.loop_each_level = false;  // a loop on the middle level only
+    c.trajectory.speed_mps = 4.5;
+    c.trajectory.accel_mps2 = 1.0;
+    c.trajectory.corner_speed = 0.6;
     c.sensor.beams = 32;
     c.sensor.fov_up_deg = 10.67;
     c.sensor.fov_down_deg = -30.67;
@@ -49,8 +53,10 @@ SimulateConfig preset_config(const std::string& preset) {
     c.world.size_x_m = 60.0;
     c.trajectory.loop_each_level = false;
     c.trajectory.speed_mps = 5.0;
-    c.trajectory.ramp_speed_mps = 4.0;
-    c.trajectory.still_s = 1.0;
+    c.trajectory.ramp_speed_mps = 5.0;
+    c.trajectory.accel_mps2 = 1.5;
+    c.trajectory.corner_speed = 0.6;
+    c.trajectory.still_s = 0.0;  // at rest only at the first instant
     c.sensor.beams = 16;
     c.sensor.fov_up_deg = 15.0;
     c.sensor.fov_down_deg = -15.0;

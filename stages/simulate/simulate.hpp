@@ -118,6 +118,8 @@ struct TrajectoryConfig {
   double speed_mps = 4.0;         // cruising speed in the aisles [m/s]
   double ramp_speed_mps = 3.0;    // speed on ramps [m/s]
   double knot_s = 1.5;            // B-spline knot interval [s]
+  double accel_mps2 = 0.8;        // speed changes at most this fast [m/s²]
+  double corner_speed = 0.5;      // speed through a 90° turn, relative to the aisle speed
   double still_s = 2.0;           // standing still at the start and the end [s]
   bool loop_each_level = true;    // garage: a loop on every level (false: the shortest route)
   int max_scans = 0;              // simulate only the first N scans (0: the whole route)
@@ -125,6 +127,8 @@ struct TrajectoryConfig {
     v("speed_mps", speed_mps, "cruising speed in the aisles [m/s]");
     v("ramp_speed_mps", ramp_speed_mps, "speed on ramps [m/s]");
     v("knot_s", knot_s, "B-spline knot interval [s]");
+    v("accel_mps2", accel_mps2, "speed changes at most this fast [m/s^2]");
+    v("corner_speed", corner_speed, "speed through a 90 deg turn, relative to the aisle speed");
     v("still_s", still_s, "standing still at the start and the end [s]");
     v("loop_each_level", loop_each_level, "garage: a loop on every level (false: the shortest route)");
     v("max_scans", max_scans, "simulate only the first N scans (0: the whole route)");

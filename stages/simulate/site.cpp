@@ -137,7 +137,7 @@ Site build_garage(const SimulateConfig& config) {
     const int b = L - 1;
     r.add(x_e, y_d, z(b)), r.add(x_e, y_n, z(b)), r.add(x_w, y_n, z(b)), r.add(x_w, y_m, z(b));
   } else {
-    r.add(3.0, y_d, z(0)), r.add(xr0, y_d, z(0)), r.add(xr1, y_d, z(1));
+    r.add(x_w - 0.5, y_d, z(0)), r.add(xr0, y_d, z(0)), r.add(xr1, y_d, z(1));
     for (int k = 1; k < L - 1; ++k) {
       r.add(x_e, y_d, z(k)), r.add(x_e, y_m, z(k)), r.add(x_w, y_m, z(k)), r.add(x_w, y_d, z(k));
       r.add(xr0, y_d, z(k)), r.add(xr1, y_d, z(k + 1));
@@ -155,13 +155,13 @@ Site build_garage(const SimulateConfig& config) {
     r.add(x_w, y_u, z(0)), r.add(x_w, y_n, z(0)), r.add(x_e, y_n, z(0)), r.add(x_e, y_d, z(0));
     r.add(xr1 + 8.0, y_d, z(0));
   } else {
-    r.add(6.0, y_u, z(0));
+    r.add(x_w + 1.5, y_u, z(0));
   }
 
   Site site;
   site.scene = Scene(std::move(boxes));
   const TrajectoryConfig& t = config.trajectory;
-  site.motion = Motion(control_points(r.points, speeds(r, t), t.knot_s, t.still_s), t.knot_s);
+  site.motion = Motion(control_points(r.points, speeds(r, t), t.knot_s, t.still_s, t.accel_mps2, t.corner_speed), t.knot_s);
   site.level_floor_z_m = floors;
   return site;
 }
@@ -233,7 +233,7 @@ Site build_campus(const SimulateConfig& config) {
   const TrajectoryConfig& t = config.trajectory;
   // On the ridge every segment changes height: drive at cruising speed there.
   std::vector<double> v(r.points.size() - 1, t.speed_mps);
-  site.motion = Motion(control_points(r.points, v, t.knot_s, t.still_s), t.knot_s);
+  site.motion = Motion(control_points(r.points, v, t.knot_s, t.still_s, t.accel_mps2, t.corner_speed), t.knot_s);
   site.level_floor_z_m = {0.0};
   return site;
 }
