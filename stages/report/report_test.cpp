@@ -1,0 +1,445 @@
+#include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <cmath>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <set>
+
+#include "io/session.hpp"
+#include "io/trajectory.hpp"
+#include "pipeline/files.hpp"
+#include "stages/report/report.hpp"
+#include "stages/report/svg.hpp"
+#include "tests/testing.hpp"
+
+#ifdef GS_HAVE_ZLIB
+#include <zlib.h>
+#endif
+
+namespace gs::report {
+namespace {
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+void write(const fs::path& file, const std::string& text) {
+  fs::create_directories(file.parent_path());
+  std::ofstream(file) << text;
+}
+
+// ---- Units. ----
+
+TEST(Escape, EscapesMarkupAndQuotes) {
+  EXPECT_EQ(escape("<a href=\"x\">Tom & Jerry's</a>"),
+            "&lt;a href=&quot;x&quot;&gt;Tom &amp; Jerry&#39;s&lt;/a&gt;");
+}
+
+TEST(Csv, FindsColumnsByNameAndToleratesMissingOnes) {
+  testing::TempDir dir;
+  write(dir / "scans.csv", "scan, stamp ,points_in,map_points,residual_m,time_ms\n0,1.0,100,50,0.01,12\n1,1.1,x,60,0.02\n");
+  const Csv csv = read_csv(dir / "scans.csv");
+  ASSERT_EQ(csv.rows(), 2u);
+  EXPECT_EQ(csv.header[1], "stamp");
+  EXPECT_EQ(find_column(csv, {"map_size"}, {"map"}), 3);
+  EXPECT_EQ(find_column(csv, {"ms"}, {"_ms"}), 5);
+  EXPECT_EQ(find_column(csv, {"iterations"}, {"iter"}), -1);
+  EXPECT_TRUE(std::isnan(csv.columns[2][1]));  // "x"
+  EXPECT_TRUE(std::isnan(csv.columns[5][1]));  // short row
+  EXPECT_DOUBLE_EQ(csv.columns[4][1], 0.02);
+  write(dir / "empty.csv", "");
+  EXPECT_THROW(read_csv(dir / "empty.csv"), InputError);
+}
+
+TEST(Spikes, AboveFactorTimesMedian) {
+  double median = 0;
+  const auto s = spikes({1.0, 1.1, 0.9, 5.0, NAN, 1.0, 3.5}, 3.0, &median);
+  EXPECT_DOUBLE_EQ(median, 1.05);
+  EXPECT_EQ(s, (std::vector<size_t>{3, 6}));
+  EXPECT_TRUE(spikes({0.0, 0.0, 1.0}, 3.0).empty());  // median 0: nothing to compare with
+}
+
+TEST(Plot, DrawsSeriesLegendAndRaster) {
+  Plot p("x [m]", "y <m>");
+  p.line({0, 1, 2}, {0, 1, 4}, "#1f77b4", "a & b");
+  p.scatter({1}, {1}, "#d62728", "spike");
+  Raster r{2, 2, 0.0, 0.0, 1.0, {0.1, std::nullopt, -0.1, 0.0}};
+  p.raster(r, ColourMap::diverging, -0.1, 0.1, "m");
+  const std::string svg = p.svg();
+  EXPECT_NE(svg.find("<polyline"), std::string::npos);
+  EXPECT_NE(svg.find("<circle"), std::string::npos);
+  EXPECT_NE(svg.find("a &amp; b"), std::string::npos);
+  EXPECT_NE(svg.find("y &lt;m&gt;"), std::string::npos);
+  EXPECT_EQ(svg.find("y <m>"), std::string::npos);
+  EXPECT_NE(svg.find(diverging(1.0)), std::string::npos);  // the +0.1 cell
+}
+
+// ---- A fake work dir, written here: what the stages will write. ----
+
+json qa_doc(const std::string& stage, double wall_s, json counts = json::object(),
+            json quality = json::object(), json warnings = json::array()) {
+  return {{"schema", "groundslam.qa"},
+          {"version", 1},
+          {"stage", stage},
+          {"status", "ok"},
+          {"started_at", "2024-05-01T10:00:00Z"},
+          {"version_groundslam", "0.1.0"},
+          {"config", {{"example_parameter", 1.5}}},
+          {"config_file", ""},
+          {"threads", 2},
+          {"inputs",
+           {{{"role", "session"}, {"path", "/data/garage"}, {"kind", "folder"}, {"bytes", 123456789},
+             {"files", 301}, {"hash", "0123456789abcdef"}, {"hash_of", "content"}}}},
+          {"outputs", {{{"path", "/work/" + stage + "/out.bin"}, {"bytes", 4096}}}},
+          {"timing", {{"wall_s", wall_s}, {"cpu_s", 1.7 * wall_s}}},
+          {"peak_rss_mib", 210.5},
+          {"counts", counts},
+          {"quality", quality},
+          {"warnings", warnings}};
+}
+
+json ate_row(const std::string& name, const std::string& folder, double scale) {
+  const json stats = {{"rmse", scale}, {"mean", 0.8 * scale}, {"median", 0.7 * scale},
+                      {"std", 0.3 * scale}, {"min", 0.0},     {"max", 2.0 * scale}};
+  return {{"name", name},
+          {"folder", folder},
+          {"file", "/work/" + folder + "/trajectory.tum"},
+          {"estimate_frames", 300},
+          {"reference_frames", 300},
+          {"matched_frames", 300},
+          {"max_dt_s", 0.0},
+          {"trans_x_m", 0.2 * scale},
+          {"trans_y_m", 0.3 * scale},
+          {"trans_z_m", 0.9 * scale},
+          {"trans_m", scale},
+          {"roll_deg", 0.1 * scale},
+          {"pitch_deg", 0.2 * scale},
+          {"yaw_deg", 0.5 * scale},
+          {"rot_deg", 0.6 * scale},
+          {"trans_error_m", stats},
+          {"rot_error_deg", stats},
+          {"alignment",
+           {{"T_ref_est_translation_m", {0.0, 0.0, 0.0}},
+            {"T_ref_est_quaternion_xyzw", {0.0, 0.0, 0.0, 1.0}},
+            {"residual_rms_m", scale},
+            {"singular_values", {10.0, 5.0, 0.1}},
+            {"degenerate", false}}},
+          {"rpe",
+           {{"available", false},
+            {"reason", "the path is 90 m long, shorter than 100 m"},
+            {"path_length_m", 90.0},
+            {"segments", 0},
+            {"trans_pct", nullptr},
+            {"rot_deg_per_m", nullptr},
+            {"by_length", json::array()},
+            {"skipped_lengths_m", {100, 200}}}}};
+}
+
+// A lap of a 30 × 15 m garage level at 10 Hz, and estimates drifting from it.
+io::Trajectory lap(double z_per_pose, double yaw_per_pose) {
+  io::Trajectory t;
+  const double w = 30.0, h = 15.0, perimeter = 2 * (w + h);
+  const int n = 300;
+  double yaw_drift = 0.0;
+  Eigen::Vector3d p(0, 0, 0), last(0, 0, 0);
+  for (int i = 0; i < n; ++i) {
+    const double s = perimeter * i / n;
+    Eigen::Vector3d q = s < w           ? Eigen::Vector3d(s, 0, 0)
+                        : s < w + h     ? Eigen::Vector3d(w, s - w, 0)
+                        : s < 2 * w + h ? Eigen::Vector3d(w - (s - w - h), h, 0)
+                                        : Eigen::Vector3d(0, h - (s - 2 * w - h), 0);
+    // The estimate integrates the true steps turned by a growing yaw error.
+    const Eigen::Vector3d step = q - last;
+    last = q;
+    yaw_drift += yaw_per_pose;
+    p += Eigen::AngleAxisd(yaw_drift, Eigen::Vector3d::UnitZ()) * step;
+    p.z() = z_per_pose * i;
+    Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+    T.translation() = p;
+    t.push_back({100.0 + 0.1 * i, T});
+  }
+  return t;
+}
+
+// A minimal native session: only what the report reads (its ground truth).
+fs::path write_session(const fs::path& dir) {
+  const fs::path s = dir / "garage";
+  fs::create_directories(s / "lidar");
+  const io::Trajectory gt = lap(0.0, 0.0);
+  std::vector<double> stamps;
+  for (size_t i = 0; i < gt.size(); ++i) {
+    char name[32];
+    std::snprintf(name, sizeof name, "%06zu.pcd", i);
+    std::ofstream(s / "lidar" / name);  // never read by the report
+    stamps.push_back(gt[i].stamp);
+  }
+  io::write_stamps(s / "lidar" / "stamps.txt", stamps);
+  io::write_tum(s / "ground_truth.tum", gt);
+  io::SessionMeta meta;
+  meta.name = "garage (report test)";
+  meta.has_ground_truth = true;
+  io::write_session_meta(s / "session.yaml", meta);
+  return s;
+}
+
+// The work dir: QA of a few stages (valid against qa.schema.json), two
+// trajectories, scans.csv, ate.json (valid against ate.schema.json), and the
+// planned artifacts of assemble-map, keyframe-export and loop-close.
+void write_work(const fs::path& work) {
+  auto qa = [&](const fs::path& file, const json& doc) {
+    const std::string errors = testing::schema_errors(doc, "qa.schema.json");
+    ASSERT_EQ(errors, "") << file;
+    write(file, doc.dump(2));
+  };
+  qa(work / "deskew" / "qa.json", qa_doc("deskew", 2.1, {{"scans", 300}, {"imu_samples", 3000}}));
+  qa(work / "odometry" / "qa.json",
+     qa_doc("odometry", 41.3, {{"scans", 300}, {"keyframes", 30}}, {{"nees", 1.08}},
+            {"scan 120: overlap with the map 31 % <script>alert('x')</script>"}));
+  qa(work / "ground-fit" / "qa.json",
+     qa_doc("ground-fit", 3.2, {{"keyframes", 30}, {"failed", 9}}));
+  qa(work / "keyframe-export" / "qa.json", qa_doc("keyframe-export", 6.8, {{"keyframes", 30}}));
+  qa(work / "optimize" / "qa.json", qa_doc("optimize", 5.4, {{"iterations", 14}, {"landmarks", 2}}));
+  qa(work / "evaluate" / "qa.json", qa_doc("evaluate", 0.3, {{"trajectories", 2}}));
+
+  // Rasters: a bowl-shaped ground (Fig. 1) and two floors seen from the side (Fig. 10).
+  json ground = {{"name", "ground residual, floor 0"}, {"kind", "ground_residual"}, {"floor", 0},
+                 {"unit", "distance to the floor plane [m]"}, {"width", 70}, {"height", 40},
+                 {"x0", -2.5}, {"y0", -2.5}, {"cell_m", 0.5}};
+  json side = {{"name", "side view"}, {"kind", "side_view"}, {"unit", "points per cell"},
+               {"axes", {"x [m]", "z [m]"}}, {"width", 70}, {"height", 24}, {"x0", -2.5},
+               {"y0", -2.0}, {"cell_m", 0.5}};
+  ground["values"] = json::array();
+  for (int row = 0; row < 40; ++row)
+    for (int col = 0; col < 70; ++col) {
+      const double x = -2.5 + 0.5 * (col + 0.5), y = -2.5 + 0.5 * (row + 0.5);
+      const bool courtyard = x > 4 && x < 26 && y > 4 && y < 11;  // no ground seen
+      const double r2 = (x - 15) * (x - 15) + 4 * (y - 7.5) * (y - 7.5);
+      ground["values"].push_back(courtyard ? json(nullptr) : json(0.0004 * r2 - 0.06));
+    }
+  side["values"] = json::array();
+  for (int row = 0; row < 24; ++row)
+    for (int col = 0; col < 70; ++col) {
+      const double z = -2.0 + 0.5 * (row + 0.5);
+      const double d = std::min(std::abs(z), std::abs(z - 3.0 - 0.01 * col));
+      side["values"].push_back(d < 0.6 ? json(800.0 * std::exp(-d * d * 8)) : json(nullptr));
+    }
+  qa(work / "assemble-map" / "qa.json",
+     qa_doc("assemble-map", 12.0, {{"floors", 2}}, {{"rasters", {ground, side}}}));
+
+  io::write_tum(work / "odometry" / "trajectory.tum", lap(0.004, 0.0004));
+  io::write_tum(work / "optimize" / "trajectory.tum", lap(0.0003, 0.0001));
+
+  std::string csv = "scan,stamp,points_in,points_used,map_points,icp_iterations,residual_m,ms\n";
+  for (int i = 0; i < 300; ++i) {
+    const double residual = (i == 120 || i == 121) ? 0.09 : 0.02 + 0.003 * std::sin(0.3 * i);
+    csv += std::to_string(i) + "," + std::to_string(100.0 + 0.1 * i) + ",28000," +
+           std::to_string(9000 + (i * 37) % 800) + "," + std::to_string(int(40000 + 30000 * (1 - std::exp(-i / 60.0)))) +
+           "," + std::to_string(4 + i % 5) + "," + std::to_string(residual) + "," +
+           std::to_string(30.0 + 8.0 * std::sin(0.1 * i) + (i % 7)) + "\n";
+  }
+  write(work / "odometry" / "scans.csv", csv);
+
+  json ate = {{"schema", "groundslam.ate"},
+              {"version", 1},
+              {"reference", "/data/garage/ground_truth.tum"},
+              {"matching", "stamp"},
+              {"match_tolerance_s", 0.02},
+              {"columns", {"trans-x", "trans-y", "trans-z", "trans", "roll", "pitch", "yaw", "rot"}},
+              {"trajectories", {ate_row("ICP-Odom", "odometry", 0.62), ate_row("Ground-Odom", "optimize", 0.11)}}};
+  ASSERT_EQ(testing::schema_errors(ate, "ate.schema.json"), "");
+  write(work / "evaluate" / "ate.json", ate.dump(2));
+
+  // Key-frames every 10th scan of the odometry, three loop candidates.
+  const io::Trajectory odo = lap(0.004, 0.0004);
+  json kfs = json::array();
+  for (int i = 0; i < 30; ++i) {
+    const auto& p = odo[size_t(10 * i)].T.translation();
+    kfs.push_back({{"id", i}, {"scan", 10 * i}, {"stamp", odo[size_t(10 * i)].stamp},
+                   {"T_world_kf", {p.x(), p.y(), p.z(), 0, 0, 0, 1}}});
+  }
+  write(work / "keyframe-export" / "keyframes.json",
+        json({{"schema", "groundslam.keyframes"}, {"version", 1}, {"keyframes", kfs}}).dump());
+  json loops = {{{"from_kf", 29}, {"to_kf", 0}, {"accepted", true}, {"reason", "fitness 0.92"}},
+                {{"from_kf", 28}, {"to_kf", 1}, {"accepted", true}, {"reason", "fitness 0.88"}},
+                {{"from_kf", 18}, {"to_kf", 6}, {"accepted", false}, {"reason", "fitness 0.41 < 0.6 <b>"}}};
+  write(work / "loop-close" / "loops.json",
+        json({{"schema", "groundslam.loops"}, {"version", 1}, {"loops", loops}}).dump());
+  // A stage that started and did not finish.
+  write(work / "loop-close" / "trajectory.tum.tmp", "");
+}
+
+std::string read(const fs::path& file) { return gs::read_file(file); }
+
+TEST(ReportStage, WritesThePageAndItsQa) {
+  testing::TempDir dir;
+  const fs::path work = dir / "work";
+  write_work(work);
+  const fs::path session = write_session(dir.path());
+  const auto r = testing::run(testing::bin("report").string() + " --work " + work.string() +
+                              " --session " + session.string() + " --log-level warn");
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+
+  const std::string html = read(work / "report" / "index.html");
+  for (const char* id : {"overview", "trajectories", "odometry", "accuracy", "ground", "floors",
+                         "loops", "stages"})
+    EXPECT_NE(html.find(std::string("<section id=\"") + id + "\">"), std::string::npos) << id;
+  EXPECT_NE(html.find("ground truth"), std::string::npos);
+  EXPECT_NE(html.find("Ground-Odom (optimize)"), std::string::npos);
+  EXPECT_NE(html.find("ICP-Odom"), std::string::npos);
+  EXPECT_NE(html.find("0.620"), std::string::npos);  // ATE trans of ICP-Odom
+  // Text from the files is escaped: no markup gets through.
+  EXPECT_EQ(html.find("<script>"), std::string::npos);
+  EXPECT_EQ(html.find("<b>"), std::string::npos);
+  EXPECT_NE(html.find("&lt;script&gt;"), std::string::npos);
+  // No network: nothing is loaded from elsewhere.
+  EXPECT_EQ(html.find("src=\"http"), std::string::npos);
+  EXPECT_EQ(html.find("href=\"http"), std::string::npos);
+  EXPECT_NE(html.find("not run"), std::string::npos);      // deskew... associate never ran
+  EXPECT_NE(html.find("incomplete"), std::string::npos);   // loop-close: no qa.json
+
+  const json qa = json::parse(read(work / "report" / "qa.json"));
+  EXPECT_EQ(testing::schema_errors(qa, "qa.schema.json"), "");
+  EXPECT_EQ(qa["stage"], "report");
+  EXPECT_EQ(qa["counts"]["trajectories"], 3);  // ground truth and two estimates
+  EXPECT_GE(qa["counts"]["plots"].get<int>(), 8);
+  // The thresholds crossed: the residual spikes, 30 % failed ground fits, the bowl.
+  std::set<std::string> flagged;
+  for (const auto& f : qa["quality"]["flags"]) flagged.insert(f["stage"].get<std::string>());
+  EXPECT_EQ(flagged, (std::set<std::string>{"odometry", "ground-fit", "assemble-map"}));
+  for (const auto& [k, v] : qa["quality"]["sections"].items()) EXPECT_EQ(v, "shown") << k;
+}
+
+TEST(ReportStage, AnEmptyWorkDirSaysWhatHasNotRun) {
+  testing::TempDir dir;
+  const fs::path work = dir / "work";
+  fs::create_directories(work);
+  const auto r = testing::run(testing::bin("report").string() + " --work " + work.string() +
+                              " --log-level warn");
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  const std::string html = read(work / "report" / "index.html");
+  EXPECT_NE(html.find("The odometry hasn&#39;t run"), std::string::npos);
+  EXPECT_NE(html.find("The evaluation hasn&#39;t run"), std::string::npos);
+  EXPECT_NE(html.find("Loop closure hasn&#39;t run"), std::string::npos);
+  EXPECT_NE(html.find("The map hasn&#39;t been assembled"), std::string::npos);
+  EXPECT_NE(html.find("No --session given"), std::string::npos);
+  const json qa = json::parse(read(work / "report" / "qa.json"));
+  EXPECT_EQ(testing::schema_errors(qa, "qa.schema.json"), "");
+  EXPECT_EQ(qa["counts"]["plots"], 0);
+}
+
+TEST(ReportStage, RejectsABadThreshold) {
+  testing::TempDir dir;
+  const auto r = testing::run(testing::bin("report").string() + " --work " + (dir / "w").string() +
+                              " --set report.max_failed_ground_share=2 --log-level warn");
+  EXPECT_EQ(r.exit_code, 2) << r.out;
+  EXPECT_NE(r.out.find("max_failed_ground_share"), std::string::npos) << r.out;
+}
+
+// ---- In a real browser. ----
+
+// The number of distinct colours of a PNG (8-bit RGB or RGBA, not
+// interlaced); -1 when it cannot be decoded.
+long png_colours(const std::string& png, long* width = nullptr, long* height = nullptr) {
+#ifdef GS_HAVE_ZLIB
+  auto u32 = [&](size_t at) {
+    return (uint32_t(uint8_t(png[at])) << 24) | (uint32_t(uint8_t(png[at + 1])) << 16) |
+           (uint32_t(uint8_t(png[at + 2])) << 8) | uint32_t(uint8_t(png[at + 3]));
+  };
+  if (png.size() < 33 || png.compare(1, 3, "PNG") != 0) return -1;
+  const uint32_t w = u32(16), h = u32(20);
+  const int depth = uint8_t(png[24]), type = uint8_t(png[25]), interlace = uint8_t(png[28]);
+  if (depth != 8 || (type != 2 && type != 6) || interlace != 0) return -1;
+  const size_t bpp = type == 6 ? 4 : 3;
+  std::string idat;
+  for (size_t at = 8; at + 8 <= png.size();) {
+    const uint32_t len = u32(at);
+    const std::string kind = png.substr(at + 4, 4);
+    if (kind == "IDAT") idat += png.substr(at + 8, len);
+    at += 12 + len;
+  }
+  const size_t stride = size_t(w) * bpp;
+  std::vector<uint8_t> raw((stride + 1) * h);
+  uLongf n = uLongf(raw.size());
+  if (uncompress(raw.data(), &n, reinterpret_cast<const Bytef*>(idat.data()), uLong(idat.size())) != Z_OK)
+    return -1;
+  // Undo the per-row filters (PNG spec, section 9).
+  std::vector<uint8_t> img(stride * h), zero(stride, 0);
+  for (size_t y = 0; y < h; ++y) {
+    const uint8_t f = raw[y * (stride + 1)];
+    const uint8_t* in = &raw[y * (stride + 1) + 1];
+    uint8_t* out = &img[y * stride];
+    const uint8_t* up = y ? &img[(y - 1) * stride] : zero.data();
+    for (size_t x = 0; x < stride; ++x) {
+      const int a = x >= bpp ? out[x - bpp] : 0, b = up[x], c = x >= bpp ? up[x - bpp] : 0;
+      int p = 0;
+      switch (f) {
+        case 0: p = 0; break;
+        case 1: p = a; break;
+        case 2: p = b; break;
+        case 3: p = (a + b) / 2; break;
+        case 4: {
+          const int q = a + b - c, pa = std::abs(q - a), pb = std::abs(q - b), pc = std::abs(q - c);
+          p = pa <= pb && pa <= pc ? a : pb <= pc ? b : c;
+          break;
+        }
+        default: return -1;
+      }
+      out[x] = uint8_t(in[x] + p);
+    }
+  }
+  std::set<uint32_t> colours;
+  for (size_t i = 0; i + 2 < img.size(); i += bpp)
+    colours.insert((uint32_t(img[i]) << 16) | (uint32_t(img[i + 1]) << 8) | img[i + 2]);
+  if (width) *width = w;
+  if (height) *height = h;
+  return long(colours.size());
+#else
+  (void)png, (void)width, (void)height;
+  return -1;
+#endif
+}
+
+TEST(ReportBrowser, RendersInHeadlessChromiumWithoutErrors) {
+  if (!fs::exists("/usr/bin/chromium"))
+    GTEST_SKIP() << "/usr/bin/chromium is not installed (scripts/install-deps installs it)";
+  testing::TempDir dir;
+  const fs::path work = dir / "work";
+  write_work(work);
+  const fs::path session = write_session(dir.path());
+  const auto r = testing::run(testing::bin("report").string() + " --work " + work.string() +
+                              " --session " + session.string() + " --log-level warn");
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  const fs::path page = work / "report" / "index.html";
+
+  // The screenshot beside the test binary (build/tests/), for a person to look at.
+  const fs::path shot = fs::read_symlink("/proc/self/exe").parent_path() / "report_screenshot.png";
+  fs::remove(shot);
+  const std::string chromium =
+      "timeout 120 /usr/bin/chromium --headless --no-sandbox --disable-gpu --disable-quic "
+      "--no-first-run --disable-background-networking --disable-component-update --disable-sync "
+      "--user-data-dir=" + (dir / "profile").string() + " ";
+  const auto s = testing::run(chromium + "--hide-scrollbars --window-size=1400,3000 --screenshot=" +
+                              shot.string() + " file://" + page.string());
+  ASSERT_TRUE(fs::exists(shot)) << s.out;
+  fs::copy_file(page, shot.parent_path() / "report_screenshot.html", fs::copy_options::overwrite_existing);
+  long w = 0, h = 0;
+  const long colours = png_colours(read(shot), &w, &h);
+  if (colours >= 0) {
+    EXPECT_EQ(w, 1400);
+    EXPECT_GT(colours, 50) << "the screenshot looks blank: " << shot;
+  }
+
+  // The DOM as rendered, and the console: no script errors, every section, SVG drawn.
+  const auto d = testing::run(chromium + "--enable-logging=stderr --v=0 --dump-dom file://" + page.string());
+  EXPECT_EQ(d.out.find("Uncaught"), std::string::npos) << d.out.substr(0, 4000);
+  EXPECT_EQ(d.out.find("ERROR:CONSOLE"), std::string::npos) << d.out.substr(0, 4000);
+  for (const char* id : {"overview", "trajectories", "odometry", "accuracy", "ground", "floors",
+                         "loops", "stages"})
+    EXPECT_NE(d.out.find(std::string("<section id=\"") + id + "\">"), std::string::npos) << id;
+  size_t svgs = 0;
+  for (size_t at = d.out.find("<svg "); at != std::string::npos; at = d.out.find("<svg ", at + 1)) ++svgs;
+  EXPECT_GE(svgs, 8u) << "the rendered DOM holds " << svgs << " <svg> elements";
+  EXPECT_NE(d.out.find("<polyline"), std::string::npos);
+}
+
+}  // namespace
+}  // namespace gs::report
