@@ -211,6 +211,12 @@ PointCloud simulate_scan(const SimulateConfig& c, const Site& site, double stamp
   cloud.time_s.reserve(capacity);
   cloud.intensity.reserve(capacity);
   cloud.ring.reserve(capacity);
+  // Beam elevations as (cos, sin), true and nominal: no trigonometry per ray.
+  std::vector<Eigen::Vector2d> cs_true(s.beams), cs_nominal(s.beams);
+  for (int b = 0; b < s.beams; ++b) {
+    cs_true[b] = {std::cos(truth[b] * kDeg), std::sin(truth[b] * kDeg)};
+    cs_nominal[b] = {std::cos(nominal[b] * kDeg), std::sin(nominal[b] * kDeg)};
+  }
   Eigen::Isometry3d T_site_lidar = site.motion.T_site_base(stamp) * T_bl;
   for (int col = 0; col < s.columns; ++col) {
     // All beams of a column fire together at t_rel after the sweep start.
@@ -219,26 +225,31 @@ PointCloud simulate_scan(const SimulateConfig& c, const Site& site, double stamp
     const Eigen::Matrix3d R = T_site_lidar.linear();
     const Eigen::Vector3d origin = T_site_lidar.translation();
     const double azimuth = s.start_azimuth_deg * kDeg + spin * 2.0 * M_PI * col / s.columns;
+    const double ca = std::cos(azimuth), sa = std::sin(azimuth);
     for (int b = 0; b < s.beams; ++b) {
       // The ray leaves along the TRUE elevation; the point is reported along
       // the NOMINAL one at the measured range: a calibration error bends the far ground.
-      double el = truth[b] * kDeg, az = azimuth;
-      if (e.angle_noise_deg > 0) {
-        el += e.angle_noise_deg * kDeg * normal(rng);
-        az += e.angle_noise_deg * kDeg * normal(rng);
-      }
-      const Eigen::Vector3d dir_site = R * beam_dir(el, az);
+      Eigen::Vector3d dir_lidar(cs_true[b].x() * ca, cs_true[b].x() * sa, cs_true[b].y());
+      if (e.angle_noise_deg > 0)
+        dir_lidar = beam_dir(truth[b] * kDeg + e.angle_noise_deg * kDeg * normal(rng),
+                             azimuth + e.angle_noise_deg * kDeg * normal(rng));
+      const Eigen::Vector3d dir_site = R * dir_lidar;
       Hit hit;
       if (!site.scene.cast(origin, dir_site, s.max_range_m, &hit)) continue;
-      const double incidence = std::acos(std::clamp(std::abs(dir_site.dot(hit.normal_site)), 0.0, 1.0));
-      const double p_drop = e.dropout_grazing * std::pow(incidence / (M_PI / 2), e.dropout_power);
-      if (uniform(rng) < p_drop) continue;
-      const double range = hit.range_m + range_bias_m(e, incidence) + e.range_noise_m * normal(rng);
+      const double cos_incidence = std::min(1.0, std::abs(dir_site.dot(hit.normal_site)));
+      const double incidence = std::acos(cos_incidence);
+      if (e.dropout_grazing > 0) {
+        const double p_drop = e.dropout_grazing * std::pow(incidence / (M_PI / 2), e.dropout_power);
+        if (uniform(rng) < p_drop) continue;
+      }
+      double range = hit.range_m + range_bias_m(e, incidence);
+      if (e.range_noise_m > 0) range += e.range_noise_m * normal(rng);
       if (range < s.min_range_m || range > s.max_range_m) continue;
-      cloud.xyz.push_back((range * beam_dir(nominal[b] * kDeg, azimuth)).cast<float>());
+      const Eigen::Vector3d dir_reported(cs_nominal[b].x() * ca, cs_nominal[b].x() * sa, cs_nominal[b].y());
+      cloud.xyz.push_back((range * dir_reported).cast<float>());
       cloud.time_s.push_back(static_cast<float>(t_rel));
       // Intensity: reflectivity, Lambertian falloff with incidence, weaker with range.
-      const double intensity = 255.0 * hit.reflectivity * (0.2 + 0.8 * std::cos(incidence)) /
+      const double intensity = 255.0 * hit.reflectivity * (0.2 + 0.8 * cos_incidence) /
                                    (1.0 + (range / 60.0) * (range / 60.0)) + 2.0 * normal(rng);
       cloud.intensity.push_back(static_cast<float>(std::clamp(intensity, 0.0, 255.0)));
       cloud.ring.push_back(static_cast<uint16_t>(b));
