@@ -53,13 +53,14 @@ int run_stage(int argc, char** argv, const StageSpec& spec, const ConfigHooks& h
   int threads = 0, floor = -1;
   bool print_config = false;
   // --session and --work are accepted by every stage (the make rules pass
-  // them alike) and required where the stage needs them.
-  app.add_option("--session", session, "recorded session: a native session folder or a KITTI sequence folder")
-      ->required(spec.needs_session);
+  // them alike) and required where the stage needs them, except with
+  // --print-config.
+  app.add_option("--session", session,
+                 std::string("recorded session: a native session folder or a KITTI sequence folder") +
+                     (spec.needs_session ? " (required)" : " (unused by this stage)"));
   app.add_option("--work", work,
-                 spec.needs_work ? "work dir: one folder per stage; this stage writes WORK/" + spec.name + "/"
-                                 : "work dir (unused by this stage)")
-      ->required(spec.needs_work);
+                 spec.needs_work ? "work dir: one folder per stage; this stage writes WORK/" + spec.name + "/ (required)"
+                                 : "work dir (unused by this stage)");
   app.add_option("--config", config_file,
                  "YAML config, one section per stage (default: config/kitti.yaml for KITTI "
                  "folders, the built-in defaults otherwise)");
@@ -89,6 +90,8 @@ int run_stage(int argc, char** argv, const StageSpec& spec, const ConfigHooks& h
       std::cout << hooks.yaml();
       return kExitOk;
     }
+    if (spec.needs_session && session.empty()) throw ConfigError("--session is required (see --help)");
+    if (spec.needs_work && work.empty()) throw ConfigError("--work is required (see --help)");
 
     StageContext ctx{session, work, {}, std::nullopt, 1, Qa(spec.name)};
     if (floor >= 0) ctx.floor = floor;
