@@ -34,7 +34,7 @@ struct WorldConfig {
   double level_height_m = 3.0;        // floor-to-floor height [m]
   double slab_thickness_m = 0.3;      // floor / ceiling slab thickness [m]
   double ramp_slope = 0.12;           // rise over run of the ramps between levels
-  double size_x_m = 90.0;             // site extent east-west [m] (garage: at least 50)
+  double size_x_m = 90.0;             // site extent east-west [m] (garage: ramp length + 34.5 m at least)
   double car_probability = 0.75;      // chance that a parking slot holds a car
   double campus_hill_height_m = 3.0;  // campus: height of the road's crest [m]
   double campus_hill_length_m = 80.0; // campus: length of the gradually sloped section [m]
@@ -45,7 +45,7 @@ struct WorldConfig {
     v("level_height_m", level_height_m, "floor-to-floor height [m]");
     v("slab_thickness_m", slab_thickness_m, "floor / ceiling slab thickness [m]");
     v("ramp_slope", ramp_slope, "rise over run of the ramps between levels");
-    v("size_x_m", size_x_m, "site extent east-west [m] (garage: at least 50)");
+    v("size_x_m", size_x_m, "site extent east-west [m] (garage: ramp length + 34.5 m at least)");
     v("car_probability", car_probability, "chance that a parking slot holds a car");
     v("campus_hill_height_m", campus_hill_height_m, "campus: height of the road's crest [m]");
     v("campus_hill_length_m", campus_hill_length_m, "campus: length of the gradually sloped section [m]");
