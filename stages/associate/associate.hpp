@@ -1,0 +1,157 @@
+// groundslam-associate: ground planes observed at key-frames grouped into
+// landmarks (paper §IV-D), landmarks grouped into floors.
+//
+// Consecutive observations (key-frames i, i+1 with a ground plane):
+//   ΔΠ^i = Π^i − f(Π^{i+1}, T_i^{i+1})                       eq. (14)
+//   e = ΔΠᵀ Ω ΔΠ ≤ χ²₃(probability)  → the same landmark      eq. (15)
+//   Ω⁻¹ = Σ_Π^i + J Σ_Π^{i+1} Jᵀ (+ J_T Σ_T J_Tᵀ)            eq. (16) as J Σ Jᵀ
+// with f of eqs. (3)–(4), J = ∂f/∂Π of eq. (17); the paper neglects the
+// odometry's uncertainty Σ_T, pose_covariance adds it from the edges.
+// Then the observation is tested against its landmark's running estimate
+// (all its observations fused in the anchor frame, the relative pose's
+// covariance composed along the odometry chain), so that a slope that
+// changes slowly splits once the accumulated change is significant instead
+// of chaining into one tilted plane (the paper's weakness, §VI).
+//
+// Landmarks are anchored in their first observing key-frame's LiDAR frame
+// (DESIGN.md: no landmark at CP's singularity).
+//
+// Floors: a landmark whose world normal is within level_max_angle_deg of up
+// and that spans floor_min_keyframes or more is a floor candidate; others
+// (ramps, short pieces) are never floors. Candidates merge into one floor by
+// world height under the odometry, within floor_merge_sigma of the
+// drift-grown uncertainty (clamped to [floor_merge_min_m, floor_merge_max_m]),
+// and by normal angle.
+#pragma once
+
+#include <Eigen/Core>
+#include <Eigen/Geometry>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "io/keyframes.hpp"
+#include "pipeline/runtime.hpp"
+
+namespace gs::associate {
+
+struct AssociateConfig {
+  double probability = 0.999;            // chi-square test probability (3 dof) for "same plane"
+  bool running_test = true;              // also test each observation against its landmark's running estimate
+  bool pose_covariance = true;           // add the odometry edges' covariance to Ω (the paper neglects it)
+  std::string up = "session";            // up direction: session (base z from T_base_lidar) | lidar-z
+  double level_max_angle_deg = 2.0;      // a floor's normal is within this of up [deg]
+  int floor_min_keyframes = 3;           // a floor landmark spans at least this many key-frames
+  double floor_merge_sigma = 3.0;        // level landmarks merge within this many σ of height uncertainty
+  double floor_merge_min_m = 0.15;       // height tolerance at least this [m]
+  double floor_merge_max_m = 1.0;        // height tolerance at most this [m]
+  double floor_merge_max_angle_deg = 2.0;  // merged landmarks' normals within this [deg]
+  template <class V>
+  void visit(V& v) {
+    v("probability", probability, "chi-square test probability (3 dof) for the same plane");
+    v("running_test", running_test,
+      "also test each observation against its landmark's running estimate (slow slope changes split)");
+    v("pose_covariance", pose_covariance,
+      "add the odometry edges' covariance to the test's uncertainty (the paper neglects it)");
+    v.choice("up", up, {"session", "lidar-z"},
+             "up direction: the base z axis from the session's T_base_lidar, or the LiDAR's z axis");
+    v("level_max_angle_deg", level_max_angle_deg, "a floor's normal is within this of up [deg]");
+    v("floor_min_keyframes", floor_min_keyframes, "a floor landmark spans at least this many key-frames");
+    v("floor_merge_sigma", floor_merge_sigma,
+      "level landmarks merge within this many sigma of their height uncertainty");
+    v("floor_merge_min_m", floor_merge_min_m, "height tolerance of a merge at least this [m]");
+    v("floor_merge_max_m", floor_merge_max_m, "height tolerance of a merge at most this [m]");
+    v("floor_merge_max_angle_deg", floor_merge_max_angle_deg, "merged landmarks' normals within this [deg]");
+  }
+  void validate() const;  // ConfigError when a value is out of range
+};
+
+// A ground observation of ground-fit.
+struct Observation {
+  int keyframe = 0;
+  Eigen::Vector3d cp_kf = Eigen::Vector3d::Zero();  // Π in the key-frame's LiDAR frame
+  Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();    // its covariance
+};
+
+// One association test.
+struct Gate {
+  double chi2 = 0.0;   // eq. (15)
+  bool same = false;   // chi2 ≤ threshold
+};
+
+// Eqs. (14)–(17) for consecutive observations i (prev) and i+1 (cur); T_prev_cur
+// maps cur's points into prev (the paper's T_{i+1}^{i}), cov_T its covariance
+// (right perturbation; zero to neglect it as the paper does).
+Gate consecutive_test(const Observation& prev, const Observation& cur, const Eigen::Isometry3d& T_prev_cur,
+                      const Matrix6d& cov_T, double threshold);
+
+struct LandmarkEstimate {
+  int anchor = 0;                                     // anchor key-frame
+  Eigen::Vector3d cp_anchor = Eigen::Vector3d::Zero();
+  Eigen::Matrix3d cov_anchor = Eigen::Matrix3d::Zero();
+  Eigen::Matrix3d information = Eigen::Matrix3d::Zero();  // Σ of the fused observations' information
+  Eigen::Vector3d information_vector = Eigen::Vector3d::Zero();
+};
+// The observation against the running estimate, T_anchor_cur its pose relative to the anchor.
+Gate running_test(const LandmarkEstimate& estimate, const Observation& cur,
+                  const Eigen::Isometry3d& T_anchor_cur, const Matrix6d& cov_T, double threshold);
+// Fuses the observation into the estimate (information form, in the anchor frame).
+void fuse(LandmarkEstimate* estimate, const Observation& cur, const Eigen::Isometry3d& T_anchor_cur,
+          const Matrix6d& cov_T);
+
+// Covariance of T_a_b T_b_c (right perturbations, independent).
+Matrix6d compose_covariance(const Matrix6d& cov_ab, const Eigen::Isometry3d& T_b_c, const Matrix6d& cov_bc);
+
+struct Decision {
+  int from = 0, to = 0;                // key-frames of consecutive observations
+  double chi2_consecutive = 0.0;
+  std::optional<double> chi2_running;  // when tested
+  bool same = false;
+  std::string reason;                  // "same", "consecutive", "running"
+};
+
+struct Landmark {
+  int id = 0;
+  LandmarkEstimate estimate;
+  std::vector<Observation> observations;
+  std::vector<double> chi2_consecutive, chi2_running;  // per observation (NaN for the first)
+  Eigen::Vector3d cp_world = Eigen::Vector3d::Zero();     // under the odometry
+  Eigen::Vector3d normal_world = Eigen::Vector3d::UnitZ();  // oriented up
+  double height_m = 0.0;   // mean height of the plane under its key-frames [m]
+  double height_sigma_m = 0.0;  // σ of the height from the anchor's estimate [m]
+  bool level = false;      // normal within level_max_angle_deg of up
+  int floor = -1;          // floor id, -1 when none
+};
+
+struct Floor {
+  int id = 0;
+  double height_m = 0.0;
+  Eigen::Vector3d normal = Eigen::Vector3d::UnitZ();
+  std::vector<int> landmarks, keyframes;
+};
+
+struct Association {
+  double threshold = 0.0;  // χ²₃(probability)
+  Eigen::Vector3d up_world = Eigen::Vector3d::UnitZ();
+  std::vector<Landmark> landmarks;
+  std::vector<Floor> floors;
+  std::vector<Decision> decisions;
+};
+
+// The whole association over the key-frames' observations (in key-frame
+// order). up_lidar: up in the LiDAR frame (R_lidar_base e_z).
+Association associate(const io::Keyframes& keyframes, const std::vector<Observation>& observations,
+                      const Eigen::Vector3d& up_lidar, const AssociateConfig& config);
+
+nlohmann::json landmarks_json(const Association& a, const AssociateConfig& config);
+nlohmann::json floors_json(const Association& a);
+
+// Accepted observations of WORK/ground-fit/planes.json.
+std::vector<Observation> read_planes(const std::filesystem::path& file);
+
+// The stage: reads keyframe-export/keyframes.json, ground-fit/planes.json and
+// the session's mounting; writes associate/landmarks.json and floors.json.
+Association run(const AssociateConfig& config, StageContext& ctx);
+
+}  // namespace gs::associate

@@ -1,0 +1,234 @@
+// associate on synthetic key-frame chains: a flat floor, floor junctions
+// with ramps, a revisited level, a slowly changing slope.
+#include "stages/associate/associate.hpp"
+
+#include <gtest/gtest.h>
+
+#include <Eigen/Cholesky>
+#include <cmath>
+#include <functional>
+#include <random>
+
+#include "io/json_artifact.hpp"
+#include "pipeline/plane.hpp"
+#include "tests/testing.hpp"
+
+namespace gs::associate {
+namespace {
+
+constexpr double kDeg = M_PI / 180.0;
+constexpr double kLidarHeight = 1.8;
+
+// A ground profile z(x) with slope z'(x); the vehicle drives along x, its
+// base on the ground pitched with the slope, the LiDAR kLidarHeight above.
+struct Profile {
+  std::function<double(double)> z, slope;  // height [m], dz/dx
+  Eigen::Isometry3d T_world_lidar(double x) const {
+    Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+    T.translation() = Eigen::Vector3d(x, 0, z(x) - kLidarHeight);  // world: first LiDAR frame ≈ 1.8 m up
+    T.linear() = Eigen::AngleAxisd(-std::atan(slope(x)), Eigen::Vector3d::UnitY()).toRotationMatrix();
+    Eigen::Isometry3d up = Eigen::Isometry3d::Identity();
+    up.translation().z() = kLidarHeight;
+    return T * up;
+  }
+  // The plane under the vehicle at x, in its LiDAR frame (computed from the
+  // world Hesse form, so no CP singularity in the world).
+  Eigen::Vector3d cp_kf(double x_plane, double x_kf) const {
+    const double s = slope(x_plane);
+    const Eigen::Vector3d n_w = Eigen::Vector3d(-s, 0, 1).normalized();
+    const Eigen::Vector3d p_w(x_plane, 0, z(x_plane) - kLidarHeight);
+    const double d_w = n_w.dot(p_w);
+    const Eigen::Isometry3d T = T_world_lidar(x_kf);
+    const Eigen::Vector3d n = T.linear().transpose() * n_w;
+    return (d_w - n_w.dot(T.translation())) * n;  // eqs. (3)–(4)
+  }
+};
+
+Eigen::Matrix3d plane_cov(const Eigen::Vector3d& cp, double sigma_d, double sigma_tilt_deg) {
+  const Eigen::Vector3d n = cp.normalized();
+  const double t = cp.norm() * sigma_tilt_deg * kDeg;
+  return sigma_d * sigma_d * n * n.transpose() + t * t * (Eigen::Matrix3d::Identity() - n * n.transpose());
+}
+
+struct Chain {
+  io::Keyframes kfs;
+  std::vector<Observation> obs;
+};
+
+// Key-frames every `step` m from x0 to x1, each observing the plane under it
+// with noise drawn from its covariance; odometry exact, edges with a small covariance.
+Chain make_chain(const Profile& p, double x0, double x1, double step, unsigned seed) {
+  std::mt19937 rng(seed);
+  std::normal_distribution<double> g(0, 1);
+  Chain c;
+  int id = 0;
+  for (double x = x0; x <= x1 + 1e-9; x += step, ++id) {
+    c.kfs.keyframes.push_back({id, id * 10, id * 1.0, p.T_world_lidar(x)});
+    if (id) {
+      Matrix6d cov = Matrix6d::Zero();
+      cov.topLeftCorner<3, 3>().diagonal().setConstant(std::pow(0.005 * kDeg, 2));
+      cov.bottomRightCorner<3, 3>().diagonal().setConstant(0.002 * 0.002);
+      const auto& K = c.kfs.keyframes;
+      c.kfs.edges.push_back({id - 1, id, K[size_t(id - 1)].T_world_kf.inverse() * K[size_t(id)].T_world_kf, cov});
+    }
+    Observation o;
+    o.keyframe = id;
+    const Eigen::Vector3d cp = p.cp_kf(x, x);
+    o.cov = plane_cov(cp, 0.01, 0.1);
+    const Eigen::Matrix3d L = o.cov.llt().matrixL();
+    o.cp_kf = cp + L * Eigen::Vector3d(g(rng), g(rng), g(rng));
+    c.obs.push_back(o);
+  }
+  return c;
+}
+
+const Eigen::Vector3d kUp = Eigen::Vector3d::UnitZ();
+
+TEST(Associate, Eq14IsZeroForTheSamePlaneAndLargeAcrossAJunction) {
+  Profile flat{[](double) { return 0.0; }, [](double) { return 0.0; }};
+  const Eigen::Isometry3d T0 = flat.T_world_lidar(0), T1 = flat.T_world_lidar(1.0);
+  Observation a{0, flat.cp_kf(0, 0), plane_cov({0, 0, -1.8}, 0.01, 0.1)};
+  Observation b{1, flat.cp_kf(1, 1), a.cov};
+  const Gate same = consecutive_test(a, b, T0.inverse() * T1, Matrix6d::Zero(), 11.34);
+  EXPECT_LT(same.chi2, 1e-12);
+  EXPECT_TRUE(same.same);
+  // The next key-frame sees a 5° ramp.
+  Profile ramp{[](double x) { return x < 0.5 ? 0.0 : (x - 0.5) * std::tan(5 * kDeg); },
+               [](double x) { return x < 0.5 ? 0.0 : std::tan(5 * kDeg); }};
+  Observation c{1, ramp.cp_kf(1, 1), a.cov};
+  const Gate split = consecutive_test(a, c, ramp.T_world_lidar(0).inverse() * ramp.T_world_lidar(1), Matrix6d::Zero(), 11.34);
+  EXPECT_GT(split.chi2, 100.0);
+  EXPECT_FALSE(split.same);
+}
+
+TEST(Associate, ComposeCovariance) {
+  // Pure translations: covariances add.
+  Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+  T.translation() = Eigen::Vector3d(1, 0, 0);
+  const Matrix6d c = compose_covariance(Matrix6d::Identity() * 1e-4, T, Matrix6d::Identity() * 1e-4);
+  EXPECT_NEAR(c(3, 3), 2e-4, 1e-12);
+  // A rotation σ of the first edge moves the second's origin: y gets (1 m)² σ_ωz².
+  EXPECT_NEAR(c(4, 4), 2e-4 + 1e-4, 1e-12);
+}
+
+TEST(Associate, OneLandmarkAlongAFlatFloor) {
+  Profile flat{[](double) { return 0.0; }, [](double) { return 0.0; }};
+  const Chain c = make_chain(flat, 0, 80, 1.0, 1);
+  const Association a = associate(c.kfs, c.obs, kUp, AssociateConfig{});
+  ASSERT_EQ(a.landmarks.size(), 1u);
+  EXPECT_EQ(a.landmarks[0].observations.size(), c.obs.size());
+  ASSERT_EQ(a.floors.size(), 1u);
+  EXPECT_NEAR(a.floors[0].height_m, -kLidarHeight, 0.01);
+  EXPECT_EQ(a.floors[0].keyframes.size(), c.obs.size());
+}
+
+// Level 0, a ramp up 3 m, level 1, a ramp down, level 0 again: splits at each
+// junction; two floors, level 0's two landmarks merged; ramps are not floors.
+TEST(Associate, SplitsAtFloorJunctionsAndMergesARevisitedLevel) {
+  const double s = std::tan(8 * kDeg), len = 3.0 / s;
+  const double a0 = 20, a1 = a0 + len, b0 = a1 + 30, b1 = b0 + len;
+  Profile garage{[=](double x) {
+                   if (x < a0) return 0.0;
+                   if (x < a1) return (x - a0) * s;
+                   if (x < b0) return 3.0;
+                   if (x < b1) return 3.0 - (x - b0) * s;
+                   return 0.0;
+                 },
+                 [=](double x) {
+                   if (x < a0) return 0.0;
+                   if (x < a1) return s;
+                   if (x < b0) return 0.0;
+                   if (x < b1) return -s;
+                   return 0.0;
+                 }};
+  const Chain c = make_chain(garage, 0, b1 + 25, 1.0, 2);
+  const Association a = associate(c.kfs, c.obs, kUp, AssociateConfig{});
+  ASSERT_EQ(a.landmarks.size(), 5u);
+  int ramps = 0;
+  for (const Landmark& L : a.landmarks) ramps += !L.level;
+  EXPECT_EQ(ramps, 2);
+  ASSERT_EQ(a.floors.size(), 2u);
+  EXPECT_EQ(a.floors[0].landmarks.size(), 2u);  // level 0, driven twice
+  EXPECT_EQ(a.floors[1].landmarks.size(), 1u);
+  EXPECT_NEAR(a.floors[1].height_m - a.floors[0].height_m, 3.0, 0.05);
+  for (const Landmark& L : a.landmarks)
+    if (!L.level) {
+      EXPECT_EQ(L.floor, -1);
+    }
+
+  // Outputs valid against their schemas.
+  EXPECT_EQ(gs::testing::schema_errors(
+                [&] { auto d = landmarks_json(a, AssociateConfig{}); d["schema"] = "groundslam.landmarks"; d["version"] = 1; return d; }(),
+                "landmarks.schema.json"), "");
+  EXPECT_EQ(gs::testing::schema_errors(
+                [&] { auto d = floors_json(a); d["schema"] = "groundslam.floors"; d["version"] = 1; return d; }(),
+                "floors.schema.json"), "");
+}
+
+// A slope whose gradient changes by 0.1° per metre: the consecutive tests
+// pass (but for noise), the running estimate splits it into pieces that span
+// at most ~2° of slope change (§VI); with the running test off it chains into
+// one or two tilted planes, the paper's weakness.
+TEST(Associate, SplitsASlowlyChangingSlope) {
+  const double k = 0.1 * kDeg;  // change of the slope angle per metre
+  Profile hill{[=](double x) { return std::log(1.0 / std::cos(k * x)) / k; },
+               [=](double x) { return std::tan(k * x); }};
+  const Chain c = make_chain(hill, 0, 80, 1.0, 3);
+  const Association a = associate(c.kfs, c.obs, kUp, AssociateConfig{});
+  int consecutive_pass = 0;
+  for (const Decision& d : a.decisions) consecutive_pass += d.chi2_consecutive <= a.threshold;
+  EXPECT_GE(consecutive_pass, int(0.95 * double(a.decisions.size())));
+  EXPECT_GE(a.landmarks.size(), 3u);
+  for (const Landmark& L : a.landmarks) EXPECT_LE(L.observations.size(), 25u) << "landmark " << L.id;
+  AssociateConfig paper;
+  paper.running_test = false;
+  const Association b = associate(c.kfs, c.obs, kUp, paper);
+  EXPECT_LE(b.landmarks.size(), 2u);
+  EXPECT_GT(a.landmarks.size(), 2 * b.landmarks.size());
+}
+
+TEST(Associate, StageWritesValidArtifacts) {
+  gs::testing::TempDir dir;
+  const auto work = dir.path() / "work";
+  std::filesystem::create_directories(work / "keyframe-export");
+  std::filesystem::create_directories(work / "ground-fit");
+  Profile flat{[](double) { return 0.0; }, [](double) { return 0.0; }};
+  const Chain c = make_chain(flat, 0, 10, 1.0, 4);
+  io::write_keyframes(work / "keyframe-export" / "keyframes.json", c.kfs);
+  nlohmann::json planes = {{"frame", "keyframe LiDAR"}, {"keyframes", nlohmann::json::array()},
+                           {"accepted", 0}, {"rejected", 0}};
+  for (size_t k = 0; k < c.obs.size(); ++k) {
+    const bool reject = k == 4;
+    nlohmann::json e = {{"id", int(k)}, {"scan", int(k) * 10}, {"rejected", reject},
+                        {"reason", reject ? "too few inliers (3 < 100)" : ""}, {"path_samples", 1},
+                        {"candidates", 500}, {"ransac_inliers", 400}, {"inliers", 400},
+                        {"iterations", 3}, {"converged", true}};
+    if (!reject) {
+      e["cp_lidar"] = {c.obs[k].cp_kf.x(), c.obs[k].cp_kf.y(), c.obs[k].cp_kf.z()};
+      e["cov"] = io::matrix_to_json<3, 3>(c.obs[k].cov);
+      e["cov_raw"] = io::matrix_to_json<3, 3>(c.obs[k].cov);
+      e["rcond"] = 0.02;
+      e["residuals"] = {{"rms_m", 0.01}, {"mean_m", 0.0}, {"max_abs_m", 0.03}, {"chi2_per_dof", 1.0}};
+    }
+    planes["keyframes"].push_back(e);
+  }
+  io::write_artifact(work / "ground-fit" / "planes.json", planes, "groundslam.planes", 1);
+  EXPECT_EQ(gs::testing::schema_errors(io::read_artifact(work / "ground-fit" / "planes.json", "groundslam.planes", 1),
+                                       "planes.schema.json"), "");
+
+  StageContext ctx{{}, work, work / "associate", std::nullopt, 1, Qa("associate")};
+  std::filesystem::create_directories(ctx.out);
+  AssociateConfig config;
+  config.up = "lidar-z";
+  const Association a = run(config, ctx);
+  EXPECT_EQ(a.landmarks.size(), 1u);
+  EXPECT_EQ(a.landmarks[0].observations.size(), c.obs.size() - 1);
+  const auto lm = io::read_artifact(ctx.out / "landmarks.json", "groundslam.landmarks", 1);
+  const auto fl = io::read_artifact(ctx.out / "floors.json", "groundslam.floors", 1);
+  EXPECT_EQ(gs::testing::schema_errors(lm, "landmarks.schema.json"), "");
+  EXPECT_EQ(gs::testing::schema_errors(fl, "floors.schema.json"), "");
+  EXPECT_EQ(fl["floors"].size(), 1u);
+}
+
+}  // namespace
+}  // namespace gs::associate
