@@ -1,5 +1,13 @@
 # Every on-disk format.
-add_library(groundslam_io STATIC pcd.cpp trajectory.cpp session.cpp json_artifact.cpp)
+add_library(groundslam_io STATIC
+  pcd.cpp
+  lzf.cpp
+  text.cpp
+  trajectory.cpp
+  session.cpp
+  json_artifact.cpp)
 target_include_directories(groundslam_io PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(groundslam_io PUBLIC groundslam_pipeline)
 groundslam_warnings(groundslam_io)
+
+groundslam_test(io_test SOURCES io_test.cpp LIBS groundslam_io)
