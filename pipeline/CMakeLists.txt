@@ -4,6 +4,7 @@ add_library(groundslam_pipeline STATIC
   files.cpp
   geometry.cpp
   log.cpp
+  pose_graph.cpp
   qa.cpp
   runtime.cpp)
 target_include_directories(groundslam_pipeline PUBLIC ${PROJECT_SOURCE_DIR})
@@ -13,8 +14,13 @@ target_link_libraries(groundslam_pipeline
 target_compile_definitions(groundslam_pipeline PRIVATE
   GROUNDSLAM_CONFIG_DIR="${PROJECT_SOURCE_DIR}/config"
   GROUNDSLAM_VERSION="${PROJECT_VERSION}")
+# Ceres (LM with SuiteSparse) for pose_graph.cpp only; its headers stay out of pose_graph.hpp.
+find_package(Ceres REQUIRED)
+target_link_libraries(groundslam_pipeline PRIVATE Ceres::ceres)
 groundslam_warnings(groundslam_pipeline)
 
 groundslam_test(pipeline_test
   SOURCES config_test.cpp files_test.cpp geometry_test.cpp
   LIBS groundslam_pipeline)
+
+groundslam_test(pose_graph_test SOURCES pose_graph_test.cpp LIBS groundslam_pipeline)

@@ -1,0 +1,201 @@
+// The pose graph of Ground-Odom and Ground-SLAM (paper §IV-E, Fig. 5): key-frame
+// poses, ground-plane landmarks, odometry and loop edges, and the
+// Levenberg–Marquardt solve of eq. (18)
+//
+//   F(x) = Σ_<i,j>∈C r_ijᵀ Ω_ij r_ij                                  eq. (18)
+//
+// over three kinds of residual:
+//   - odometry edges: relative poses of consecutive key-frames with their
+//     covariance composed along the odometry chain (keyframe-export);
+//   - SE3-plane factors, eq. (19), one per ground observation;
+//   - loop edges (loop-close), under a robust loss.
+//
+// Shared by the optimize and loop-close stages. This header is light: Ceres
+// stays in pose_graph.cpp (DESIGN.md: heavy templates behind light headers).
+//
+// Conventions (DESIGN.md): T_a_b maps points of frame b into frame a; poses
+// are perturbed on the right, T ⊞ ξ = T · Exp(ξ), ξ = [ω, v]; the Ceres
+// manifold of a pose is exactly that (pose_graph.cpp, Se3Manifold).
+//
+// Landmarks are ANCHORED (DESIGN.md, pipeline/plane.hpp): a landmark's CP
+// parameter Π^a lives in the LiDAR frame of its anchor key-frame, which sits
+// ~1–2 m above the ground, so ‖Π^a‖ never approaches CP's singularity the way
+// a world-frame CP of a floor through the world origin would.
+//
+// Gauge: the pose of key-frame `fixed_keyframe` (0: the first) is held
+// constant; everything else (poses and landmarks) is free.
+#pragma once
+
+#include <Eigen/Core>
+#include <Eigen/Geometry>
+#include <filesystem>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "pipeline/geometry.hpp"
+
+namespace gs::pose_graph {
+
+// A relative-pose measurement: T_from_to (p_from = T_from_to p_to) with the
+// covariance of its right perturbation [ω, v].
+struct RelativeEdge {
+  int from = 0, to = 0;                                         // key-frame indices
+  Eigen::Isometry3d T_from_to = Eigen::Isometry3d::Identity();
+  Matrix6d cov = Matrix6d::Identity();
+};
+
+// A ground observation: key-frame j saw the plane as Π^j (its LiDAR frame).
+struct PlaneObservation {
+  int keyframe = 0;
+  Eigen::Vector3d cp_kf = Eigen::Vector3d::Zero();  // Π^j [m]
+  Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();    // Σ_Π^j [m²]
+};
+
+// A ground landmark anchored in the LiDAR frame of key-frame `anchor`.
+struct PlaneLandmark {
+  int id = 0;
+  int anchor = 0;                                     // anchor key-frame (its first observer)
+  int floor = -1;                                     // floor id of associate/floors.json, -1 when none
+  Eigen::Vector3d cp_anchor = Eigen::Vector3d::Zero();  // Π^a [m]
+  std::vector<PlaneObservation> observations;
+};
+
+struct Graph {
+  std::vector<Eigen::Isometry3d> T_world_kf;  // one per key-frame, index = key-frame id
+  std::vector<RelativeEdge> odometry;         // consecutive key-frames
+  std::vector<RelativeEdge> loops;            // loop closures (robust loss)
+  std::vector<PlaneLandmark> landmarks;
+};
+
+struct SolverOptions {
+  bool use_planes = true;              // false: odometry (and loop) edges only — ICP-Odom
+  int fixed_keyframe = 0;              // gauge: this key-frame's pose is held constant
+  int max_iterations = 100;            // LM iterations at most
+  double function_tolerance = 1e-10;   // Ceres' relative cost change for convergence
+  double gradient_tolerance = 1e-12;
+  double parameter_tolerance = 1e-10;
+  std::string plane_loss = "none";     // none | huber | cauchy, on the whitened plane residual
+  double plane_loss_scale = 3.0;       // loss scale in σ (whitened units)
+  std::string loop_loss = "cauchy";    // none | huber | cauchy, on the whitened loop residual
+  double loop_loss_scale = 3.0;        // loss scale in σ (whitened units)
+  bool loop_loss_annealing = true;     // graduated non-convexity: the loop loss narrows from wide to loop_loss_scale
+  double loop_loss_annealing_factor = 3.0;  // the scale shrinks by this factor per solve
+  int threads = 1;
+};
+
+// Statistics of one kind of residual; χ² = rᵀ Ω r (the terms of eq. 18).
+struct FactorStats {
+  int count = 0;
+  double chi2_sum = 0.0;
+  double chi2_mean = 0.0;
+  double chi2_median = 0.0;
+  double chi2_max = 0.0;
+  double rms_translation_m = 0.0;  // pose edges: RMS of the translation error [m]
+  double rms_rotation_deg = 0.0;   // pose edges: RMS of the rotation error [deg]
+  double rms_m = 0.0;              // planes: RMS of ‖r‖ of eq. (19) [m]
+  double max_m = 0.0;              // planes: largest ‖r‖ [m]
+};
+
+struct GraphStats {
+  FactorStats odometry, loops, planes;
+  double total_chi2 = 0.0;  // F(x) of eq. (18), without the robust losses
+};
+
+struct SolveResult {
+  Graph graph;                    // the input with optimized poses and landmark CPs
+  bool converged = false;         // Ceres terminated by a tolerance (not by iterations or failure)
+  bool usable = false;            // Ceres' solution is usable
+  std::string termination;        // Ceres' full report line
+  int iterations = 0;             // LM iterations (successful and not)
+  double cost_initial = 0.0;      // Ceres cost ½ Σ ρ(‖S r‖²) before (first solve's loss)
+  double cost_final = 0.0;        // ... after (the final loss)
+  int solves = 0;                 // Ceres solves (more than one when the loop loss is annealed)
+  GraphStats before, after;       // per-factor statistics (no robust loss)
+  std::vector<double> loop_chi2;  // per loop edge, after
+  std::vector<double> loop_weight;  // per loop edge, the robust loss's weight ρ'(χ²) after (1: fully trusted)
+  int plane_factors = 0;          // SE3-plane residual blocks in the problem
+  int fixed_keyframe = 0;
+};
+
+// Throws std::invalid_argument when the graph is inconsistent (an edge or an
+// observation naming a key-frame that does not exist, a landmark without its
+// anchor, a non-positive-definite covariance).
+void validate(const Graph& graph);
+
+// The solve of eq. (18). Odometry edges and plane factors get their
+// information from their covariances; loops likewise, under options.loop_loss.
+SolveResult optimize(const Graph& graph, const SolverOptions& options);
+
+// The statistics of a graph as it stands (the same residuals as the solve).
+GraphStats evaluate(const Graph& graph, const SolverOptions& options);
+
+// ---------------------------------------------------------------------------
+// The residuals, in plain Eigen (the Ceres factors compute the same).
+
+// Relative-pose residual: r = Log(T_from_to_measured⁻¹ · T_world_from⁻¹ · T_world_to) = [ω, v],
+// the right perturbation that takes the measurement to the estimate; its
+// information is the edge's cov⁻¹.
+Vector6d relative_pose_residual(const Eigen::Isometry3d& T_world_from,
+                                const Eigen::Isometry3d& T_world_to,
+                                const Eigen::Isometry3d& T_from_to_measured);
+
+// Covariance of the anchored eq. (19) residual from Σ_Π^j (DESIGN.md: "the
+// information of (19) lives in the frame of the residual: propagate Σ_Π^j
+// through ∂r/∂Π^j"): Σ_r = J Σ_Π^j Jᵀ, J = ∂r/∂Π^j.
+Eigen::Matrix3d plane_residual_covariance(const Eigen::Vector3d& cp_anchor,
+                                          const Eigen::Isometry3d& T_world_anchor,
+                                          const Eigen::Isometry3d& T_world_kf,
+                                          const PlaneObservation& observation);
+
+// Covariance of T_a_c = T_a_b · T_b_c from the covariances of the two factors
+// (right perturbations, independent): Ad(T_b_c⁻¹) Σ_ab Ad(T_b_c⁻¹)ᵀ + Σ_bc.
+Matrix6d compose_covariance(const Matrix6d& cov_ab, const Eigen::Isometry3d& T_b_c,
+                            const Matrix6d& cov_bc);
+
+// ---------------------------------------------------------------------------
+// Checks of the Ceres factors (for tests): the analytic Jacobians against
+// Ceres' numeric differentiation (ceres::GradientChecker, in the tangent
+// space of the SE(3) manifold), and the manifold's own consistency.
+
+struct JacobianCheck {
+  bool ok = false;
+  double max_abs_error = 0.0;       // largest |J_analytic − J_numeric| over the blocks (whitened)
+  double max_relative_error = 0.0;  // as Ceres reports it
+  std::string message;              // GradientChecker's report when not ok
+};
+// The SE3-plane factor (anchored eq. 19) for observation `cp_j` of key-frame j
+// with the landmark in anchor a's frame.
+JacobianCheck check_plane_factor(const Eigen::Vector3d& cp_anchor, const Eigen::Isometry3d& T_world_anchor,
+                                 const Eigen::Isometry3d& T_world_kf, const PlaneObservation& observation);
+// The relative-pose factor (autodiff) with the manifold.
+JacobianCheck check_relative_pose_factor(const Eigen::Isometry3d& T_world_from,
+                                         const Eigen::Isometry3d& T_world_to, const RelativeEdge& edge);
+// Plus/Minus/PlusJacobian/MinusJacobian of the SE(3) manifold at T against
+// finite differences and against gs::se3_exp; returns the largest error.
+double check_se3_manifold(const Eigen::Isometry3d& T, const Vector6d& delta);
+
+// ---------------------------------------------------------------------------
+// Key-frame poses carried to every scan (DESIGN.md, "Names the tools and
+// tests rely on"):
+//   T_world_scan = T_world_kf(optimized) · T_world_kf(odometry)⁻¹ · T_world_scan(odometry),
+// kf the last key-frame at or before the scan (by scan index). Scans before
+// the first key-frame use it. `keyframe_scans` increasing.
+std::vector<Eigen::Isometry3d> carry_to_scans(const std::vector<Eigen::Isometry3d>& T_world_scan_odometry,
+                                              const std::vector<int>& keyframe_scans,
+                                              const std::vector<Eigen::Isometry3d>& T_world_kf_odometry,
+                                              const std::vector<Eigen::Isometry3d>& T_world_kf_optimized);
+
+// ---------------------------------------------------------------------------
+// The graph on disk (inside optimize's keyframes_optimized.json, "graph"):
+// {"keyframes": [[7]...], "odometry": [{from, to, T_from_to, cov}], "loops": [...],
+//  "landmarks": [{id, anchor, floor, cp_anchor, observations: [{keyframe, cp_kf, cov}]}]}.
+nlohmann::json graph_to_json(const Graph& graph);
+// InputError naming `file` on a malformed graph.
+Graph graph_from_json(const nlohmann::json& j, const std::filesystem::path& file);
+nlohmann::json stats_to_json(const GraphStats& stats);
+
+// [tx, ty, tz, qx, qy, qz, qw]
+nlohmann::json pose_json(const Eigen::Isometry3d& T);
+
+}  // namespace gs::pose_graph

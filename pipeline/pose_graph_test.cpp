@@ -1,0 +1,277 @@
+// The pose graph: the SE(3) manifold, the factors' Jacobians, and synthetic
+// graphs (a vertical drift removed by ground planes; a wrong loop kept from
+// bending the map by the robust loss).
+#include "pipeline/pose_graph.hpp"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <random>
+
+#include "pipeline/plane.hpp"
+
+namespace gs::pose_graph {
+namespace {
+
+Eigen::Isometry3d pose(double x, double y, double z, double roll, double pitch, double yaw) {
+  Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+  T.linear() = (Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitZ()) * Eigen::AngleAxisd(pitch, Eigen::Vector3d::UnitY()) *
+                Eigen::AngleAxisd(roll, Eigen::Vector3d::UnitX()))
+                   .toRotationMatrix();
+  T.translation() = Eigen::Vector3d(x, y, z);
+  return T;
+}
+
+Matrix6d edge_cov(double sigma_rot_rad, double sigma_t_m) {
+  Matrix6d c = Matrix6d::Zero();
+  c.diagonal() << Eigen::Vector3d::Constant(sigma_rot_rad * sigma_rot_rad),
+      Eigen::Vector3d::Constant(sigma_t_m * sigma_t_m);
+  return c;
+}
+
+TEST(PoseGraph, Se3ManifoldMatchesGeometry) {
+  const Eigen::Isometry3d T = pose(1.0, -2.0, 0.5, 0.3, -0.2, 2.5);
+  Vector6d d;
+  d << 0.1, -0.05, 0.2, 0.3, -0.4, 0.1;
+  EXPECT_LT(check_se3_manifold(T, d), 1e-6);
+  EXPECT_LT(check_se3_manifold(pose(0, 0, 0, 0, 0, 3.1), Vector6d::Zero()), 1e-6);
+}
+
+TEST(PoseGraph, RelativePoseFactorJacobiansAndResidual) {
+  const Eigen::Isometry3d A = pose(1.0, 2.0, 0.3, 0.05, -0.02, 0.7);
+  const Eigen::Isometry3d B = pose(4.0, 2.5, 0.4, -0.03, 0.04, 1.1);
+  RelativeEdge e;
+  e.T_from_to = A.inverse() * B * se3_exp((Vector6d() << 0.02, -0.01, 0.03, 0.1, -0.2, 0.05).finished());
+  e.cov = edge_cov(0.01, 0.05);
+  const JacobianCheck c = check_relative_pose_factor(A, B, e);
+  EXPECT_TRUE(c.ok) << c.message;
+  EXPECT_LT(c.max_abs_error, 1e-4);
+  // The residual is Log(T̃⁻¹ T_a⁻¹ T_b), the inverse of the perturbation applied.
+  const Vector6d r = relative_pose_residual(A, B, e.T_from_to);
+  EXPECT_NEAR(r[0], -0.02, 1e-3);
+}
+
+TEST(PoseGraph, PlaneFactorAnalyticJacobianMatchesNumeric) {
+  // A level floor 1.8 m below a LiDAR; the anchor and the observer tilted and apart.
+  const Eigen::Isometry3d T_wa = pose(0.0, 0.0, 1.8, 0.02, -0.03, 0.3);
+  const Eigen::Isometry3d T_wj = pose(7.0, -3.0, 1.9, -0.04, 0.05, 1.4);
+  // Plane z = 0 in each key-frame's frame: n^k = R_kᵀ e_z, d^k = −e_zᵀ t_k.
+  auto cp_in = [](const Eigen::Isometry3d& T_wk) {
+    const Eigen::Vector3d n = T_wk.linear().transpose() * Eigen::Vector3d::UnitZ();
+    return Eigen::Vector3d(-T_wk.translation().z() * n);
+  };
+  PlaneObservation o;
+  o.keyframe = 1;
+  o.cp_kf = cp_in(T_wj) + Eigen::Vector3d(0.01, -0.02, 0.015);  // slightly off: a non-zero residual
+  o.cov = Eigen::Vector3d(1e-4, 2e-4, 4e-4).asDiagonal();
+  const JacobianCheck c = check_plane_factor(cp_in(T_wa), T_wa, T_wj, o);
+  EXPECT_TRUE(c.ok) << c.message;
+  EXPECT_LT(c.max_abs_error, 1e-3);  // whitened units (σ ~ 1 cm → entries ~ 100)
+}
+
+TEST(PoseGraph, ComposeCovarianceOfAChain) {
+  const Eigen::Isometry3d T_bc = pose(1.0, 0, 0, 0, 0, 0.5);
+  const Matrix6d c = compose_covariance(edge_cov(0.01, 0.02), T_bc, edge_cov(0.01, 0.02));
+  EXPECT_GT(c.trace(), 2 * edge_cov(0.01, 0.02).trace() - 1e-12);  // the lever arm adds translation
+}
+
+// A straight drive on a level floor: key-frames every 2 m, the LiDAR 1.8 m up.
+// The odometry edges carry a pitch bias (the paper's "upward bowl", Fig. 1a):
+// integrated, the trajectory climbs. Each key-frame observes the floor.
+struct DriftScene {
+  std::vector<Eigen::Isometry3d> truth;
+  Graph graph;
+};
+
+DriftScene drift_scene(int n, double pitch_bias_rad) {
+  DriftScene s;
+  for (int k = 0; k < n; ++k) s.truth.push_back(pose(2.0 * k, 0.3 * std::sin(0.2 * k), 1.8, 0, 0, 0.05 * k));
+  Eigen::Isometry3d T = s.truth[0];
+  s.graph.T_world_kf.push_back(T);
+  for (int k = 0; k + 1 < n; ++k) {
+    RelativeEdge e;
+    e.from = k;
+    e.to = k + 1;
+    e.T_from_to = s.truth[size_t(k)].inverse() * s.truth[size_t(k + 1)] *
+                  se3_exp((Vector6d() << 0, pitch_bias_rad, 0, 0, 0, 0).finished());
+    e.cov = edge_cov(0.002, 0.01);
+    s.graph.odometry.push_back(e);
+    T = T * e.T_from_to;
+    s.graph.T_world_kf.push_back(T);
+  }
+  PlaneLandmark lm;
+  lm.id = 0;
+  lm.anchor = 0;
+  lm.floor = 0;
+  for (int k = 0; k < n; ++k) {
+    const Eigen::Isometry3d& Tk = s.truth[size_t(k)];
+    PlaneObservation o;
+    o.keyframe = k;
+    const Eigen::Vector3d n_k = Tk.linear().transpose() * Eigen::Vector3d::UnitZ();
+    o.cp_kf = -Tk.translation().z() * n_k;
+    // ground-fit's Σ_Π: σ 1 cm along the normal, the normal's tilt σ 0.1° (its
+    // sigma floors) times ‖Π‖ across it.
+    const Eigen::Vector3d u = o.cp_kf.normalized();
+    const double s_d = 0.01, s_t = o.cp_kf.norm() * 0.1 * M_PI / 180;
+    o.cov = s_d * s_d * u * u.transpose() + s_t * s_t * (Eigen::Matrix3d::Identity() - u * u.transpose());
+    lm.observations.push_back(o);
+  }
+  lm.cp_anchor = lm.observations[0].cp_kf;
+  s.graph.landmarks.push_back(lm);
+  return s;
+}
+
+double max_z_error(const std::vector<Eigen::Isometry3d>& est, const std::vector<Eigen::Isometry3d>& truth) {
+  double m = 0;
+  for (size_t k = 0; k < est.size(); ++k)
+    m = std::max(m, std::abs(est[k].translation().z() - truth[k].translation().z()));
+  return m;
+}
+
+TEST(PoseGraph, GroundPlanesRemoveTheVerticalDrift) {
+  const DriftScene s = drift_scene(40, 0.002);
+  const double before = max_z_error(s.graph.T_world_kf, s.truth);
+  ASSERT_GT(before, 1.0);  // the drift climbs more than a metre over 78 m
+
+  SolverOptions opt;
+  const SolveResult r = optimize(s.graph, opt);
+  ASSERT_TRUE(r.usable) << r.termination;
+  EXPECT_TRUE(r.converged) << r.termination;
+  const double after = max_z_error(r.graph.T_world_kf, s.truth);
+  EXPECT_LT(after, 0.1) << "before " << before;  // 2.1 m → < 0.1 m
+  EXPECT_LT(r.cost_final, r.cost_initial);
+  EXPECT_EQ(r.plane_factors, 40);
+  EXPECT_LT(r.after.planes.chi2_sum, r.before.planes.chi2_sum);
+  // The gauge: key-frame 0 stays where it was.
+  EXPECT_LT((r.graph.T_world_kf[0].matrix() - s.graph.T_world_kf[0].matrix()).norm(), 1e-12);
+
+  // ICP-Odom ablation: without the planes the graph is the odometry itself.
+  SolverOptions off;
+  off.use_planes = false;
+  const SolveResult o = optimize(s.graph, off);
+  EXPECT_EQ(o.plane_factors, 0);
+  for (size_t k = 0; k < s.graph.T_world_kf.size(); ++k)
+    EXPECT_LT((o.graph.T_world_kf[k].matrix() - s.graph.T_world_kf[k].matrix()).norm(), 1e-9);
+}
+
+TEST(PoseGraph, AnchorAwayFromTheFirstKeyframe) {
+  DriftScene s = drift_scene(20, 0.002);
+  // Anchor the landmark at key-frame 5 instead.
+  PlaneLandmark& lm = s.graph.landmarks[0];
+  lm.anchor = 5;
+  lm.cp_anchor = lm.observations[5].cp_kf;
+  const SolveResult r = optimize(s.graph, SolverOptions{});
+  ASSERT_TRUE(r.usable);
+  EXPECT_LT(max_z_error(r.graph.T_world_kf, s.truth), 0.1);
+}
+
+// A rectangle driven twice around; the loop edges between the two laps. One
+// forced wrong loop (5 m off) must not bend the map under the robust loss.
+struct LoopScene {
+  std::vector<Eigen::Isometry3d> truth;
+  Graph graph;
+};
+
+LoopScene loop_scene() {
+  LoopScene s;
+  std::mt19937 rng(3);
+  std::normal_distribution<double> g(0.0, 1.0);
+  const int per_lap = 24;
+  for (int k = 0; k < 2 * per_lap; ++k) {
+    const double a = 2 * M_PI * (k % per_lap) / per_lap;
+    s.truth.push_back(pose(20 * std::cos(a), 12 * std::sin(a), 0, 0, 0, a + M_PI / 2));
+  }
+  Eigen::Isometry3d T = s.truth[0];
+  s.graph.T_world_kf.push_back(T);
+  for (size_t k = 0; k + 1 < s.truth.size(); ++k) {
+    RelativeEdge e;
+    e.from = int(k);
+    e.to = int(k + 1);
+    Vector6d noise;
+    noise << 0.004 * g(rng), 0.004 * g(rng), 0.01 + 0.004 * g(rng), 0.05 * g(rng), 0.05 * g(rng), 0.02 * g(rng);
+    e.T_from_to = s.truth[k].inverse() * s.truth[k + 1] * se3_exp(noise);
+    e.cov = edge_cov(0.01, 0.05);
+    s.graph.odometry.push_back(e);
+    T = T * e.T_from_to;
+    s.graph.T_world_kf.push_back(T);
+  }
+  for (int k = 0; k < per_lap; k += 3) {
+    RelativeEdge e;
+    e.from = k;
+    e.to = k + per_lap;
+    e.T_from_to = s.truth[size_t(k)].inverse() * s.truth[size_t(k + per_lap)];
+    e.cov = edge_cov(0.002, 0.02);
+    s.graph.loops.push_back(e);
+  }
+  return s;
+}
+
+double rms_translation_error(const std::vector<Eigen::Isometry3d>& est, const std::vector<Eigen::Isometry3d>& truth) {
+  double s = 0;
+  for (size_t k = 0; k < est.size(); ++k) s += (est[k].translation() - truth[k].translation()).squaredNorm();
+  return std::sqrt(s / double(est.size()));
+}
+
+TEST(PoseGraph, RobustLossKeepsTheMapIntactWithAWrongLoop) {
+  LoopScene s = loop_scene();
+  SolverOptions opt;  // Cauchy on loops
+  const SolveResult good = optimize(s.graph, opt);
+  ASSERT_TRUE(good.usable);
+  const double err_good = rms_translation_error(good.graph.T_world_kf, s.truth);
+  EXPECT_LT(err_good, rms_translation_error(s.graph.T_world_kf, s.truth));
+
+  RelativeEdge wrong;
+  wrong.from = 6;
+  wrong.to = 6 + 24 + 5;  // a different place, claimed to be 5 m from where it is
+  wrong.T_from_to = s.truth[6].inverse() * s.truth[size_t(wrong.to)] * pose(5.0, 0, 0, 0, 0, 0.3);
+  wrong.cov = edge_cov(0.002, 0.02);
+  s.graph.loops.push_back(wrong);
+
+  const SolveResult robust = optimize(s.graph, opt);
+  ASSERT_TRUE(robust.usable);
+  const double err_robust = rms_translation_error(robust.graph.T_world_kf, s.truth);
+  EXPECT_LT(err_robust, err_good + 0.1);
+  EXPECT_LT(robust.loop_weight.back(), 0.01);  // the wrong loop is down-weighted
+  EXPECT_GT(robust.loop_weight.front(), 0.3);  // the true ones are not
+
+  SolverOptions plain = opt;
+  plain.loop_loss = "none";
+  const SolveResult bent = optimize(s.graph, plain);
+  EXPECT_GT(rms_translation_error(bent.graph.T_world_kf, s.truth), err_robust + 0.3);
+}
+
+TEST(PoseGraph, CarryToScans) {
+  std::vector<Eigen::Isometry3d> scans;
+  for (int s = 0; s < 10; ++s) scans.push_back(pose(s, 0, 0, 0, 0, 0));
+  const std::vector<int> kf_scans = {0, 4, 8};
+  const std::vector<Eigen::Isometry3d> kf_odom = {scans[0], scans[4], scans[8]};
+  std::vector<Eigen::Isometry3d> kf_opt = kf_odom;
+  kf_opt[1].translation().z() += 1.0;
+  const auto out = carry_to_scans(scans, kf_scans, kf_odom, kf_opt);
+  ASSERT_EQ(out.size(), 10u);
+  EXPECT_NEAR(out[3].translation().z(), 0.0, 1e-12);
+  for (int s = 4; s < 8; ++s) EXPECT_NEAR(out[size_t(s)].translation().z(), 1.0, 1e-12);
+  EXPECT_NEAR(out[9].translation().z(), 0.0, 1e-12);
+  EXPECT_NEAR(out[5].translation().x(), 5.0, 1e-12);
+}
+
+TEST(PoseGraph, JsonRoundTrip) {
+  const DriftScene s = drift_scene(5, 0.001);
+  Graph g = s.graph;
+  g.loops.push_back(g.odometry[0]);
+  const Graph back = graph_from_json(graph_to_json(g), "test.json");
+  ASSERT_EQ(back.T_world_kf.size(), g.T_world_kf.size());
+  ASSERT_EQ(back.landmarks.size(), 1u);
+  EXPECT_EQ(back.landmarks[0].observations.size(), 5u);
+  EXPECT_EQ(back.loops.size(), 1u);
+  EXPECT_LT((back.T_world_kf[3].matrix() - g.T_world_kf[3].matrix()).norm(), 1e-12);
+}
+
+TEST(PoseGraph, InvalidGraphsAreRejected) {
+  DriftScene s = drift_scene(5, 0.001);
+  s.graph.odometry[0].to = 9;
+  EXPECT_THROW(validate(s.graph), std::invalid_argument);
+}
+
+}  // namespace
+}  // namespace gs::pose_graph
