@@ -353,6 +353,7 @@ std::string Builder::trajectories_section() {
     }
     const double stroke = v.dashed ? 1.4 : 1.8;
     top.line(x, y, v.colour, v.name, v.dashed, stroke);
+    if (&v == &variants_.front()) top.scatter({x.front()}, {y.front()}, "#111827", "", 4.0);
     height.line(t, z, v.colour, v.name, v.dashed, stroke);
     const Eigen::Vector3d end = v.poses.back().T.translation();
     const auto [z_lo, z_hi] = std::minmax_element(z.begin(), z.end());
@@ -365,7 +366,7 @@ std::string Builder::trajectories_section() {
               "z range [m]"},
              rows);
   o += "<div class=\"figs\">";
-  o += figure_html(top.svg(), "Top view: every trajectory variant (equal scale on both axes).");
+  o += figure_html(top.svg(), "Top view: every trajectory variant, equal scale on both axes; the black dot is the start.");
   o += figure_html(height.svg(),
                    "Height over time: the vertical drift the paper is about (the world frame is the "
                    "first scan's LiDAR frame).");
@@ -413,7 +414,7 @@ std::string Builder::odometry_section() {
   auto stat_row = [&](int c, const std::string& what, int decimals) {
     if (c < 0) return;
     const Stats s = stats(csv.columns[size_t(c)]);
-    rows.push_back({what, name(c), num(s.mean, decimals), num(s.std, decimals), num(s.max, decimals)});
+    rows.push_back({Cell(what, "name"), Cell(name(c), "mono"), num(s.mean, decimals), num(s.std, decimals), num(s.max, decimals)});
   };
   stat_row(c_map, "sliding-map points", 0);
   stat_row(c_ms, "odometry time [ms]", 1);
@@ -421,7 +422,7 @@ std::string Builder::odometry_section() {
   stat_row(c_used, "points used", 0);
   stat_row(c_iter, "ICP iterations", 1);
   stat_row(c_res, "ICP residual", 4);
-  if (!rows.empty()) o += table({"per scan", "column", "mean", "std", "max"}, rows);
+  if (!rows.empty()) o += table({"per scan", "column", "mean", "std", "max"}, rows, "numeric");
 
   o += "<div class=\"figs\">";
   if (c_map >= 0) {
@@ -621,13 +622,16 @@ std::string Builder::rasters_sections(std::string& side_view) {
       }
       const std::string xl = n.axes.size() > 0 ? n.axes[0] : "x [m]";
       const std::string yl = n.axes.size() > 1 ? n.axes[1] : top_view ? "y [m]" : "z [m]";
-      Plot p(xl, yl, 600, 440);
+      Plot p(xl, yl, 600, 480);
       p.equal_aspect();
+      p.fit_height();
       p.raster(r, top_view ? ColourMap::diverging : ColourMap::viridis, lo, hi, n.unit);
-      body += figure_html(p.svg(), n.name + (n.floor ? " (floor " + std::to_string(*n.floor) + ")" : "") +
+      const bool named_floor = lower(n.name).find("floor") != std::string::npos;
+      body += figure_html(p.svg(), n.name +
+                                       (n.floor && !named_floor ? " (floor " + std::to_string(*n.floor) + ")" : "") +
                                        " — " + std::to_string(r.width) + " × " +
                                        std::to_string(r.height) + " cells of " + num(r.cell, 2) +
-                                       " m, from " + n.origin + ".");
+                                       " m, from " + n.origin + "; grey: no data.");
       ++plots_;
     }
     body += "</div>\n" + errors;
@@ -818,10 +822,11 @@ std::string Builder::details_section() {
                 (d.value("config_file", std::string()).empty() ? std::string("built-in defaults")
                                                                 : d["config_file"].get<std::string>())) +
          "</p>\n";
-    o += table({"wall [s]", "CPU [s]", "CPU / wall", "peak RSS [MiB]"},
-               {{num(wall, 2), num(cpu, 2), wall > 0 ? num(cpu / wall, 2) : "–",
-                 num(number_or(d, "peak_rss_mib", kNaN), 1)}},
-               "numeric compact");
+    o += "<p class=\"timing\">" +
+         escape("wall " + num(wall, 2) + " s · CPU " + num(cpu, 2) + " s" +
+                (wall > 0 ? " (" + num(cpu / wall, 2) + " × wall)" : std::string()) + " · peak RSS " +
+                num(number_or(d, "peak_rss_mib", kNaN), 1) + " MiB") +
+         "</p>\n";
     // Flags and warnings first: they are what a person looks for.
     for (const auto& f : flags_)
       if (f.stage == s.stage || f.stage == s.label())
@@ -953,7 +958,8 @@ svg.plot { display: block; background: #fff; }
 .badge { font-size: 11px; padding: 1px 8px; border-radius: 10px; vertical-align: middle; margin-left: 6px; }
 .badge.good { background: #dcfce7; color: #166534; }
 .badge.bad { background: #fee2e2; color: #991b1b; }
-.meta { color: var(--muted); font-size: 12px; margin: 0 0 4px; }
+.meta { color: var(--muted); font-size: 12px; margin: 0 0 2px; }
+.timing { font-size: 13px; margin: 0 0 6px; font-variant-numeric: tabular-nums; }
 .cols { display: flex; flex-wrap: wrap; gap: 24px; }
 details { margin: 4px 0; }
 summary { cursor: pointer; color: #1d4ed8; font-size: 13px; }

@@ -1,6 +1,7 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cmath>
 #include <fstream>
 #include <nlohmann/json.hpp>
@@ -206,7 +207,7 @@ void write_work(const fs::path& work) {
                  {"x0", -2.5}, {"y0", -2.5}, {"cell_m", 0.5}};
   json side = {{"name", "side view"}, {"kind", "side_view"}, {"unit", "points per cell"},
                {"axes", {"x [m]", "z [m]"}}, {"width", 70}, {"height", 24}, {"x0", -2.5},
-               {"y0", -2.0}, {"cell_m", 0.5}};
+               {"y0", -2.25}, {"cell_m", 0.5}};
   ground["values"] = json::array();
   for (int row = 0; row < 40; ++row)
     for (int col = 0; col < 70; ++col) {
@@ -218,9 +219,11 @@ void write_work(const fs::path& work) {
   side["values"] = json::array();
   for (int row = 0; row < 24; ++row)
     for (int col = 0; col < 70; ++col) {
-      const double z = -2.0 + 0.5 * (row + 0.5);
-      const double d = std::min(std::abs(z), std::abs(z - 3.0 - 0.01 * col));
-      side["values"].push_back(d < 0.6 ? json(800.0 * std::exp(-d * d * 8)) : json(nullptr));
+      // Two floors 3 m apart, joined by a ramp between x = 20 and 30 m.
+      const double x = -2.5 + 0.5 * (col + 0.5), z = -2.25 + 0.5 * (row + 0.5);
+      const double ramp = std::clamp((x - 20.0) / 10.0, 0.0, 1.0) * 3.0;
+      const double d = std::min({std::abs(z), std::abs(z - 3.0), std::abs(z - ramp)});
+      side["values"].push_back(d < 0.4 ? json(std::round(900.0 * std::exp(-d * d * 20))) : json(nullptr));
     }
   qa(work / "assemble-map" / "qa.json",
      qa_doc("assemble-map", 12.0, {{"floors", 2}}, {{"rasters", {ground, side}}}));

@@ -188,8 +188,8 @@ std::string Plot::svg() const {
       lo -= 0.04 * span, hi += 0.04 * span;
     }
   };
-  widen(x_lo, x_hi, !raster_);
-  widen(y_lo, y_hi, true);
+  widen(x_lo, x_hi, !raster_);  // a raster fills the plot area edge to edge
+  widen(y_lo, y_hi, !raster_);
 
   // Legend entries laid out in rows above the plot area.
   const double char_w = 6.6, row_h = 18.0;
@@ -202,7 +202,7 @@ std::string Plot::svg() const {
   double lx = legend_left, ly = 14.0;
   for (const auto& s : series_) {
     if (s.label.empty()) continue;
-    const double w = 28.0 + char_w * double(s.label.size()) + 16.0;
+    const double w = 28.0 + char_w * double(s.label.size()) + 12.0;
     if (lx + w > legend_right && lx > legend_left) lx = legend_left, ly += row_h;
     legend.push_back({&s, lx, ly});
     lx += w;
@@ -211,7 +211,11 @@ std::string Plot::svg() const {
   // Plot area.
   const double ml = 64.0, mr = raster_ ? 96.0 : 16.0, mb = 46.0;
   const double mt = legend.empty() ? 14.0 : ly + 14.0;
-  const double pw = width_ - ml - mr, ph = height_ - mt - mb;
+  const double pw = width_ - ml - mr;
+  double ph = height_ - mt - mb;
+  if (equal_aspect_ && fit_height_)
+    ph = std::clamp(pw * (y_hi - y_lo) / (x_hi - x_lo), 140.0, double(height_) - mt - mb);
+  const int height = int(std::ceil(mt + ph + mb));
   if (equal_aspect_) {
     const double scale = std::max((x_hi - x_lo) / pw, (y_hi - y_lo) / ph);
     const double cx = 0.5 * (x_lo + x_hi), cy = 0.5 * (y_lo + y_hi);
@@ -223,10 +227,10 @@ std::string Plot::svg() const {
 
   std::string o;
   o += "<svg xmlns=\"http://www.w3.org/2000/svg\" class=\"plot\" width=\"" + std::to_string(width_) +
-       "\" height=\"" + std::to_string(height_) + "\" viewBox=\"0 0 " + std::to_string(width_) + " " +
-       std::to_string(height_) + "\" font-family=\"system-ui, sans-serif\" font-size=\"11\">\n";
+       "\" height=\"" + std::to_string(height) + "\" viewBox=\"0 0 " + std::to_string(width_) + " " +
+       std::to_string(height) + "\" font-family=\"system-ui, sans-serif\" font-size=\"11\">\n";
   o += "<rect x=\"" + px(ml) + "\" y=\"" + px(mt) + "\" width=\"" + px(pw) + "\" height=\"" + px(ph) +
-       "\" fill=\"#ffffff\"/>\n";
+       "\" fill=\"" + std::string(raster_ ? "#e5e7eb" : "#ffffff") + "\"/>\n";
 
   // Grid and tick labels.
   const double x_step = nice_step(x_hi - x_lo, std::max(2, int(pw / 90.0)));
@@ -246,7 +250,7 @@ std::string Plot::svg() const {
     o += "<text x=\"" + px(ml - 6) + "\" y=\"" + px(mt + Y(t) + 4) + "\" text-anchor=\"end\">" +
          escape(tick_label(t, y_step)) + "</text>";
   o += "</g>\n";
-  o += "<text x=\"" + px(ml + pw / 2) + "\" y=\"" + px(height_ - 8.0) +
+  o += "<text x=\"" + px(ml + pw / 2) + "\" y=\"" + px(height - 8.0) +
        "\" text-anchor=\"middle\" fill=\"#111827\" font-size=\"12\">" + escape(x_label_) + "</text>\n";
   o += "<text transform=\"translate(14 " + px(mt + ph / 2) +
        ") rotate(-90)\" text-anchor=\"middle\" fill=\"#111827\" font-size=\"12\">" + escape(y_label_) +

@@ -37,6 +37,9 @@ class Plot {
   Plot(std::string x_label, std::string y_label, int width = 600, int height = 380);
   // Same metres per pixel on both axes (maps, top and side views).
   void equal_aspect() { equal_aspect_ = true; }
+  // With equal_aspect(): shrink the height to the data's aspect (wide maps
+  // and side views get no empty bands above and below).
+  void fit_height() { fit_height_ = true; }
 
   void line(const std::vector<double>& x, const std::vector<double>& y, const std::string& colour,
             const std::string& label, bool dashed = false, double stroke = 1.6);
@@ -68,7 +71,7 @@ class Plot {
   };
   std::string x_label_, y_label_;
   int width_, height_;
-  bool equal_aspect_ = false;
+  bool equal_aspect_ = false, fit_height_ = false;
   std::vector<Series> series_;
   std::optional<RasterLayer> raster_;
 };
