@@ -1,0 +1,493 @@
+#include "stages/deskew/deskew.hpp"
+
+#include <algorithm>
+#include <cmath>
+
+#include "io/json_artifact.hpp"
+#include "pipeline/errors.hpp"
+#include "pipeline/geometry.hpp"
+#include "pipeline/log.hpp"
+
+namespace gs::deskew {
+namespace fs = std::filesystem;
+
+namespace {
+
+constexpr double kPi = 3.14159265358979323846;
+constexpr double kDeg = 180.0 / kPi;
+
+nlohmann::json vec(const Eigen::Vector3d& v) { return {v.x(), v.y(), v.z()}; }
+
+double median_interval(const std::vector<double>& t) {
+  if (t.size() < 2) return 0.0;
+  std::vector<double> d(t.size() - 1);
+  for (size_t i = 1; i < t.size(); ++i) d[i - 1] = t[i] - t[i - 1];
+  std::nth_element(d.begin(), d.begin() + long(d.size() / 2), d.end());
+  return d[d.size() / 2];
+}
+
+template <class S>
+std::vector<double> stamps_of(const std::vector<S>& samples) {
+  std::vector<double> t;
+  t.reserve(samples.size());
+  for (const auto& s : samples) t.push_back(s.t);
+  return t;
+}
+
+// Wheel speed at time t, linear between the two samples around it; false
+// outside the wheel data.
+bool wheel_speed_at(const std::vector<io::WheelSample>& wheel, double t, double& v_m_s) {
+  if (wheel.empty() || t < wheel.front().t || t > wheel.back().t) return false;
+  const auto it = std::lower_bound(wheel.begin(), wheel.end(), t,
+                                   [](const io::WheelSample& w, double s) { return w.t < s; });
+  if (it->t == t || it == wheel.begin()) {
+    v_m_s = it->v;
+    return true;
+  }
+  const auto& a = *(it - 1);
+  const auto& b = *it;
+  v_m_s = a.v + (b.v - a.v) * (t - a.t) / (b.t - a.t);
+  return true;
+}
+
+// Roll and pitch (yaw 0) of the IMU from the specific force at rest, f ≈
+// R_odom_imuᵀ (0, 0, g): with R = Ry(pitch) Rx(roll), f/|f| = (−sin pitch,
+// sin roll cos pitch, cos roll cos pitch).
+Eigen::Matrix3d level_from_gravity(const Eigen::Vector3d& f_imu, double& roll, double& pitch) {
+  roll = std::atan2(f_imu.y(), f_imu.z());
+  pitch = std::atan2(-f_imu.x(), std::hypot(f_imu.y(), f_imu.z()));
+  return (Eigen::AngleAxisd(pitch, Eigen::Vector3d::UnitY()) *
+          Eigen::AngleAxisd(roll, Eigen::Vector3d::UnitX()))
+      .toRotationMatrix();
+}
+
+// No IMU: the base moves along its x axis at the wheel speed, no rotation
+// (trapezoid on the speed).
+MotionResult wheel_dead_reckoning(const std::vector<io::WheelSample>& wheel,
+                                  const Eigen::Isometry3d& T_base_lidar) {
+  MotionResult out;
+  out.report.estimator = "wheel-dead-reckoning";
+  out.report.warnings.push_back(
+      "no IMU: the motion is wheel dead reckoning along the vehicle's x axis, rotation within a "
+      "sweep is not compensated");
+  double x_m = 0.0;
+  for (size_t i = 0; i < wheel.size(); ++i) {
+    if (i) x_m += 0.5 * (wheel[i].v + wheel[i - 1].v) * (wheel[i].t - wheel[i - 1].t);
+    Eigen::Isometry3d T_odom_base = Eigen::Isometry3d::Identity();
+    T_odom_base.translation().x() = x_m;
+    out.T_odom_lidar.push_back({wheel[i].t, T_odom_base * T_base_lidar});
+    out.report.max_speed_m_s = std::max(out.report.max_speed_m_s, std::abs(wheel[i].v));
+  }
+  out.report.wheel_samples_used = wheel.size();
+  return out;
+}
+
+nlohmann::json innovation_json(const InnovationStats& s, const char* const names[3]) {
+  nlohmann::json per = nlohmann::json::object();
+  for (int i = 0; i < 3; ++i) {
+    if (s.n(i) == 0) continue;
+    const double mean = s.sum(i) / s.n(i);
+    per[names[i]] = {{"updates", size_t(s.n(i))},
+                     {"mean_m_s", mean},
+                     {"rms_m_s", std::sqrt(s.sum_sq(i) / s.n(i))}};
+  }
+  return {{"updates", s.updates},
+          {"rejected", s.rejected},
+          {"nis_mean", s.updates ? s.nis_sum / double(s.updates) : 0.0},
+          {"nis_mean_per_dof", s.dof_sum > 0 ? s.nis_sum / s.dof_sum : 0.0},
+          {"components", per}};
+}
+
+}  // namespace
+
+void DeskewConfig::validate() const {
+  const auto positive = [](const char* key, double v) {
+    if (!(v > 0.0)) throw ConfigError(strf("deskew.%s must be > 0, got %g", key, v));
+  };
+  positive("init_window_s", init_window_s);
+  positive("still_gyro_rad_s", still_gyro_rad_s);
+  positive("still_accel_m_s2", still_accel_m_s2);
+  positive("still_speed_m_s", still_speed_m_s);
+  positive("gyro_noise_rad_s_sqrt_hz", gyro_noise_rad_s_sqrt_hz);
+  positive("accel_noise_m_s2_sqrt_hz", accel_noise_m_s2_sqrt_hz);
+  positive("gyro_bias_walk_rad_s2_sqrt_hz", gyro_bias_walk_rad_s2_sqrt_hz);
+  positive("accel_bias_walk_m_s3_sqrt_hz", accel_bias_walk_m_s3_sqrt_hz);
+  positive("init_gyro_bias_sigma_rad_s", init_gyro_bias_sigma_rad_s);
+  positive("init_accel_bias_sigma_m_s2", init_accel_bias_sigma_m_s2);
+  positive("wheel_speed_sigma_m_s", wheel_speed_sigma_m_s);
+  positive("nhc_sigma_m_s", nhc_sigma_m_s);
+  positive("max_imu_gap_s", max_imu_gap_s);
+  if (!(output_blend_s >= 0.0))
+    throw ConfigError(strf("deskew.output_blend_s must be >= 0, got %g", output_blend_s));
+  if (!(gate_chi2 >= 0.0)) throw ConfigError(strf("deskew.gate_chi2 must be >= 0, got %g", gate_chi2));
+}
+
+ModeChoice resolve_mode(const std::string& requested, const io::Session& session) {
+  const io::SessionMeta& m = session.meta;
+  const bool sensors = !session.imu_csv.empty() || !session.wheel_csv.empty();
+  if (requested == "imu") {
+    if (!sensors)
+      throw InputError(session.dir / "session.yaml",
+                       "deskew.mode is imu, but the session has neither imu.csv nor wheel.csv "
+                       "(use deskew.mode: auto, cv or off)");
+    return {"imu", "deskew.mode is imu"};
+  }
+  if (requested == "cv") return {"cv", "deskew.mode is cv"};
+  if (requested == "off") return {"off", "deskew.mode is off"};
+  if (m.lidar.deskewed)
+    return {"off", "auto: the scans are already motion-compensated (lidar.deskewed)"};
+  if (sensors)
+    return {"imu", std::string("auto: the session has ") +
+                       (!session.imu_csv.empty() && !session.wheel_csv.empty() ? "IMU and wheel data"
+                        : !session.imu_csv.empty()                             ? "IMU data"
+                                                                               : "wheel data")};
+  return {"cv", "auto: the session has no IMU or wheel data"};
+}
+
+PointTimeSource point_time_source(const io::LidarModel& lidar) {
+  if (lidar.point_time) return {"recorded", "the scans carry per-point time 't'"};
+  if (lidar.type == "spinning")
+    return {"azimuth",
+            strf("no per-point time: it is derived from each point's azimuth (spin %s, start "
+                 "azimuth %g deg, %g Hz; deskew::azimuth_times)",
+                 lidar.spin.c_str(), lidar.start_azimuth_deg, lidar.rate_hz)};
+  return {"none", "no per-point time and not a spinning sensor: the scans pass through uncompensated"};
+}
+
+std::vector<float> azimuth_times(const PointCloud& scan, const io::LidarModel& lidar) {
+  const double period_s = 1.0 / lidar.rate_hz;
+  const double sign = lidar.spin == "cw" ? -1.0 : 1.0;
+  const double start = lidar.start_azimuth_deg / kDeg;
+  std::vector<float> t(scan.size());
+  for (size_t i = 0; i < scan.size(); ++i) {
+    const auto& p = scan.xyz[i];
+    double turned = sign * (std::atan2(double(p.y()), double(p.x())) - start);
+    turned = std::fmod(turned, 2.0 * kPi);
+    if (turned < 0.0) turned += 2.0 * kPi;
+    t[i] = float(turned / (2.0 * kPi) * period_s);
+  }
+  return t;
+}
+
+MotionResult estimate_motion(const std::vector<io::ImuSample>& imu,
+                             const std::vector<io::WheelSample>& wheel,
+                             const Eigen::Isometry3d& T_base_imu,
+                             const Eigen::Isometry3d& T_base_lidar, const DeskewConfig& config,
+                             const fs::path& imu_file) {
+  if (imu.empty()) {
+    if (wheel.empty()) throw std::invalid_argument("estimate_motion: neither IMU nor wheel samples");
+    return wheel_dead_reckoning(wheel, T_base_lidar);
+  }
+  MotionResult out;
+  FilterReport& rep = out.report;
+  rep.estimator = wheel.empty() ? "ekf-imu-only" : "ekf";
+  if (wheel.empty())
+    rep.warnings.push_back(
+        "no wheel odometry: only the non-holonomic constraint bounds the velocity; the forward "
+        "speed drifts with the accelerometer bias");
+
+  // Static alignment over the first init_window_s (§IV-A's EKF needs an
+  // initial attitude): roll and pitch from the mean specific force, yaw 0;
+  // when the vehicle is still, the mean gyro rate is the gyro bias.
+  const double t0 = imu.front().t;
+  Eigen::Vector3d gyro_mean = Eigen::Vector3d::Zero(), accel_mean = Eigen::Vector3d::Zero();
+  size_t n = 0;
+  while (n < imu.size() && (n == 0 || imu[n].t <= t0 + config.init_window_s)) {
+    gyro_mean += imu[n].gyro;
+    accel_mean += imu[n].accel;
+    ++n;
+  }
+  gyro_mean /= double(n);
+  accel_mean /= double(n);
+  bool still = n >= 10;
+  for (size_t i = 0; i < n && still; ++i)
+    still = (imu[i].gyro - gyro_mean).norm() <= config.still_gyro_rad_s &&
+            (imu[i].accel - accel_mean).norm() <= config.still_accel_m_s2;
+  double wheel_abs_sum = 0.0;
+  size_t wheel_n = 0;
+  for (const auto& w : wheel)
+    if (w.t <= t0 + config.init_window_s) {
+      wheel_abs_sum += std::abs(w.v);
+      ++wheel_n;
+    }
+  if (wheel_n && wheel_abs_sum / double(wheel_n) > config.still_speed_m_s) still = false;
+  rep.still_at_start = still;
+  rep.init_samples = n;
+  rep.gravity_m_s2 = accel_mean.norm();
+  if (std::abs(rep.gravity_m_s2 - kGravity_m_s2) > 0.3 * kGravity_m_s2)
+    throw InputError(imu_file, strf("the mean specific force over the first %.2f s is %.3f m/s², "
+                          "far from gravity (9.81): accelerations must be in m/s², gravity included",
+                          config.init_window_s, rep.gravity_m_s2));
+  if (!still)
+    rep.warnings.push_back(strf(
+        "the vehicle is not still over the first %.2f s: roll and pitch are levelled from a "
+        "moving average, the gyro bias starts at 0",
+        config.init_window_s));
+  else if (std::abs(rep.gravity_m_s2 - kGravity_m_s2) > 0.05 * kGravity_m_s2)
+    rep.warnings.push_back(strf("the accelerometer reads %.3f m/s² at rest (gravity 9.807)",
+                                rep.gravity_m_s2));
+
+  NominalState x0;
+  x0.R_odom_imu = level_from_gravity(accel_mean, rep.roll_deg, rep.pitch_deg);
+  rep.roll_deg *= kDeg;
+  rep.pitch_deg *= kDeg;
+  if (still) x0.gyro_bias_rad_s = gyro_mean;
+  rep.gyro_bias_init_rad_s = x0.gyro_bias_rad_s;
+  double v0_m_s = 0.0;
+  if (!still && wheel_speed_at(wheel, t0, v0_m_s))
+    x0.v_odom_imu = x0.R_odom_imu * T_base_imu.linear().transpose() * Eigen::Vector3d(v0_m_s, 0, 0);
+
+  Vector15d sigma0;
+  const double window_s = std::max(imu[n - 1].t - t0, 1e-3);
+  const double bg_sigma = still ? std::max(1e-4, 3.0 * config.gyro_noise_rad_s_sqrt_hz / std::sqrt(window_s))
+                                : config.init_gyro_bias_sigma_rad_s;
+  const double tilt_sigma = still ? 0.2 / kDeg : 2.0 / kDeg;
+  sigma0 << tilt_sigma, tilt_sigma, 1e-4,     // roll, pitch from gravity; yaw 0 by definition
+      1e-4, 1e-4, 1e-4,                       // the odom origin is the IMU at t0
+      Eigen::Vector3d::Constant(still ? 0.02 : (wheel.empty() ? 1.0 : 0.2)),
+      Eigen::Vector3d::Constant(bg_sigma),
+      Eigen::Vector3d::Constant(config.init_accel_bias_sigma_m_s2);
+  const Matrix15d P0 = sigma0.cwiseAbs2().asDiagonal();
+  EkfNoise noise{config.gyro_noise_rad_s_sqrt_hz, config.accel_noise_m_s2_sqrt_hz,
+                 config.gyro_bias_walk_rad_s2_sqrt_hz, config.accel_bias_walk_m_s3_sqrt_hz};
+  Ekf ekf(x0, P0, noise);
+
+  const Eigen::Isometry3d T_imu_lidar = T_base_imu.inverse() * T_base_lidar;
+  const Eigen::Vector3d wheel_sigma(config.wheel_speed_sigma_m_s, config.nhc_sigma_m_s,
+                                    config.nhc_sigma_m_s);
+  // The output motion is the chain of the filter's predicted increments,
+  //   T_out(k+1) = T_out(k) · T̂(k)⁻¹ · T̂⁻(k+1)     (T̂⁻: predicted, before the update),
+  // so a measurement update changes the motion that follows (velocity,
+  // biases) but never makes it jump: over a sweep the motion is the IMU's
+  // integration from the filtered state, which is what deskewing needs. (The
+  // updates move the unobservable yaw by a few 0.01° each at speed — jitter
+  // that would otherwise land inside every sweep.) T_out is pulled towards
+  // the filter's pose with time constant output_blend_s, so it stays
+  // levelled and does not drift away from it.
+  out.T_odom_lidar.reserve(imu.size());
+  Eigen::Isometry3d T_out_imu = ekf.state().T_odom_imu();
+  out.T_odom_lidar.push_back({imu[0].t, T_out_imu * T_imu_lidar});
+  size_t next_wheel = 0;  // first wheel sample not yet used
+  while (next_wheel < wheel.size() && wheel[next_wheel].t <= t0) ++next_wheel;
+  for (size_t k = 1; k < imu.size(); ++k) {
+    ImuInterval interval;
+    interval.dt_s = imu[k].t - imu[k - 1].t;
+    interval.gyro_rad_s = 0.5 * (imu[k].gyro + imu[k - 1].gyro);
+    interval.accel_m_s2 = 0.5 * (imu[k].accel + imu[k - 1].accel);
+    rep.max_imu_interval_s = std::max(rep.max_imu_interval_s, interval.dt_s);
+    if (interval.dt_s > config.max_imu_gap_s) ++rep.imu_gaps;
+    const Eigen::Isometry3d T_before = ekf.state().T_odom_imu();
+    ekf.predict(interval);
+    T_out_imu = T_out_imu * (T_before.inverse() * ekf.state().T_odom_imu());
+
+    // A wheel sample arrived in (t_k-1, t_k]: one update at t_k with the speed
+    // interpolated to t_k and the NHC (§IV-A: wheel speed as measurement).
+    bool fresh = false;
+    while (next_wheel < wheel.size() && wheel[next_wheel].t <= imu[k].t) {
+      fresh = true;
+      ++next_wheel;
+      ++rep.wheel_samples_used;
+    }
+    double v_m_s = 0.0;
+    if (fresh && wheel_speed_at(wheel, imu[k].t, v_m_s))
+      ekf.update_base_velocity(imu[k].gyro, T_base_imu, Eigen::Vector3d(v_m_s, 0, 0), wheel_sigma,
+                               0, 3, config.gate_chi2, rep.wheel);
+    else if (wheel.empty())
+      ekf.update_base_velocity(imu[k].gyro, T_base_imu, Eigen::Vector3d::Zero(), wheel_sigma, 1, 2,
+                               config.gate_chi2, rep.nhc_only);
+    rep.max_speed_m_s = std::max(rep.max_speed_m_s, ekf.state().v_odom_imu.norm());
+    const Vector6d to_filter = se3_log(T_out_imu.inverse() * ekf.state().T_odom_imu());
+    rep.max_output_offset_m = std::max(rep.max_output_offset_m, to_filter.tail<3>().norm());
+    rep.max_output_offset_deg = std::max(rep.max_output_offset_deg, to_filter.head<3>().norm() * kDeg);
+    if (config.output_blend_s > 0.0)
+      T_out_imu = T_out_imu * se3_exp(std::min(1.0, interval.dt_s / config.output_blend_s) * to_filter);
+    T_out_imu.linear() = Eigen::Quaterniond(T_out_imu.linear()).normalized().toRotationMatrix();
+    out.T_odom_lidar.push_back({imu[k].t, T_out_imu * T_imu_lidar});
+  }
+  rep.final_state = ekf.state();
+  rep.final_sigma = ekf.covariance().diagonal().cwiseSqrt();
+  if (rep.imu_gaps)
+    rep.warnings.push_back(strf("%zu IMU interval(s) longer than %.3f s (longest %.3f s)",
+                                rep.imu_gaps, config.max_imu_gap_s, rep.max_imu_interval_s));
+  const size_t rejected = rep.wheel.rejected + rep.nhc_only.rejected;
+  const size_t tried = rejected + rep.wheel.updates + rep.nhc_only.updates;
+  if (tried && rejected > tried / 100)
+    rep.warnings.push_back(strf("%zu of %zu velocity updates failed the χ² gate (%.1f %%): wheel "
+                                "slip, wrong extrinsics or noise settings",
+                                rejected, tried, 100.0 * double(rejected) / double(tried)));
+  return out;
+}
+
+nlohmann::json run(const DeskewConfig& config, StageContext& ctx) {
+  config.validate();
+  const io::Session session = io::open_session(ctx.session);
+  const io::SessionMeta& meta = session.meta;
+  if (session.kind == io::SessionKind::native) {
+    ctx.qa.input(session.dir / "session.yaml", "session");
+    if (fs::exists(session.dir / "lidar" / "stamps.txt"))
+      ctx.qa.input(session.dir / "lidar" / "stamps.txt", "stamps");
+  } else {
+    ctx.qa.input(session.dir / "times.txt", "stamps");
+  }
+
+  const ModeChoice mode = resolve_mode(config.mode, session);
+  const PointTimeSource point_time = point_time_source(meta.lidar);
+  log::info("mode " + mode.mode + " (" + mode.reason + ")");
+
+  const double sweep_s = meta.lidar.rate_hz > 0 ? 1.0 / meta.lidar.rate_hz : 0.1;
+  nlohmann::json doc;
+  doc["mode"] = mode.mode;
+  doc["mode_requested"] = config.mode;
+  doc["reason"] = mode.reason;
+  doc["point_time"] = {{"source", point_time.source},
+                       {"note", point_time.note},
+                       {"spin", meta.lidar.spin},
+                       {"start_azimuth_deg", meta.lidar.start_azimuth_deg}};
+  doc["scans"] = {{"count", session.size()},
+                  {"sweep_s", sweep_s},
+                  {"first_stamp_s", session.stamps.front()},
+                  {"last_stamp_s", session.stamps.back()}};
+
+  const fs::path motion_file = ctx.out / "motion.tum";
+  std::vector<io::ImuSample> imu;
+  std::vector<io::WheelSample> wheel;
+  if (mode.mode == "imu") {
+    if (!session.imu_csv.empty()) {
+      ctx.qa.input(session.imu_csv, "imu");
+      imu = io::read_imu(session.imu_csv);
+    }
+    if (!session.wheel_csv.empty()) {
+      ctx.qa.input(session.wheel_csv, "wheel");
+      wheel = io::read_wheel(session.wheel_csv);
+    }
+  }
+  const auto sensor_json = [&](bool present, double meta_rate, const std::vector<double>& t) {
+    nlohmann::json j = {{"present", present}, {"used", !t.empty()}, {"samples", t.size()},
+                        {"rate_hz_session", meta_rate}};
+    const double dt = median_interval(t);
+    j["rate_hz_measured"] = dt > 0 ? 1.0 / dt : 0.0;
+    j["first_s"] = t.empty() ? 0.0 : t.front();
+    j["last_s"] = t.empty() ? 0.0 : t.back();
+    return j;
+  };
+  doc["imu"] = sensor_json(!session.imu_csv.empty(), meta.imu_rate_hz, stamps_of(imu));
+  doc["wheel"] = sensor_json(!session.wheel_csv.empty(), meta.wheel_rate_hz, stamps_of(wheel));
+
+  if (mode.mode != "imu") {
+    // A motion.tum of an earlier imu run must not outlive it.
+    fs::remove(motion_file);
+    doc["compensation"] =
+        mode.mode == "cv"
+            ? "the odometry compensates each scan with a constant-velocity model from the previous "
+              "scans' motion"
+            : "none: the scans are used as recorded";
+    doc["motion_file"] = nullptr;
+    doc["estimator"] = "none";
+    doc["filter"] = nullptr;
+    doc["coverage"] = nullptr;
+    if (mode.mode == "off" && !meta.lidar.deskewed && config.mode == "off")
+      ctx.qa.warn("deskew.mode is off but the scans are raw sweeps: they stay motion-distorted");
+  } else {
+    if (meta.lidar.deskewed)
+      ctx.qa.warn("deskew.mode is imu but the scans are already motion-compensated "
+                  "(lidar.deskewed): they will be compensated twice");
+    if (point_time.source == "none")
+      ctx.qa.warn("the scans carry no per-point time and the sensor is not spinning: they pass "
+                  "through uncompensated (motion.tum still gives the odometry its prior)");
+    MotionResult motion = estimate_motion(imu, wheel, meta.T_base_imu, meta.T_base_lidar, config,
+                                          session.imu_csv);
+    const FilterReport& rep = motion.report;
+    for (const auto& w : rep.warnings) ctx.qa.warn(w);
+
+    // Every sweep [stamp, stamp + sweep] inside the motion's time span?
+    const double m0 = motion.T_odom_lidar.front().stamp, m1 = motion.T_odom_lidar.back().stamp;
+    size_t covered = 0;
+    for (double s : session.stamps)
+      if (s >= m0 && s + sweep_s <= m1) ++covered;
+    const size_t uncovered = session.size() - covered;
+    if (covered == 0)
+      throw InputError(!session.imu_csv.empty() ? session.imu_csv : session.wheel_csv,
+                       strf("covers %.6f .. %.6f s, but no scan's sweep lies inside (scans %.6f .. "
+                            "%.6f s): different clocks?",
+                            m0, m1, session.stamps.front(), session.stamps.back() + sweep_s));
+    if (uncovered)
+      ctx.qa.warn(strf("%zu of %zu scans' sweeps reach outside the motion (%.6f .. %.6f s): the "
+                       "motion is held at its ends there",
+                       uncovered, session.size(), m0, m1));
+    io::write_tum(motion_file, motion.T_odom_lidar);
+    ctx.qa.output(motion_file);
+
+    doc["compensation"] =
+        "later stages compensate each scan on read from motion.tum: p_stamp = T(stamp)^-1 "
+        "T(stamp + t) p";
+    doc["motion_file"] = "motion.tum";
+    doc["motion_frame"] =
+        "T_odom_lidar; odom is gravity-aligned (z up), at the IMU's position and heading (yaw 0) "
+        "at its first sample";
+    doc["estimator"] = rep.estimator;
+    doc["coverage"] = {{"motion_first_s", m0}, {"motion_last_s", m1}, {"poses", motion.T_odom_lidar.size()},
+                       {"scans_covered", covered}, {"scans_not_covered", uncovered}};
+    if (rep.estimator == "wheel-dead-reckoning") {
+      doc["filter"] = nullptr;
+    } else {
+      static const char* const kNames[3] = {"forward", "lateral", "vertical"};
+      const NominalState& xf = rep.final_state;
+      doc["filter"] = {
+          {"initialization",
+           {{"still", rep.still_at_start},
+            {"window_s", config.init_window_s},
+            {"samples", rep.init_samples},
+            {"gravity_m_s2", rep.gravity_m_s2},
+            {"roll_deg", rep.roll_deg},
+            {"pitch_deg", rep.pitch_deg},
+            {"gyro_bias_rad_s", vec(rep.gyro_bias_init_rad_s)}}},
+          {"wheel_updates", innovation_json(rep.wheel, kNames)},
+          {"nhc_only_updates", innovation_json(rep.nhc_only, kNames)},
+          {"wheel_samples_used", rep.wheel_samples_used},
+          {"imu_gaps", rep.imu_gaps},
+          {"max_imu_interval_s", rep.max_imu_interval_s},
+          {"max_speed_m_s", rep.max_speed_m_s},
+          {"output_offset", {{"blend_s", config.output_blend_s},
+                             {"max_m", rep.max_output_offset_m},
+                             {"max_deg", rep.max_output_offset_deg}}},
+          {"final",
+           {{"gyro_bias_rad_s", vec(xf.gyro_bias_rad_s)},
+            {"gyro_bias_sigma_rad_s", vec(rep.final_sigma.segment<3>(kBg))},
+            {"accel_bias_m_s2", vec(xf.accel_bias_m_s2)},
+            {"accel_bias_sigma_m_s2", vec(rep.final_sigma.segment<3>(kBa))},
+            {"position_sigma_m", vec(rep.final_sigma.segment<3>(kPos))},
+            {"attitude_sigma_deg", vec(rep.final_sigma.segment<3>(kTheta) * kDeg)},
+            {"position_m", vec(xf.p_odom_imu)}}}};
+      ctx.qa.quality()["nis_mean_per_dof"] =
+          doc["filter"]["wheel_updates"]["nis_mean_per_dof"].get<double>();
+      ctx.qa.quality()["gyro_bias_rad_s"] = vec(xf.gyro_bias_rad_s);
+      ctx.qa.quality()["accel_bias_m_s2"] = vec(xf.accel_bias_m_s2);
+      ctx.qa.quality()["still_at_start"] = rep.still_at_start;
+      ctx.qa.count("velocity_updates", double(rep.wheel.updates + rep.nhc_only.updates));
+      ctx.qa.count("velocity_updates_rejected", double(rep.wheel.rejected + rep.nhc_only.rejected));
+      ctx.qa.count("imu_gaps", double(rep.imu_gaps));
+    }
+    ctx.qa.count("motion_poses", double(motion.T_odom_lidar.size()));
+    ctx.qa.count("scans_not_covered", double(uncovered));
+  }
+  if (point_time.source == "none" && mode.mode == "cv")
+    ctx.qa.warn("the scans carry no per-point time and the sensor is not spinning: they pass "
+                "through uncompensated");
+
+  ctx.qa.count("scans", double(session.size()));
+  ctx.qa.count("imu_samples", double(imu.size()));
+  ctx.qa.count("wheel_samples", double(wheel.size()));
+  ctx.qa.quality()["mode"] = mode.mode;
+  ctx.qa.quality()["mode_reason"] = mode.reason;
+  ctx.qa.quality()["point_time"] = point_time.source;
+  ctx.qa.quality()["estimator"] = doc["estimator"];
+
+  const fs::path json_file = ctx.out / "deskew.json";
+  io::write_artifact(json_file, doc, "groundslam.deskew", 1);
+  ctx.qa.output(json_file);
+  doc["schema"] = "groundslam.deskew";
+  doc["version"] = 1;
+  return doc;
+}
+
+}  // namespace gs::deskew
