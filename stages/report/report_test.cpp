@@ -228,6 +228,11 @@ void write_work(const fs::path& work) {
   qa(work / "assemble-map" / "qa.json",
      qa_doc("assemble-map", 12.0, {{"floors", 2}}, {{"rasters", {ground, side}}}));
 
+  // A per-floor run repeating the site's raster (shown once).
+  json floor0 = qa_doc("assemble-map", 4.0, {{"points", 1.2e6}}, {{"rasters", {ground}}});
+  floor0["floor"] = 0;
+  qa(work / "assemble-map" / "floor_0.qa.json", floor0);
+
   io::write_tum(work / "odometry" / "trajectory.tum", lap(0.004, 0.0004));
   io::write_tum(work / "optimize" / "trajectory.tum", lap(0.0003, 0.0001));
 
@@ -298,6 +303,12 @@ TEST(ReportStage, WritesThePageAndItsQa) {
   EXPECT_EQ(html.find("href=\"http"), std::string::npos);
   EXPECT_NE(html.find("not run"), std::string::npos);      // deskew... associate never ran
   EXPECT_NE(html.find("incomplete"), std::string::npos);   // loop-close: no qa.json
+  EXPECT_NE(html.find("assemble-map (floor 0)"), std::string::npos);
+  size_t grounds = 0;
+  for (size_t at = html.find("ground residual, floor 0 —"); at != std::string::npos;
+       at = html.find("ground residual, floor 0 —", at + 1))
+    ++grounds;
+  EXPECT_EQ(grounds, 1u) << "the floor's raster is drawn once";
 
   const json qa = json::parse(read(work / "report" / "qa.json"));
   EXPECT_EQ(testing::schema_errors(qa, "qa.schema.json"), "");
@@ -327,6 +338,30 @@ TEST(ReportStage, AnEmptyWorkDirSaysWhatHasNotRun) {
   const json qa = json::parse(read(work / "report" / "qa.json"));
   EXPECT_EQ(testing::schema_errors(qa, "qa.schema.json"), "");
   EXPECT_EQ(qa["counts"]["plots"], 0);
+}
+
+TEST(ReportStage, ShowsBrokenInputsInsteadOfFailing) {
+  testing::TempDir dir;
+  const fs::path work = dir / "work";
+  write(work / "associate" / "qa.json", "{ not json");
+  write(work / "odometry" / "trajectory.tum", "100.0 0 0 0 0 0 0 1\n99.0 1 0 0 0 0 0 1\n");
+  write(work / "odometry" / "scans.csv", "scan,foo\n0,1\n");
+  json bad_raster = qa_doc("assemble-map", 1.0, json::object(),
+                           {{"rasters", {{{"name", "g"}, {"kind", "ground_residual"}, {"width", 2},
+                                          {"height", 2}, {"x0", 0}, {"y0", 0}, {"cell_m", 1},
+                                          {"values", {1, 2, 3}}}}}});
+  write(work / "assemble-map" / "qa.json", bad_raster.dump());
+  const auto r = testing::run(testing::bin("report").string() + " --work " + work.string() +
+                              " --log-level error");
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  const std::string html = read(work / "report" / "index.html");
+  EXPECT_NE(html.find("not valid JSON"), std::string::npos);          // associate's qa.json
+  EXPECT_NE(html.find("line 2"), std::string::npos);                  // the trajectory's bad stamp
+  EXPECT_NE(html.find("Not in scans.csv: sliding-map size"), std::string::npos);
+  EXPECT_NE(html.find("&#39;values&#39; holds 3 cells"), std::string::npos);
+  const json qa = json::parse(read(work / "report" / "qa.json"));
+  EXPECT_EQ(testing::schema_errors(qa, "qa.schema.json"), "");
+  EXPECT_GE(qa["warnings"].size(), 3u);
 }
 
 TEST(ReportStage, RejectsABadThreshold) {
