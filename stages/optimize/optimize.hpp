@@ -1,0 +1,96 @@
+// groundslam-optimize: Ground-Odom (paper §IV-E, Fig. 5 step 1). The
+// key-frame poses of the odometry and the ground landmarks of associate in
+// one Levenberg–Marquardt solve of eq. (18): odometry edges weighted by
+// their covariance + SE3-plane factors of eq. (19) (pipeline/pose_graph.hpp).
+//
+// Reads   WORK/keyframe-export/keyframes.json   key-frames, odometry edges + covariance
+//         WORK/ground-fit/planes.json           Π^j and Σ_Π^j per key-frame
+//         WORK/associate/landmarks.json         which observations form a landmark
+//         WORK/associate/floors.json            which landmarks form a floor
+//         WORK/odometry/trajectory.tum          one pose per scan (carried over)
+// Writes  WORK/optimize/keyframes_optimized.json  (output_schema/keyframes_optimized.schema.json)
+//         WORK/optimize/trajectory.tum            one pose per scan:
+//           T_world_scan = T_world_kf(opt) · T_world_kf(odom)⁻¹ · T_world_scan(odom)
+//
+// One landmark per floor: the landmarks associate merged into a floor (a
+// level revisited) become one landmark, anchored at the earliest anchor
+// key-frame; ramps and short level pieces stay landmarks of their own.
+// ground: false is the paper's ICP-Odom (the result equals the odometry).
+// Without ground observations (or without associate's output) the graph has
+// odometry edges only: the stage succeeds, equal to the odometry, and warns.
+#pragma once
+
+#include <filesystem>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "io/keyframes.hpp"
+#include "pipeline/pose_graph.hpp"
+#include "pipeline/runtime.hpp"
+
+namespace gs::optimize {
+
+struct OptimizeConfig {
+  bool ground = true;                   // SE3-plane factors (false: ICP-Odom, odometry edges only)
+  bool one_landmark_per_floor = true;   // merge a floor's landmarks into one
+  int max_iterations = 100;             // LM iterations at most
+  double function_tolerance = 1e-10;    // relative cost change for convergence
+  std::string plane_loss = "none";      // robust loss on the plane factors: none | huber | cauchy
+  double plane_loss_scale = 3.0;        // its scale in σ (whitened residual)
+  template <class V>
+  void visit(V& v) {
+    v("ground", ground, "SE3-plane factors of eq. (19); false: odometry edges only (ICP-Odom)");
+    v("one_landmark_per_floor", one_landmark_per_floor,
+      "the landmarks of one floor (revisits of a level) become one landmark");
+    v("max_iterations", max_iterations, "Levenberg-Marquardt iterations at most");
+    v("function_tolerance", function_tolerance, "relative cost change below which LM has converged");
+    v.choice("plane_loss", plane_loss, {"none", "huber", "cauchy"}, "robust loss on the plane factors");
+    v("plane_loss_scale", plane_loss_scale, "scale of the plane loss in sigma (whitened residual)");
+  }
+  void validate() const;  // ConfigError when a value is out of range
+};
+
+// One accepted ground observation of planes.json.
+struct GroundObservation {
+  int keyframe = 0;
+  Eigen::Vector3d cp_kf = Eigen::Vector3d::Zero();
+  Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
+};
+
+// A landmark of landmarks.json: its anchor, initial CP, floor, observers.
+struct LandmarkMembership {
+  int id = 0;
+  int anchor = 0;
+  int floor = -1;
+  Eigen::Vector3d cp_anchor = Eigen::Vector3d::Zero();
+  std::vector<int> keyframes;
+};
+
+std::vector<GroundObservation> read_planes(const std::filesystem::path& file);
+std::vector<LandmarkMembership> read_landmarks(const std::filesystem::path& file);
+// floors.json: the landmark ids of each floor, by floor id.
+std::vector<std::pair<int, std::vector<int>>> read_floors(const std::filesystem::path& file);
+
+// The graph: key-frame poses and odometry edges, and (when ground) one
+// landmark per floor plus the non-floor landmarks, with their observations.
+// InputError naming the file when a landmark names a key-frame without an
+// accepted observation.
+pose_graph::Graph build_graph(const io::Keyframes& keyframes, const std::vector<GroundObservation>& planes,
+                              const std::vector<LandmarkMembership>& landmarks,
+                              const std::vector<std::pair<int, std::vector<int>>>& floors,
+                              bool one_landmark_per_floor, const std::filesystem::path& landmarks_file);
+
+pose_graph::SolverOptions solver_options(const OptimizeConfig& config, int threads);
+
+// keyframes_optimized.json (without schema and version).
+nlohmann::json keyframes_optimized_json(const io::Keyframes& keyframes, const pose_graph::SolveResult& result,
+                                        const OptimizeConfig& config);
+
+struct Result {
+  pose_graph::SolveResult solve;
+  bool ground_used = false;  // plane factors in the graph
+};
+Result run(const OptimizeConfig& config, StageContext& ctx);
+
+}  // namespace gs::optimize
