@@ -190,27 +190,39 @@ MotionResult estimate_motion(const std::vector<io::ImuSample>& imu,
   // initial attitude): roll and pitch from the mean specific force, yaw 0;
   // when the vehicle is still, the mean gyro rate is the gyro bias.
   const double t0 = imu.front().t;
-  Eigen::Vector3d gyro_mean = Eigen::Vector3d::Zero(), accel_mean = Eigen::Vector3d::Zero();
+  Eigen::Vector3d gyro_mean, accel_mean;
   size_t n = 0;
-  while (n < imu.size() && (n == 0 || imu[n].t <= t0 + config.init_window_s)) {
-    gyro_mean += imu[n].gyro;
-    accel_mean += imu[n].accel;
-    ++n;
-  }
-  gyro_mean /= double(n);
-  accel_mean /= double(n);
-  bool still = n >= 10;
-  for (size_t i = 0; i < n && still; ++i)
-    still = (imu[i].gyro - gyro_mean).norm() <= config.still_gyro_rad_s &&
-            (imu[i].accel - accel_mean).norm() <= config.still_accel_m_s2;
-  double wheel_abs_sum = 0.0;
-  size_t wheel_n = 0;
-  for (const auto& w : wheel)
-    if (w.t <= t0 + config.init_window_s) {
-      wheel_abs_sum += std::abs(w.v);
-      ++wheel_n;
+  bool still = false;
+  // The window halves (down to a quarter) until it is still: a recording
+  // may start moving before init_window_s.
+  for (double window_s = config.init_window_s;; window_s *= 0.5) {
+    const bool last_try = window_s < 0.2 * config.init_window_s;
+    if (last_try) window_s = config.init_window_s;  // not still: level from the whole window
+    gyro_mean.setZero();
+    accel_mean.setZero();
+    n = 0;
+    while (n < imu.size() && (n == 0 || imu[n].t <= t0 + window_s)) {
+      gyro_mean += imu[n].gyro;
+      accel_mean += imu[n].accel;
+      ++n;
     }
-  if (wheel_n && wheel_abs_sum / double(wheel_n) > config.still_speed_m_s) still = false;
+    gyro_mean /= double(n);
+    accel_mean /= double(n);
+    if (last_try) break;
+    still = n >= 10;
+    for (size_t i = 0; i < n && still; ++i)
+      still = (imu[i].gyro - gyro_mean).norm() <= config.still_gyro_rad_s &&
+              (imu[i].accel - accel_mean).norm() <= config.still_accel_m_s2;
+    double wheel_abs_sum = 0.0;
+    size_t wheel_n = 0;
+    for (const auto& w : wheel)
+      if (w.t <= t0 + window_s) {
+        wheel_abs_sum += std::abs(w.v);
+        ++wheel_n;
+      }
+    if (wheel_n && wheel_abs_sum / double(wheel_n) > config.still_speed_m_s) still = false;
+    if (still) break;
+  }
   rep.still_at_start = still;
   rep.init_samples = n;
   rep.gravity_m_s2 = accel_mean.norm();
@@ -220,7 +232,7 @@ MotionResult estimate_motion(const std::vector<io::ImuSample>& imu,
                           config.init_window_s, rep.gravity_m_s2));
   if (!still)
     rep.warnings.push_back(strf(
-        "the vehicle is not still over the first %.2f s: roll and pitch are levelled from a "
+        "the vehicle is not still over the first %.2f s (nor its first half or quarter): roll and pitch are levelled from a "
         "moving average, the gyro bias starts at 0",
         config.init_window_s));
   else if (std::abs(rep.gravity_m_s2 - kGravity_m_s2) > 0.05 * kGravity_m_s2)

@@ -25,7 +25,7 @@ namespace gs::deskew {
 
 struct DeskewConfig {
   std::string mode = "auto";                 // auto | imu | cv | off (auto: imu with IMU or wheel data, off for deskewed scans, cv otherwise)
-  double init_window_s = 1.0;                // static alignment uses the IMU samples of the first this many seconds [s]
+  double init_window_s = 1.0;                // static alignment uses the IMU samples of the first this many seconds, halved to a quarter while not still [s]
   double still_gyro_rad_s = 0.05;            // still: every gyro sample of the window within this of the mean [rad/s]
   double still_accel_m_s2 = 0.5;             // still: every accel sample of the window within this of the mean [m/s²]
   double still_speed_m_s = 0.05;             // still: the mean wheel speed |v| of the window below this [m/s]
@@ -45,7 +45,7 @@ struct DeskewConfig {
   void visit(V& v) {
     v.choice("mode", mode, {"auto", "imu", "cv", "off"},
              "auto | imu | cv | off (auto: imu with IMU or wheel data, off for deskewed scans, cv otherwise)");
-    v("init_window_s", init_window_s, "static alignment uses the IMU samples of the first this many seconds [s]");
+    v("init_window_s", init_window_s, "static alignment uses the IMU samples of the first this many seconds, halved to a quarter while not still [s]");
     v("still_gyro_rad_s", still_gyro_rad_s, "still: every gyro sample of the window within this of the mean [rad/s]");
     v("still_accel_m_s2", still_accel_m_s2, "still: every accel sample of the window within this of the mean [m/s²]");
     v("still_speed_m_s", still_speed_m_s, "still: the mean wheel speed |v| of the window below this [m/s]");
