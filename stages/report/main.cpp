@@ -25,5 +25,11 @@ int main(int argc, char** argv) {
         a.get_option("--session")
             ->description("recorded session (optional): its ground truth is drawn beside the "
                           "trajectories");
+        a.footer(
+            "Reads WORK/*/qa.json and WORK/*/floor_*.qa.json, WORK/*/trajectory.tum,\n"
+            "WORK/odometry/scans.csv, WORK/evaluate/ate.json, assemble-map's quality.rasters,\n"
+            "WORK/loop-close/loops.json and WORK/keyframe-export/keyframes.json; a section whose\n"
+            "input is absent says so. Thresholds past which a figure is marked: report.* (see\n"
+            "--print-config). Formats: stages/report/report.hpp.");
       });
 }

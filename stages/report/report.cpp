@@ -829,7 +829,7 @@ std::string Builder::details_section() {
          "</p>\n";
     // Flags and warnings first: they are what a person looks for.
     for (const auto& f : flags_)
-      if (f.stage == s.stage || f.stage == s.label())
+      if (f.stage == s.label())
         o += "<p class=\"flag\">" + escape("threshold: " + f.message) + "</p>\n";
     for (const auto& w : d.value("warnings", json::array()))
       if (w.is_string()) o += "<p class=\"warning\">" + escape(w.get<std::string>()) + "</p>\n";
@@ -871,7 +871,7 @@ std::string Builder::overview() {
   std::vector<std::vector<Cell>> rows;
   auto flags_of = [&](const StageQa& s) {
     return std::count_if(flags_.begin(), flags_.end(),
-                         [&](const Flag& f) { return f.stage == s.stage || f.stage == s.label(); });
+                         [&](const Flag& f) { return f.stage == s.label(); });
   };
   std::vector<std::string> listed;
   auto row = [&](const StageQa& s) {
