@@ -1,0 +1,136 @@
+// groundslam-loop-close: Ground-SLAM (paper §IV-E, Fig. 5 step 2). Loop
+// candidates in the Ground-Odom estimate, verified by registering the two
+// key-frames' local maps, then the joint re-optimization of eq. (18) with
+// odometry, ground and loop residuals, a robust loss on the loops.
+//
+// Candidates (find_candidates): key-frames i < j
+//   - on the SAME floor of associate/floors.json (both key-frames' ground
+//     observations belong to it). A key-frame on a ramp or without a ground
+//     observation has no floor and gets no loop: a loop between two floors of
+//     look-alike garage levels is impossible by construction;
+//   - far apart along the trajectory: j − i ≥ min_keyframe_separation and
+//     path length between them ≥ min_path_separation_m;
+//   - close in the Ground-Odom estimate: ‖t_i − t_j‖ ≤ r_ij with
+//       r_ij = min(max_search_radius_m, search_radius_m + radius_sigma · σ_ij),
+//     σ_ij the largest 1σ of the translation of T_i_j's covariance composed
+//     along the odometry chain i → j (the drift the loop may have to absorb).
+//   One candidate per key-frame j (its nearest i), at most one per
+//   candidate_stride consecutive key-frames.
+// Verification (verify_candidate): point-to-plane ICP (pipeline/registration)
+// of j's local map onto i's from the graph's guess T_i_j, coarse then fine;
+// accepted when converged, fitness (matched fraction of the source) ≥
+// min_fitness, symmetric overlap ≥ min_overlap, RMS ≤ max_rms_m, and the
+// correction of the guess within the search radius and max_correction_deg.
+// The edge's covariance is Censi's, calibrated (scale and floors).
+//
+// Writes WORK/loop-close/loops.json (output_schema/loops.schema.json: every
+// candidate, accepted or not and why), WORK/loop-close/trajectory.tum (one
+// pose per scan, carried over from the key-frames as optimize does) and
+// WORK/loop-close/keyframes_optimized.json (the final graph). enabled: false
+// (the ablation's Ground-Odom): no candidates, the trajectory is optimize's.
+#pragma once
+
+#include <filesystem>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "pipeline/pose_graph.hpp"
+#include "pipeline/registration.hpp"
+#include "pipeline/runtime.hpp"
+
+namespace gs::loop_close {
+
+struct LoopCloseConfig {
+  bool enabled = true;                   // false: no loop closure (the trajectory is optimize's)
+  double search_radius_m = 4.0;          // base search radius [m]
+  double radius_sigma = 3.0;             // + this many σ of the chain-composed translation uncertainty
+  double max_search_radius_m = 15.0;     // search radius at most [m]
+  double min_path_separation_m = 30.0;   // path length between the two key-frames at least [m]
+  int min_keyframe_separation = 10;      // key-frame ids at least this far apart
+  int candidate_stride = 3;              // at most one candidate per this many consecutive key-frames
+  double voxel_m = 0.25;                 // local maps downsampled to this voxel before ICP [m]
+  double coarse_correspondence_m = 3.0;  // first ICP pass: matches up to this far [m]
+  IcpConfig icp;                         // the fine ICP pass
+  double range_sigma_m = 0.02;           // point noise for Censi's covariance: range 1σ [m]
+  double angle_sigma_rad = 0.0015;       // ... angular 1σ [rad]
+  double min_fitness = 0.4;              // matched fraction of the source points at least
+  double min_overlap = 0.4;              // symmetric overlap at least
+  double overlap_distance_m = 0.3;       // a point overlaps when the other map has a point this close [m]
+  double max_rms_m = 0.15;               // point-to-plane RMS of the matches at most [m]
+  double max_correction_deg = 10.0;      // ICP may turn the guess by at most this [deg]
+  CovarianceCalibration covariance;      // the accepted edge's covariance
+  std::string loss = "cauchy";           // robust loss on the loop residuals: none | huber | cauchy
+  double loss_scale = 3.0;               // its scale in σ (whitened residual)
+  bool annealing = true;                 // the loop loss narrows from wide to loss_scale over several solves
+  int max_iterations = 100;              // LM iterations per solve at most
+  template <class V>
+  void visit(V& v) {
+    v("enabled", enabled, "loop closure on; false: the trajectory is optimize's (Ground-Odom)");
+    v("search_radius_m", search_radius_m, "base search radius [m]");
+    v("radius_sigma", radius_sigma, "plus this many sigma of the chain-composed translation uncertainty");
+    v("max_search_radius_m", max_search_radius_m, "search radius at most [m]");
+    v("min_path_separation_m", min_path_separation_m, "path length between the two key-frames at least [m]");
+    v("min_keyframe_separation", min_keyframe_separation, "key-frame ids at least this far apart");
+    v("candidate_stride", candidate_stride, "at most one candidate per this many consecutive key-frames");
+    v("voxel_m", voxel_m, "local maps downsampled to this voxel before ICP [m]");
+    v("coarse_correspondence_m", coarse_correspondence_m, "first ICP pass: matches up to this far [m]");
+    v.section("icp", icp, "the fine ICP pass");
+    v("range_sigma_m", range_sigma_m, "point noise for the covariance: range 1-sigma [m]");
+    v("angle_sigma_rad", angle_sigma_rad, "point noise for the covariance: angular 1-sigma [rad]");
+    v("min_fitness", min_fitness, "matched fraction of the source points at least");
+    v("min_overlap", min_overlap, "symmetric overlap at least");
+    v("overlap_distance_m", overlap_distance_m, "a point overlaps when the other map has a point this close [m]");
+    v("max_rms_m", max_rms_m, "point-to-plane RMS of the matches at most [m]");
+    v("max_correction_deg", max_correction_deg, "ICP may turn the guess by at most this [deg]");
+    v.section("covariance", covariance, "the accepted loop edge's covariance: Censi's, scaled and floored");
+    v.choice("loss", loss, {"none", "huber", "cauchy"}, "robust loss on the loop residuals");
+    v("loss_scale", loss_scale, "scale of the loop loss in sigma (whitened residual)");
+    v("annealing", annealing, "the loop loss narrows from wide to loss_scale over several solves");
+    v("max_iterations", max_iterations, "Levenberg-Marquardt iterations per solve at most");
+  }
+  void validate() const;  // ConfigError when a value is out of range
+};
+
+struct Candidate {
+  int from = 0, to = 0;            // key-frames i < j
+  int floor = -1;
+  double distance_m = 0.0;         // ‖t_i − t_j‖ in the Ground-Odom estimate
+  double radius_m = 0.0;           // r_ij
+  double path_separation_m = 0.0;  // path length between them
+};
+
+// floor_of_keyframe[k]: the floor id of key-frame k, -1 when none.
+std::vector<Candidate> find_candidates(const std::vector<Eigen::Isometry3d>& T_world_kf,
+                                       const std::vector<pose_graph::RelativeEdge>& odometry,
+                                       const std::vector<int>& floor_of_keyframe, const LoopCloseConfig& config);
+
+struct Verification {
+  bool accepted = false;
+  std::string reason;              // "accepted" or why not
+  double fitness = 0.0;            // matched fraction of the source points
+  double overlap = 0.0;            // min of the two directions' overlap fractions
+  double rms_m = 0.0;
+  int iterations = 0;
+  double correction_m = 0.0;       // ICP's change of the guess
+  double correction_deg = 0.0;
+  Eigen::Isometry3d T_from_to = Eigen::Isometry3d::Identity();
+  Matrix6d cov = Matrix6d::Identity();
+};
+
+// Registers the `to` local map (its LiDAR frame) onto the `from` one from the
+// guess T_from_to. Both maps already downsampled.
+Verification verify_candidate(const std::vector<Eigen::Vector3d>& from_map, const std::vector<Eigen::Vector3d>& to_map,
+                              const Eigen::Isometry3d& T_from_to_guess, double search_radius_m,
+                              const LoopCloseConfig& config);
+
+struct Result {
+  std::vector<Candidate> candidates;
+  std::vector<Verification> verifications;  // one per candidate
+  int accepted = 0;
+  pose_graph::SolveResult solve;            // the joint re-optimization (when any loop was accepted)
+  bool reoptimized = false;
+};
+Result run(const LoopCloseConfig& config, StageContext& ctx);
+
+}  // namespace gs::loop_close
