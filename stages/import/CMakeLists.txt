@@ -1,0 +1,26 @@
+# groundslam-import: ROS 1 bags and PCD folders to native sessions.
+#
+# Debian ships ROS 1's bag libraries without a usable CMake package (their
+# catkin config and pkg-config files name ROS 2 pluginlib, which has no .pc),
+# so they are found and linked explicitly. Only the .cpp files that read or
+# write bags include ROS headers (bag_import.cpp, bag_fixture.cpp).
+set(GS_ROS1_LIBS rosbag_storage roscpp_serialization rostime cpp_common console_bridge roslz4
+    class_loader ament_index_cpp rcutils rcpputils boost_filesystem)
+set(GS_ROS1_LINK "")
+foreach(lib ${GS_ROS1_LIBS})
+  find_library(GS_ROS1_${lib} NAMES ${lib} REQUIRED)
+  list(APPEND GS_ROS1_LINK ${GS_ROS1_${lib}})
+endforeach()
+add_library(groundslam_ros1 INTERFACE)
+# rosbag/bag.h includes pluginlib/class_loader.hpp, whose ROS 2 headers live
+# one folder deeper than ROS 1 code expects.
+target_include_directories(groundslam_ros1 SYSTEM INTERFACE
+  /usr/include/pluginlib /usr/include/class_loader /usr/include/rcutils
+  /usr/include/rcpputils /usr/include/ament_index_cpp)
+target_link_libraries(groundslam_ros1 INTERFACE ${GS_ROS1_LINK})
+
+add_library(groundslam_import STATIC import.cpp point_time.cpp bag_import.cpp pcd_import.cpp)
+target_link_libraries(groundslam_import PUBLIC groundslam_io PRIVATE groundslam_ros1)
+groundslam_warnings(groundslam_import)
+groundslam_stage(import SOURCES main.cpp LIBS groundslam_import CLI11::CLI11)
+groundslam_test(import_test SOURCES import_test.cpp bag_fixture.cpp LIBS groundslam_import groundslam_ros1)
