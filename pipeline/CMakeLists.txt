@@ -4,13 +4,9 @@ add_library(groundslam_pipeline STATIC
   files.cpp
   geometry.cpp
   log.cpp
-  motion.cpp
-  plane.cpp
   pose_graph.cpp
   qa.cpp
-  registration.cpp
-  runtime.cpp
-  sliding_map.cpp)
+  runtime.cpp)
 target_include_directories(groundslam_pipeline PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(groundslam_pipeline
   PUBLIC Eigen3::Eigen yaml-cpp nlohmann_json::nlohmann_json OpenMP::OpenMP_CXX
@@ -27,8 +23,6 @@ groundslam_test(pipeline_test
   SOURCES config_test.cpp files_test.cpp geometry_test.cpp
   LIBS groundslam_pipeline)
 
-groundslam_test(registration_test SOURCES registration_test.cpp sliding_map_test.cpp motion_test.cpp LIBS groundslam_pipeline groundslam_io)
-
-groundslam_test(plane_test SOURCES plane_test.cpp LIBS groundslam_pipeline)
-
 groundslam_test(pose_graph_test SOURCES pose_graph_test.cpp LIBS groundslam_pipeline)
+
+groundslam_test(registration_test SOURCES registration_test.cpp sliding_map_test.cpp motion_test.cpp LIBS groundslam_pipeline groundslam_io)
