@@ -4,9 +4,12 @@ add_library(groundslam_pipeline STATIC
   files.cpp
   geometry.cpp
   log.cpp
+  motion.cpp
   pose_graph.cpp
   qa.cpp
-  runtime.cpp)
+  registration.cpp
+  runtime.cpp
+  sliding_map.cpp)
 target_include_directories(groundslam_pipeline PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(groundslam_pipeline
   PUBLIC Eigen3::Eigen yaml-cpp nlohmann_json::nlohmann_json OpenMP::OpenMP_CXX
