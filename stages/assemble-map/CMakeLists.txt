@@ -1,0 +1,9 @@
+# groundslam-assemble-map: the floor and site maps; OctoMap only in assemble_map.cpp.
+find_package(octomap REQUIRED)
+add_library(groundslam_assemble-map STATIC assemble_map.cpp)
+target_link_libraries(groundslam_assemble-map PUBLIC groundslam_io PRIVATE ${OCTOMAP_LIBRARIES})
+target_include_directories(groundslam_assemble-map SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS})
+groundslam_warnings(groundslam_assemble-map)
+
+groundslam_stage(assemble-map SOURCES main.cpp LIBS groundslam_assemble-map)
+groundslam_test(assemble-map_test SOURCES assemble_map_test.cpp LIBS groundslam_assemble-map)

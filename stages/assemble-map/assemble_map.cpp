@@ -1,0 +1,336 @@
+#include "stages/assemble-map/assemble_map.hpp"
+
+#include <octomap/OcTree.h>
+
+#include <Eigen/Eigenvalues>
+#include <algorithm>
+#include <cmath>
+#include <fstream>
+#include <limits>
+
+#include "io/json_artifact.hpp"
+#include "io/keyframes.hpp"
+#include "io/pcd.hpp"
+#include "io/session.hpp"
+#include "io/trajectory.hpp"
+#include "pipeline/errors.hpp"
+#include "pipeline/log.hpp"
+#include "pipeline/motion.hpp"
+#include "pipeline/registration.hpp"
+
+namespace gs::assemble_map {
+
+namespace fs = std::filesystem;
+using json = nlohmann::json;
+
+void AssembleMapConfig::validate() const {
+  auto require = [](bool ok, const char* what) {
+    if (!ok) throw ConfigError(std::string("assemble-map.") + what);
+  };
+  require(voxel_m > 0, "voxel_m must be > 0");
+  require(octree_resolution_m > 0, "octree_resolution_m must be > 0");
+  require(max_ray_m > 0, "max_ray_m must be > 0");
+  require(octree_points_per_scan > 0, "octree_points_per_scan must be > 0");
+  require(octree_scan_stride >= 1, "octree_scan_stride must be >= 1");
+  require(max_range_m > min_range_m && min_range_m >= 0, "max_range_m must be > min_range_m >= 0");
+  require(ground_band_m > 0, "ground_band_m must be > 0");
+  require(thickness_voxel_m > 0, "thickness_voxel_m must be > 0");
+  require(raster_cell_m > 0, "raster_cell_m must be > 0");
+  require(raster_max_cells >= 8, "raster_max_cells must be >= 8");
+}
+
+void VoxelCentroids::add(const Eigen::Vector3d& p) {
+  const Eigen::Vector3i c = (p * inv_).array().floor().cast<int>();
+  Cell& cell = cells_[voxel_key(c)];
+  cell.sum += p;
+  ++cell.n;
+}
+
+std::vector<Eigen::Vector3d> VoxelCentroids::centroids() const {
+  std::vector<Eigen::Vector3d> out;
+  out.reserve(cells_.size());
+  for (const auto& kv : cells_) out.push_back(kv.second.sum / kv.second.n);
+  std::sort(out.begin(), out.end(), [](const auto& a, const auto& b) {
+    return a.x() != b.x() ? a.x() < b.x() : a.y() != b.y() ? a.y() < b.y() : a.z() < b.z();
+  });
+  return out;
+}
+
+Thickness ground_thickness(const std::vector<Eigen::Vector3d>& points, const Eigen::Vector3d& n, double d,
+                           double band_m, double voxel_m) {
+  VoxelCentroids v(voxel_m);
+  for (const auto& p : points)
+    if (std::abs(n.dot(p) - d) <= band_m) v.add(p);
+  const std::vector<Eigen::Vector3d> g = v.centroids();
+  Thickness t;
+  t.points = int(g.size());
+  t.normal = n;
+  t.offset_m = d;
+  if (g.size() < 3) return t;
+  Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+  for (const auto& p : g) mean += p;
+  mean /= double(g.size());
+  Eigen::Matrix3d C = Eigen::Matrix3d::Zero();
+  for (const auto& p : g) C += (p - mean) * (p - mean).transpose();
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es(C);
+  Eigen::Vector3d nf = es.eigenvectors().col(0);
+  if (nf.dot(n) < 0) nf = -nf;
+  double s2 = 0;
+  for (const auto& p : g) s2 += std::pow(nf.dot(p - mean), 2);
+  t.rms_m = std::sqrt(s2 / double(g.size()));
+  t.normal = nf;
+  t.offset_m = nf.dot(mean);
+  return t;
+}
+
+namespace {
+// A raster over (u, w) = two coordinates of the points; f accumulates per cell.
+template <class F>
+json raster(const std::string& name, const std::vector<Eigen::Vector3d>& points, int iu, int iw, double cell_m,
+            int max_cells, F&& f) {
+  double u0 = 0, w0 = 0, u1 = 0, w1 = 0;
+  if (!points.empty()) {
+    u0 = u1 = points[0][iu];
+    w0 = w1 = points[0][iw];
+    for (const auto& p : points)
+      u0 = std::min(u0, p[iu]), u1 = std::max(u1, p[iu]), w0 = std::min(w0, p[iw]), w1 = std::max(w1, p[iw]);
+  }
+  const double span = std::max(u1 - u0, w1 - w0);
+  const double cell = std::max(cell_m, span / max_cells);
+  const int W = std::max(1, int(std::ceil((u1 - u0) / cell + 1e-9))), H = std::max(1, int(std::ceil((w1 - w0) / cell + 1e-9)));
+  std::vector<double> v(size_t(W) * size_t(H), std::numeric_limits<double>::quiet_NaN());
+  for (const auto& p : points) {
+    const int c = std::min(W - 1, int((p[iu] - u0) / cell)), r = std::min(H - 1, int((p[iw] - w0) / cell));
+    f(v[size_t(r) * size_t(W) + size_t(c)], p);
+  }
+  json values = json::array();
+  for (double x : v) values.push_back(std::isnan(x) ? json() : json(x));
+  return {{"name", name}, {"width", W}, {"height", H}, {"x0", u0}, {"y0", w0}, {"cell_m", cell}, {"values", values}};
+}
+}  // namespace
+
+json raster_top(const std::vector<Eigen::Vector3d>& points, double cell_m, int max_cells) {
+  return raster("top", points, 0, 1, cell_m, max_cells, [](double& c, const Eigen::Vector3d& p) {
+    c = std::isnan(c) ? p.z() : std::max(c, p.z());
+  });
+}
+
+json raster_side(const std::vector<Eigen::Vector3d>& points, double cell_m, int max_cells) {
+  return raster("side", points, 0, 2, cell_m, max_cells, [](double& c, const Eigen::Vector3d&) {
+    c = std::isnan(c) ? 1.0 : c + 1.0;
+  });
+}
+
+struct Octree::Impl {
+  octomap::OcTree tree;
+  double max_ray_m;
+  size_t rays = 0;
+  Impl(double res, double max_ray) : tree(res), max_ray_m(max_ray) {}
+};
+
+Octree::Octree(double resolution_m, double max_ray_m) : impl_(new Impl(resolution_m, max_ray_m)) {}
+Octree::~Octree() { delete impl_; }
+
+void Octree::insert(const std::vector<Eigen::Vector3d>& points_world, const Eigen::Vector3d& origin_world) {
+  octomap::Pointcloud cloud;
+  cloud.reserve(points_world.size());
+  for (const auto& p : points_world) cloud.push_back(float(p.x()), float(p.y()), float(p.z()));
+  impl_->tree.insertPointCloud(cloud, octomap::point3d(float(origin_world.x()), float(origin_world.y()), float(origin_world.z())),
+                               impl_->max_ray_m, /*lazy_eval=*/false, /*discretize=*/true);
+  impl_->rays += points_world.size();
+}
+
+OctreeStats Octree::finish_and_write(const fs::path& file) {
+  impl_->tree.updateInnerOccupancy();
+  impl_->tree.prune();
+  OctreeStats s;
+  s.rays = impl_->rays;
+  for (auto it = impl_->tree.begin_leafs(), end = impl_->tree.end_leafs(); it != end; ++it)
+    (impl_->tree.isNodeOccupied(*it) ? s.occupied_leaves : s.free_leaves) += 1;
+  const fs::path tmp = file.string() + ".tmp";
+  if (!impl_->tree.writeBinary(tmp.string())) throw std::runtime_error("cannot write " + tmp.string());
+  fs::rename(tmp, file);
+  return s;
+}
+
+int octree_state(const fs::path& file, const Eigen::Vector3d& p) {
+  octomap::OcTree tree(0.1);
+  if (!tree.readBinary(file.string())) throw InputError(file, "not an OctoMap binary tree");
+  const octomap::OcTreeNode* n = tree.search(p.x(), p.y(), p.z());
+  if (!n) return -1;
+  return tree.isNodeOccupied(n) ? 1 : 0;
+}
+
+namespace {
+std::vector<Eigen::Vector3d> stride_sample(const std::vector<Eigen::Vector3d>& pts, int target) {
+  if (int(pts.size()) <= target) return pts;
+  std::vector<Eigen::Vector3d> out;
+  const double step = double(pts.size()) / target;
+  for (double i = 0; i < double(pts.size()); i += step) out.push_back(pts[size_t(i)]);
+  return out;
+}
+
+// The final trajectory: loop-close, else optimize, else odometry.
+fs::path final_trajectory(const fs::path& work, std::string* which) {
+  for (const char* s : {"loop-close", "optimize", "odometry"}) {
+    const fs::path f = work / s / "trajectory.tum";
+    if (fs::exists(f)) return *which = s, f;
+  }
+  throw InputError(work / "odometry" / "trajectory.tum", "no trajectory (loop-close, optimize or odometry)");
+}
+}  // namespace
+
+Result run(const AssembleMapConfig& config, StageContext& ctx) {
+  config.validate();
+  const io::Session session = io::open_session(ctx.session);
+  ctx.qa.input(ctx.session, "session");
+  std::string source;
+  const fs::path traj_file = final_trajectory(ctx.work, &source);
+  const io::Trajectory traj = io::read_tum(traj_file);
+  ctx.qa.input(traj_file, "trajectory");
+  const size_t n_scans = std::min(traj.size(), session.scan_files.size());
+  if (traj.size() != session.scan_files.size())
+    ctx.qa.warn(strf("%s has %zu poses for %zu scans: the first %zu assembled", traj_file.c_str(), traj.size(),
+                     session.scan_files.size(), n_scans));
+
+  // Motion for the compensation: deskew's table, else constant velocity from the trajectory.
+  const fs::path motion_file = ctx.work / "deskew" / "motion.tum";
+  std::vector<double> mt;
+  std::vector<Eigen::Isometry3d> mT;
+  if (fs::exists(motion_file)) {
+    for (const auto& p : io::read_tum(motion_file)) mt.push_back(p.stamp), mT.push_back(p.T);
+    ctx.qa.input(motion_file, "deskew motion");
+  }
+  auto motion_of = [&](size_t s) {
+    if (session.meta.lidar.deskewed) return SweepMotion();
+    if (!mt.empty()) return SweepMotion::from_poses(mt, mT, traj[s].stamp);
+    const size_t a = s + 1 < n_scans ? s : (s > 0 ? s - 1 : s), b = std::min(a + 1, n_scans - 1);
+    if (a == b) return SweepMotion();
+    const double dt = traj[b].stamp - traj[a].stamp;
+    return SweepMotion::constant_velocity(se3_log(traj[a].T.inverse() * traj[b].T) / dt);
+  };
+
+  // Floors: the key-frames of each floor; a scan goes with its last key-frame.
+  std::vector<int> scan_floor(n_scans, -1);
+  json floor_plane;  // normal, offset of floor K
+  const fs::path floors_file = ctx.work / "associate" / "floors.json";
+  const fs::path kf_file = ctx.work / "keyframe-export" / "keyframes.json";
+  if (fs::exists(floors_file) && fs::exists(kf_file)) {
+    const json floors = io::read_artifact(floors_file, "groundslam.floors", 1);
+    const io::Keyframes kfs = io::read_keyframes(kf_file);
+    ctx.qa.input(floors_file, "floors");
+    std::vector<int> kf_floor(kfs.keyframes.size(), -1);
+    for (const json& f : floors.at("floors")) {
+      for (int k : f.at("keyframes").get<std::vector<int>>())
+        if (k >= 0 && size_t(k) < kf_floor.size()) kf_floor[size_t(k)] = f.at("id").get<int>();
+      if (ctx.floor && f.at("id").get<int>() == *ctx.floor)
+        floor_plane = {{"normal", f.at("normal")}, {"offset_m", f.at("height_m")}, {"from", "floors.json (odometry)"}};
+    }
+    size_t k = 0;
+    for (size_t s = 0; s < n_scans && !kfs.keyframes.empty(); ++s) {
+      while (k + 1 < kfs.keyframes.size() && kfs.keyframes[k + 1].scan <= int(s)) ++k;
+      scan_floor[s] = kf_floor[k];
+    }
+    // The optimized plane of the floor, when there is one.
+    for (const char* st : {"loop-close", "optimize"}) {
+      const fs::path g = ctx.work / st / "keyframes_optimized.json";
+      if (!ctx.floor || !fs::exists(g)) continue;
+      const json doc = io::read_artifact(g, "groundslam.keyframes_optimized", 1);
+      for (const json& l : doc.at("landmarks"))
+        if (!l.at("floor").is_null() && l.at("floor").get<int>() == *ctx.floor)
+          floor_plane = {{"normal", l.at("normal_world")}, {"offset_m", l.at("offset_m")}, {"from", std::string(st)}};
+      break;
+    }
+  } else if (ctx.floor) {
+    throw InputError(floors_file, "--floor given but the floors (and key-frames) are missing");
+  }
+  if (ctx.floor && floor_plane.is_null()) throw InputError(floors_file, strf("no floor %d", *ctx.floor));
+
+  VoxelCentroids map(config.voxel_m);
+  Octree octree(config.octree_resolution_m, config.max_ray_m);
+  Result result;
+  Progress progress(ctx.floor ? strf("assembling floor %d", *ctx.floor) : std::string("assembling the site"), n_scans);
+  size_t used = 0;
+  for (size_t s = 0; s < n_scans; ++s) {
+    progress.tick();
+    if (ctx.floor && scan_floor[s] != *ctx.floor) continue;
+    const PointCloud scan = compensate(io::read_scan(session, s), motion_of(s));
+    const Eigen::Isometry3d& T = traj[s].T;
+    std::vector<Eigen::Vector3d> world;
+    world.reserve(scan.size());
+    for (const auto& p : scan.xyz) {
+      const double r = p.cast<double>().norm();
+      if (r < config.min_range_m || r > config.max_range_m) continue;
+      world.push_back(T * p.cast<double>());
+      map.add(world.back());
+    }
+    result.points += world.size();
+    if (used % size_t(config.octree_scan_stride) == 0)
+      octree.insert(stride_sample(world, config.octree_points_per_scan), T.translation());
+    ++used;
+  }
+  progress.done();
+  result.scans = used;
+  if (used == 0) ctx.qa.warn(ctx.floor ? strf("no scan on floor %d", *ctx.floor) : std::string("no scans"));
+
+  const std::vector<Eigen::Vector3d> pts = map.centroids();
+  result.voxels = pts.size();
+  PointCloud cloud;
+  cloud.xyz.reserve(pts.size());
+  for (const auto& p : pts) cloud.xyz.push_back(p.cast<float>());
+  const fs::path pcd_file = ctx.floor ? ctx.out / strf("floor_%d.pcd", *ctx.floor) : ctx.out / "map.pcd";
+  const fs::path bt_file = ctx.floor ? ctx.out / strf("floor_%d.bt", *ctx.floor) : ctx.out / "map.bt";
+  io::write_pcd(pcd_file, cloud, io::PcdEncoding::binary_compressed);
+  ctx.qa.output(pcd_file);
+  const OctreeStats os = octree.finish_and_write(bt_file);
+  ctx.qa.output(bt_file);
+
+  ctx.qa.count("scans", double(result.scans));
+  ctx.qa.count("points", double(result.points));
+  ctx.qa.count("voxels", double(result.voxels));
+  ctx.qa.count("octree_occupied_leaves", double(os.occupied_leaves));
+  ctx.qa.count("octree_free_leaves", double(os.free_leaves));
+  json& q = ctx.qa.quality();
+  q["trajectory"] = source;
+  q["rasters"] = json::array({raster_top(pts, config.raster_cell_m, config.raster_max_cells),
+                              raster_side(pts, config.raster_cell_m, config.raster_max_cells)});
+  if (ctx.floor) {
+    const Eigen::Vector3d n = io::matrix_from_json<3, 1>(floor_plane.at("normal"), floors_file, "floor normal").normalized();
+    const Thickness t = ground_thickness(pts, n, floor_plane.at("offset_m").get<double>(), config.ground_band_m,
+                                         config.thickness_voxel_m);
+    q["floor"] = *ctx.floor;
+    q["plane_from"] = floor_plane.at("from");
+    q["ground_points"] = t.points;
+    q["ground_thickness_m"] = t.rms_m;
+    q["ground_normal"] = {t.normal.x(), t.normal.y(), t.normal.z()};
+    q["ground_offset_m"] = t.offset_m;
+    log::info(strf("floor %d: %zu scans, %zu voxels, ground thickness %.3f m", *ctx.floor, used, pts.size(), t.rms_m));
+  } else {
+    // Merge the floors' QA: thickness and the angle between floors (parallelism, Fig. 10).
+    json floors = json::array();
+    std::vector<Eigen::Vector3d> normals;
+    for (int k = 0; k < 1000; ++k) {
+      const fs::path f = ctx.out / strf("floor_%d.qa.json", k);
+      if (!fs::exists(f)) continue;
+      std::ifstream in(f);
+      const json fq = json::parse(in, nullptr, false);
+      if (fq.is_discarded()) throw InputError(f, "not valid JSON");
+      ctx.qa.input(f, "floor QA");
+      json entry = fq.at("quality");
+      entry["counts"] = fq.at("counts");
+      floors.push_back(entry);
+      if (entry.contains("ground_normal"))
+        normals.push_back(io::matrix_from_json<3, 1>(entry["ground_normal"], f, "ground_normal"));
+    }
+    double max_angle = 0;
+    for (size_t a = 0; a < normals.size(); ++a)
+      for (size_t b = a + 1; b < normals.size(); ++b)
+        max_angle = std::max(max_angle, std::acos(std::min(1.0, std::abs(normals[a].normalized().dot(normals[b].normalized())))));
+    q["floors"] = floors;
+    q["max_angle_between_floors_deg"] = max_angle * 180.0 / M_PI;
+    log::info(strf("site: %zu scans, %zu voxels, %zu floors merged", used, pts.size(), floors.size()));
+  }
+  return result;
+}
+
+}  // namespace gs::assemble_map

@@ -1,0 +1,126 @@
+// groundslam-assemble-map: the maps (paper §IV-E, Fig. 10). Per floor
+// (--floor K): the compensated scans of the floor's key-frames transformed by
+// the final poses (loop-close, else optimize, else odometry trajectory.tum),
+// voxel-centroid filtered → floor_K.pcd; an OctoMap floor_K.bt with free
+// space by ray casting from scans downsampled to ~octree_points_per_scan
+// points (max ray length, discretized insertion). Without --floor: every
+// scan, ramps included → map.pcd + map.bt, and the floor_K.qa.json merged
+// into qa.json (floors, parallelism).
+//
+// A scan belongs to the floor of the last key-frame at or before it
+// (associate/floors.json lists each floor's key-frames); scans of key-frames
+// without a floor (ramps) go to the site map only.
+//
+// Memory is bounded by streaming: one scan at a time, a voxel hash of
+// centroids (the map's size, not the session's), the octree.
+//
+// QA (quality): points, voxels; ground thickness = RMS distance of the
+// floor's ground points (within ground_band_m of the floor's plane from the
+// optimized landmarks, 0.1 m voxel centroids) to their least-squares plane;
+// the floor's normal (the site run gives the angle between floors); rasters
+// for the report: {name, width, height, x0, y0, cell_m, values (row-major,
+// row 0 at y0 / z0, null = empty)} — "top" (max height per x-y cell) and
+// "side" (point count per x-z cell).
+#pragma once
+
+#include <Eigen/Core>
+#include <filesystem>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <unordered_map>
+#include <vector>
+
+#include "pipeline/runtime.hpp"
+
+namespace gs::assemble_map {
+
+struct AssembleMapConfig {
+  double voxel_m = 0.05;               // map voxel (centroid per voxel) [m]
+  double octree_resolution_m = 0.1;    // OctoMap resolution [m]
+  double max_ray_m = 30.0;             // rays longer than this are cut (free space up to it) [m]
+  int octree_points_per_scan = 10000;  // each scan downsampled to about this many points for ray casting
+  int octree_scan_stride = 5;          // every N-th scan is ray cast into the octree
+  double max_range_m = 80.0;           // points farther from the sensor are dropped [m]
+  double min_range_m = 1.0;            // points closer (the vehicle) are dropped [m]
+  double ground_band_m = 0.2;          // ground points: within this of the floor's plane [m]
+  double thickness_voxel_m = 0.1;      // ground points voxel-centroid filtered at this before the RMS [m]
+  double raster_cell_m = 0.25;         // raster cell [m]
+  int raster_max_cells = 400;          // the raster's larger side at most this many cells (cell grows)
+  template <class V>
+  void visit(V& v) {
+    v("voxel_m", voxel_m, "map voxel (one centroid per voxel) [m]");
+    v("octree_resolution_m", octree_resolution_m, "OctoMap resolution [m]");
+    v("max_ray_m", max_ray_m, "rays are cut at this length, free space up to it [m]");
+    v("octree_points_per_scan", octree_points_per_scan, "scans downsampled to about this many points for ray casting");
+    v("octree_scan_stride", octree_scan_stride, "every N-th scan is ray cast into the octree");
+    v("max_range_m", max_range_m, "points farther from the sensor are dropped [m]");
+    v("min_range_m", min_range_m, "points closer to the sensor (the vehicle) are dropped [m]");
+    v("ground_band_m", ground_band_m, "ground points: within this of the floor's plane [m]");
+    v("thickness_voxel_m", thickness_voxel_m, "ground points voxel-centroid filtered at this before the RMS [m]");
+    v("raster_cell_m", raster_cell_m, "raster cell [m]");
+    v("raster_max_cells", raster_max_cells, "the raster's larger side at most this many cells");
+  }
+  void validate() const;
+};
+
+// Voxel-hash of centroids.
+class VoxelCentroids {
+ public:
+  explicit VoxelCentroids(double voxel_m) : inv_(1.0 / voxel_m) {}
+  void add(const Eigen::Vector3d& p);
+  std::vector<Eigen::Vector3d> centroids() const;
+  size_t size() const { return cells_.size(); }
+
+ private:
+  struct Cell {
+    Eigen::Vector3d sum = Eigen::Vector3d::Zero();
+    int n = 0;
+  };
+  double inv_;
+  std::unordered_map<uint64_t, Cell> cells_;
+};
+
+struct Thickness {
+  int points = 0;                 // ground points (voxel centroids)
+  double rms_m = 0.0;             // RMS distance to their plane
+  Eigen::Vector3d normal = Eigen::Vector3d::UnitZ();  // fitted, oriented up
+  double offset_m = 0.0;          // nᵀ p of the fitted plane
+};
+// Ground points: within band_m of the plane (n, d); voxel-centroid filtered;
+// their least-squares plane (PCA) and the RMS distance to it.
+Thickness ground_thickness(const std::vector<Eigen::Vector3d>& points, const Eigen::Vector3d& n, double d,
+                           double band_m, double voxel_m);
+
+// Rasters: "top" max z per x-y cell, "side" counts per x-z cell.
+nlohmann::json raster_top(const std::vector<Eigen::Vector3d>& points, double cell_m, int max_cells);
+nlohmann::json raster_side(const std::vector<Eigen::Vector3d>& points, double cell_m, int max_cells);
+
+// The OctoMap of rays from origins to their points; written to `file`
+// (binary .bt, atomically). Returns counts of leaf nodes.
+struct OctreeStats {
+  size_t occupied_leaves = 0, free_leaves = 0;
+  size_t rays = 0;
+};
+class Octree {
+ public:
+  Octree(double resolution_m, double max_ray_m);
+  ~Octree();
+  Octree(const Octree&) = delete;
+  Octree& operator=(const Octree&) = delete;
+  // Discretized insertion (insertPointCloud with discretize = true).
+  void insert(const std::vector<Eigen::Vector3d>& points_world, const Eigen::Vector3d& origin_world);
+  OctreeStats finish_and_write(const std::filesystem::path& file);
+
+ private:
+  struct Impl;
+  Impl* impl_;
+};
+// For tests: the occupancy of a point in a written .bt: 1 occupied, 0 free, -1 unknown.
+int octree_state(const std::filesystem::path& file, const Eigen::Vector3d& p);
+
+struct Result {
+  size_t scans = 0, points = 0, voxels = 0;
+};
+Result run(const AssembleMapConfig& config, StageContext& ctx);
+
+}  // namespace gs::assemble_map

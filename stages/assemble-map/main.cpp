@@ -1,0 +1,13 @@
+// groundslam-assemble-map: per-floor and whole-site PCD + OctoMap maps with their QA.
+#include "stages/assemble-map/assemble_map.hpp"
+
+int main(int argc, char** argv) {
+  using gs::assemble_map::AssembleMapConfig;
+  gs::StageSpec spec{"assemble-map",
+                     "the maps: compensated scans under the final poses, voxel-filtered PCD and OctoMap, "
+                     "per floor (--floor K) or for the whole site (merging the floors' QA)"};
+  spec.per_floor = true;
+  return gs::run_stage<AssembleMapConfig>(
+      argc, argv, spec,
+      [](const AssembleMapConfig& config, gs::StageContext& ctx) { gs::assemble_map::run(config, ctx); });
+}
