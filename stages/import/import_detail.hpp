@@ -47,7 +47,7 @@ SweepTimes sweep_times(const std::vector<double>& value_s, double stamp_s,
 // today's epoch nanoseconds against 1.7e9 for seconds). False if not a number.
 bool parse_stamp(const std::string& text, double& stamp_s);
 
-// The median rate [Hz] of a stamp series (0 with fewer than two stamps).
+// The median rate [Hz] of a stamp series, to 1e-6 Hz (0 with fewer than two stamps).
 double median_rate_hz(const std::vector<double>& stamps_s);
 
 // Extrinsics YAML: T_base_lidar and/or T_base_imu, each

@@ -18,7 +18,6 @@ int main(int argc, char** argv) {
       [&](const gs::import::ImportConfig& config, gs::StageContext&) {
         if (bag.empty() == pcd_dir.empty()) throw gs::ConfigError("give exactly one of --bag FILE and --pcd-dir DIR");
         if (!stamps.empty() && pcd_dir.empty()) throw gs::ConfigError("--stamps goes with --pcd-dir");
-        if (!bag.empty() && stamps.empty() == false) throw gs::ConfigError("--stamps goes with --pcd-dir");
         const gs::import::PcdDirOptions pcd{stamps};
         if (dry_run) {
           const auto facts = !bag.empty() ? gs::import::describe_bag(bag, config)

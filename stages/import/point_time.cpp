@@ -77,7 +77,8 @@ double median_rate_hz(const std::vector<double>& stamps_s) {
   for (size_t i = 1; i < stamps_s.size(); ++i) dt.push_back(stamps_s[i] - stamps_s[i - 1]);
   std::nth_element(dt.begin(), dt.begin() + dt.size() / 2, dt.end());
   const double med = dt[dt.size() / 2];
-  return med > 0 ? 1.0 / med : 0.0;
+  // Rounded to 1e-6 Hz: the stamps' own resolution, and no 9.999999999999858 in session.yaml.
+  return med > 0 ? std::round(1e6 / med) * 1e-6 : 0.0;
 }
 
 }  // namespace gs::import::detail
