@@ -26,6 +26,7 @@ $(error WORK=DIR is required)
 endif
 
 GS_ROOT := $(abspath $(dir $(lastword $(MAKEFILE_LIST)))/..)
+GS_MK := $(abspath $(lastword $(MAKEFILE_LIST)))
 BIN ?= $(GS_ROOT)/build/bin
 SESSION := $(abspath $(SESSION))
 WORK := $(abspath $(WORK))
@@ -91,4 +92,25 @@ $(call done,$(1)): $(WORK)/.config/$(1).yaml $(BIN)/groundslam-$(1) $(SESSION_IN
 	@echo "groundslam: running $(1)"
 	@$(BIN)/groundslam-$(1) $(COMMON) --config $(WORK)/.config/$(1).yaml
 endef
-$(foreach s,$(FINAL),$(eval $(call stage_rule,$(s))))
+$(foreach s,$(filter-out assemble-map,$(FINAL)),$(eval $(call stage_rule,$(s))))
+
+# assemble-map: one run per floor (floor_K.qa.json, in parallel under -j),
+# then the site run, which merges them into qa.json. The floor ids are in
+# WORK/associate/floors.json, known only once associate has run, so a
+# sub-make reads them and makes the floor targets (-j reaches it through the
+# jobserver).
+ifneq ($(filter assemble-map,$(FINAL)),)
+floor_ids = $(shell grep -o '"id": *[0-9]*' $(WORK)/associate/floors.json 2>/dev/null | grep -o '[0-9]*$$')
+assemble_prereqs = $(WORK)/.config/assemble-map.yaml $(BIN)/groundslam-assemble-map $(SESSION_INDEX) \
+    $(foreach r,$(reads.assemble-map),$(if $(filter $(r),$(FINAL)),$(call done,$(r))))
+$(call done,assemble-map): $(assemble_prereqs)
+	@$(MAKE) --no-print-directory -f $(GS_MK) assemble-floors
+	@echo "groundslam: running assemble-map (site)"
+	@$(BIN)/groundslam-assemble-map $(COMMON) --config $(WORK)/.config/assemble-map.yaml
+
+.PHONY: assemble-floors
+assemble-floors: $(foreach k,$(floor_ids),$(WORK)/assemble-map/floor_$(k).qa.json)
+$(WORK)/assemble-map/floor_%.qa.json: $(assemble_prereqs)
+	@echo "groundslam: running assemble-map --floor $*"
+	@$(BIN)/groundslam-assemble-map $(COMMON) --config $(WORK)/.config/assemble-map.yaml --floor $*
+endif
