@@ -375,6 +375,18 @@ TEST(BadBag, NotABag) {
                  "no such bag");
 }
 
+// Ouster's nanoseconds read as seconds (--set time_unit=s): a "sweep" of
+// 1e8 s is refused, naming the message and the setting.
+TEST(BadBag, WrongTimeUnit) {
+  TempDir tmp;
+  testing::BagWriteOptions o;
+  o.convention = "ouster";
+  const fs::path bag = write_test_bag(make_recording(tmp.path()), tmp / "ouster.bag", o);
+  const auto r = run_import("--bag " + bag.string() + " --set time_unit=s", tmp / "out");
+  expect_bad_bag(r, bag, "/velodyne_points message 0");
+  EXPECT_NE(r.run.out.find("import.time_unit"), std::string::npos) << r.run.out;
+}
+
 TEST(BagCli, AmbiguousLidarTopicNamesTheCandidates) {
   TempDir tmp;
   testing::BagWriteOptions o;

@@ -37,7 +37,7 @@ int main(int argc, char** argv) {
       },
       [&](CLI::App& app) {
         app.add_option("--bag", bag, "ROS 1 bag to import (uncompressed, bz2 or lz4 chunks)");
-        app.add_option("--pcd-dir", pcd_dir, "folder of .pcd scans to import (sorted by name)");
+        app.add_option("--pcd-dir", pcd_dir, "folder of .pcd scans to import (in name order, or stamp order with stamps from the names)");
         app.add_option("--stamps", stamps,
                        "with --pcd-dir: one stamp [s or ns] a line, one per file in name order "
                        "(default: stamps from the numeric file names)");
