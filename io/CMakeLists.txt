@@ -5,7 +5,8 @@ add_library(groundslam_io STATIC
   text.cpp
   trajectory.cpp
   session.cpp
-  json_artifact.cpp)
+  json_artifact.cpp
+  scan_reader.cpp)
 target_include_directories(groundslam_io PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(groundslam_io PUBLIC groundslam_pipeline)
 groundslam_warnings(groundslam_io)

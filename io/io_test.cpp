@@ -1080,3 +1080,46 @@ TEST(JsonArtifact, RoundTripsAndChecksSchemaAndVersion) {
   EXPECT_INPUT_ERROR(io::read_artifact(dir / "bad.json", "x", 1), dir / "bad.json", "not valid JSON");
   EXPECT_INPUT_ERROR(io::read_artifact(dir / "none.json", "x", 1), dir / "none.json", "does not exist");
 }
+
+// ---------------------------------------------------------------------------
+// ScanReader: the one way later stages read compensated scans.
+
+#include "io/scan_reader.hpp"
+
+TEST(ScanReader, VerticalAngleCorrectionRaisesPointsByTheAngle) {
+  gs::PointCloud c;
+  c.xyz = {Eigen::Vector3f(20, 0, 0), Eigen::Vector3f(0, -10, -1), Eigen::Vector3f(0, 0, 5)};
+  gs::io::correct_vertical_angle(c, 0.2);
+  const double lift = 20 * std::sin(0.2 * M_PI / 180);
+  EXPECT_NEAR(c.xyz[0].z(), lift, 1e-5);
+  EXPECT_NEAR(c.xyz[0].norm(), 20, 1e-4);
+  const double el = std::atan2(c.xyz[1].z(), std::hypot(c.xyz[1].x(), c.xyz[1].y())) * 180 / M_PI;
+  EXPECT_NEAR(el, std::atan2(-1.0, 10.0) * 180 / M_PI + 0.2, 1e-4);
+  EXPECT_NEAR(c.xyz[2].z(), 5, 1e-6);  // on the axis: unchanged
+}
+
+TEST(ScanReader, UsesTheOdometryTwistsAndChecksTheirCount) {
+  gs::testing::TempDir dir;
+  const auto session_dir = gs::testing::write_box_session(dir.path(), 2);
+  const auto session = gs::io::open_session(session_dir);
+  const auto work = dir / "work";
+  {
+    gs::io::ScanReader none(session, work);
+    EXPECT_EQ(none.motion_source(), "none");
+    EXPECT_EQ(none.read(1).size(), gs::io::read_scan(session, 1).size());
+  }
+  gs::Vector6d xi;
+  xi << 0, 0, 0.5, 3, 0, 0;
+  gs::io::write_scan_twists(work / "odometry" / "scan_motion.csv", {xi, xi});
+  EXPECT_EQ(gs::io::read_scan_twists(work / "odometry" / "scan_motion.csv")[1], xi);
+  gs::io::ScanReader cv(session, work);
+  EXPECT_EQ(cv.motion_source(), "odometry/scan_motion.csv");
+  const auto raw = gs::io::read_scan(session, 1);
+  const auto compensated = cv.read(1);
+  ASSERT_EQ(raw.size(), compensated.size());
+  const size_t last = raw.size() - 1;  // fired at the end of the sweep
+  const Eigen::Vector3d expected = gs::se3_exp(raw.time_s[last] * xi) * raw.xyz[last].cast<double>();
+  EXPECT_LT((compensated.xyz[last].cast<double>() - expected).norm(), 1e-4);
+  gs::io::write_scan_twists(work / "odometry" / "scan_motion.csv", {xi});
+  EXPECT_THROW(gs::io::ScanReader(session, work), gs::InputError);
+}

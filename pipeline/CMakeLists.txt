@@ -5,6 +5,7 @@ add_library(groundslam_pipeline STATIC
   geometry.cpp
   log.cpp
   motion.cpp
+  plane.cpp
   pose_graph.cpp
   qa.cpp
   registration.cpp
@@ -26,6 +27,8 @@ groundslam_test(pipeline_test
   SOURCES config_test.cpp files_test.cpp geometry_test.cpp
   LIBS groundslam_pipeline)
 
-groundslam_test(pose_graph_test SOURCES pose_graph_test.cpp LIBS groundslam_pipeline)
-
 groundslam_test(registration_test SOURCES registration_test.cpp sliding_map_test.cpp motion_test.cpp LIBS groundslam_pipeline groundslam_io)
+
+groundslam_test(plane_test SOURCES plane_test.cpp LIBS groundslam_pipeline)
+
+groundslam_test(pose_graph_test SOURCES pose_graph_test.cpp LIBS groundslam_pipeline)

@@ -1,0 +1,54 @@
+// Scans as every stage after odometry reads them: from the session, with the
+// vertical-angle correction of the sensor applied, compensated to the scan's
+// stamp by the motion that deskew (IMU mode) or the odometry (constant
+// velocity) recorded. One place, so all stages see the same points; the
+// session's scans are never copied.
+#pragma once
+
+#include <filesystem>
+#include <string>
+#include <vector>
+
+#include "io/session.hpp"
+#include "pipeline/geometry.hpp"
+#include "pipeline/motion.hpp"
+
+namespace gs::io {
+
+// Rotates every point about the horizontal axis perpendicular to its azimuth
+// by `correction_deg` (positive raises it): the elevation-angle correction a
+// spinning sensor such as KITTI's HDL-64E needs (≈ 0.2°).
+void correct_vertical_angle(PointCloud& cloud, double correction_deg);
+
+// The constant-velocity motion the odometry used, one body twist [ω, v]
+// [rad/s, m/s] a scan: WORK/odometry/scan_motion.csv (`scan,wx,wy,wz,vx,vy,vz`).
+void write_scan_twists(const std::filesystem::path& csv, const std::vector<Vector6d>& twists);
+std::vector<Vector6d> read_scan_twists(const std::filesystem::path& csv);
+
+class ScanReader {
+ public:
+  // Picks the motion: WORK/deskew/motion.tum when present, else
+  // WORK/odometry/scan_motion.csv, else none (scans already compensated, or
+  // without per-point time). InputError when a motion file is malformed or
+  // does not cover the session.
+  ScanReader(Session session, const std::filesystem::path& work, double vertical_correction_deg = 0.0);
+
+  size_t size() const { return session_.size(); }
+  const Session& session() const { return session_; }
+  // "deskew/motion.tum", "odometry/scan_motion.csv" or "none".
+  const std::string& motion_source() const { return source_; }
+  // The motion over scan i's sweep.
+  SweepMotion motion(size_t i) const;
+  // Scan i in the LiDAR frame at its stamp. Thread-safe.
+  PointCloud read(size_t i, CloudReadStats* stats = nullptr) const;
+
+ private:
+  Session session_;
+  double vertical_correction_deg_ = 0.0;
+  std::string source_ = "none";
+  std::vector<double> motion_times_s_;               // deskew: pose table
+  std::vector<Eigen::Isometry3d> motion_poses_;
+  std::vector<Vector6d> twists_;                     // odometry: per scan
+};
+
+}  // namespace gs::io
