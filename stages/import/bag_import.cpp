@@ -230,8 +230,6 @@ CloudLayout layout_of(const sensor_msgs::PointCloud2& msg, const ImportConfig& c
     else if (f.count == 1 && !reserved.count(f.name) && f.name != "_") l.extras.push_back(i);
   }
   if (l.x < 0 || l.y < 0 || l.z < 0) throw InputError(where, "no x y z fields; fields: " + fields_text(msg));
-  if (l.time >= 0 && is_float(msg.fields[size_t(l.time)].datatype) == false && config.time_unit == "s")
-    log::debug(where + ": integer time field read as seconds (import.time_unit = s)");
   return l;
 }
 
@@ -427,7 +425,7 @@ json import_bag(const fs::path& path, const fs::path& out, const BagTopics& requ
   std::vector<double> stamps;
   std::vector<io::ImuSample> imu;
   std::vector<io::WheelSample> wheel;
-  size_t nonfinite = 0, empty_scans = 0, shifted = 0, points = 0, bad_imu = 0;
+  size_t nonfinite = 0, empty_scans = 0, shifted = 0, points = 0, nan_samples = 0;
   double max_shift_s = 0.0;
   bool any_time = false, any_absolute = false, first_cloud = true;
   int max_ring = -1, width = 0, height = 0;
@@ -492,7 +490,7 @@ json import_bag(const fs::path& path, const fs::path& out, const BagTopics& requ
         s.gyro = {msg->angular_velocity.x, msg->angular_velocity.y, msg->angular_velocity.z};
         s.accel = {msg->linear_acceleration.x, msg->linear_acceleration.y, msg->linear_acceleration.z};
         if (s.gyro.allFinite() && s.accel.allFinite()) imu.push_back(s);
-        else ++bad_imu;
+        else ++nan_samples;
       } else if (topic == wheel_topic.topic) {
         io::WheelSample s;
         if (wheel_topic.type == kOdometryType) {
@@ -503,7 +501,7 @@ json import_bag(const fs::path& path, const fs::path& out, const BagTopics& requ
           s = {stamp_of(msg->header.stamp, m, config, where), msg->twist.linear.x};
         }
         if (std::isfinite(s.v)) wheel.push_back(s);
-        else ++bad_imu;
+        else ++nan_samples;
       }
     }
     progress.done();
@@ -526,7 +524,7 @@ json import_bag(const fs::path& path, const fs::path& out, const BagTopics& requ
                             "the first point (by up to %.6f s), so each stamp is its sweep start",
                             shifted, -max_shift_s));
   if (imu_dup + wheel_dup) warnings.push_back(strf("%zu IMU and %zu wheel samples with a repeated stamp dropped", imu_dup, wheel_dup));
-  if (bad_imu) warnings.push_back(strf("%zu IMU/wheel samples with NaN values dropped", bad_imu));
+  if (nan_samples) warnings.push_back(strf("%zu IMU/wheel samples with NaN values dropped", nan_samples));
   if (nonfinite) log::info(strf("%zu NaN/Inf points dropped", nonfinite));
   for (const auto& w : warnings) log::warn(w.get<std::string>());
 
