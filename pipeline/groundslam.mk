@@ -60,11 +60,27 @@ reads.assemble-map := deskew odometry optimize loop-close associate
 reads.evaluate := odometry optimize loop-close
 reads.report := $(CHAIN) evaluate
 
+# What a stage cannot run without (a subset of what it reads).
+needs.deskew :=
+needs.odometry :=
+needs.keyframe-export := odometry
+needs.ground-fit := keyframe-export
+needs.associate := keyframe-export ground-fit
+needs.optimize := odometry keyframe-export
+needs.loop-close := keyframe-export optimize
+needs.assemble-map := odometry
+needs.evaluate :=
+needs.report :=
+
 built = $(wildcard $(BIN)/groundslam-$(1))
-BUILT := $(foreach s,$(CHAIN),$(if $(call built,$(s)),$(s)))
+# A stage runs when it is built and every stage it needs runs (in chain order).
+RUNNABLE :=
+$(foreach s,$(CHAIN),$(if $(and $(call built,$(s)),$(if $(filter-out $(RUNNABLE),$(needs.$(s))),,ok)),\
+  $(eval RUNNABLE += $(s))))
 MISSING := $(foreach s,$(CHAIN) evaluate report,$(if $(call built,$(s)),,$(s)))
+BLOCKED := $(filter-out $(RUNNABLE) $(MISSING),$(CHAIN))
 HAS_GT := $(wildcard $(SESSION)/ground_truth.tum $(SESSION)/../../poses/$(notdir $(SESSION)).txt)
-FINAL := $(BUILT) $(if $(and $(HAS_GT),$(call built,evaluate)),evaluate) $(if $(call built,report),report)
+FINAL := $(RUNNABLE) $(if $(and $(HAS_GT),$(call built,evaluate)),evaluate) $(if $(call built,report),report)
 
 done = $(WORK)/$(1)/qa.json
 COMMON = --session $(SESSION) --work $(WORK) --log-level $(LOG_LEVEL) $(if $(THREADS),--threads $(THREADS))
@@ -73,6 +89,7 @@ COMMON = --session $(SESSION) --work $(WORK) --log-level $(LOG_LEVEL) $(if $(THR
 map: config-check $(foreach s,$(FINAL),$(call done,$(s)))
 	@echo "groundslam: $(SESSION) -> $(WORK)"
 	@$(if $(strip $(MISSING)),echo "groundslam: not built yet (skipped): $(MISSING)")
+	@$(if $(strip $(BLOCKED)),echo "groundslam: skipped (a stage they need is not built): $(BLOCKED)")
 
 # Every section first, so a config error stops the run before any stage.
 config-check: $(foreach s,$(FINAL),$(WORK)/.config/$(s).yaml)

@@ -10,7 +10,7 @@
 
 int main(int argc, char** argv) {
   using namespace gs;
-  std::string preset, out;
+  std::string preset = "garage", out;
   std::optional<int> seed;
   sim::SimulateConfig config;
   ConfigHooks hooks{
@@ -31,6 +31,7 @@ int main(int argc, char** argv) {
   return run_stage(
       argc, argv, spec, hooks,
       [&](StageContext& ctx) {
+        if (out.empty()) throw ConfigError("--out DIR is required (see --help)");
         const sim::SimulateResult r = sim::simulate_session(config, out, preset);
         log::info(strf("wrote %s: %zu scans, %zu points, %.0f m in %.1f s of driving", out.c_str(), r.scans,
                        r.points, r.route_length_m, r.duration_s));
@@ -38,10 +39,9 @@ int main(int argc, char** argv) {
       [&](CLI::App& app) {
         std::string list;
         for (const auto& n : sim::preset_names()) list += (list.empty() ? "" : " | ") + n;
-        app.add_option("--preset", preset, "site and sensor preset: " + list)->required();
+        app.add_option("--preset", preset, "site and sensor preset: " + list + " (default garage)");
         app.add_option("--seed", seed, "random seed (overrides the config's seed)");
         app.add_option("--out", out, "session folder to write (created; must be new, empty, or an earlier "
-                                     "groundslam-simulate output)")
-            ->required();
+                                     "groundslam-simulate output; required)");
       });
 }
