@@ -1,5 +1,5 @@
 add_library(groundslam_info STATIC info.cpp)
 target_link_libraries(groundslam_info PUBLIC groundslam_io)
 groundslam_warnings(groundslam_info)
-groundslam_stage(info SOURCES main.cpp LIBS groundslam_info CLI11::CLI11)
+groundslam_stage(info SOURCES main.cpp LIBS groundslam_info groundslam_import CLI11::CLI11)
 groundslam_test(info_test SOURCES info_test.cpp LIBS groundslam_info)

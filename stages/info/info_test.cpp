@@ -147,3 +147,21 @@ TEST(InfoBinary, BadInputExitsThreeNamingTheFile) {
 }
 
 }  // namespace
+
+namespace {
+
+// A folder of PCD scans, before import: info describes it too.
+TEST(InfoBinary, DescribesAPcdFolder) {
+  TempDir dir;
+  const fs::path native = write_native(dir, 3);
+  fs::create_directories(dir / "pcds");
+  fs::copy_file(native / "lidar" / "000000.pcd", dir / "pcds" / "100.0.pcd");
+  fs::copy_file(native / "lidar" / "000001.pcd", dir / "pcds" / "100.1.pcd");
+  auto r = run(gs::testing::bin("info").string() + " --log-level quiet --json --pcd-dir " + (dir / "pcds").string());
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  EXPECT_NE(r.out.find("100.1.pcd"), std::string::npos) << r.out;
+  r = run(gs::testing::bin("info").string() + " --pcd-dir " + (dir / "nowhere").string());
+  EXPECT_EQ(r.exit_code, 3) << r.out;
+}
+
+}  // namespace

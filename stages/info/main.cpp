@@ -1,22 +1,52 @@
-// groundslam-info --session DIR [--json]: what a recording holds.
+// groundslam-info: what a recording holds.
+//   groundslam-info --session DIR [--json]   a native session or KITTI sequence
+//   groundslam-info --bag FILE [--json]      a ROS 1 bag (before import)
+//   groundslam-info --pcd-dir DIR [--json]   a folder of PCD scans (before import)
 #include <CLI/CLI.hpp>
+#include <cstring>
 #include <iostream>
 
 #include "pipeline/errors.hpp"
 #include "pipeline/runtime.hpp"
+#include "stages/import/import.hpp"
 #include "stages/info/info.hpp"
+
+namespace {
+bool has_option(int argc, char** argv, const char* name) {
+  for (int i = 1; i < argc; ++i)
+    if (std::strcmp(argv[i], name) == 0 || std::strncmp(argv[i], (std::string(name) + "=").c_str(), std::strlen(name) + 1) == 0)
+      return true;
+  return false;
+}
+}  // namespace
 
 int main(int argc, char** argv) {
   bool as_json = false;
+  std::string bag, pcd_dir;
+  const bool raw_source = has_option(argc, argv, "--bag") || has_option(argc, argv, "--pcd-dir");
+  const gs::StageSpec spec{"info", "what a recording holds: scans, rates, points, sensors, gaps",
+                           !raw_source, false};
   return gs::run_stage<gs::info::InfoConfig>(
-      argc, argv, {"info", "what a recording holds: scans, rates, points, sensors, gaps", true, false},
+      argc, argv, spec,
       [&](const gs::info::InfoConfig& config, gs::StageContext& ctx) {
-        const auto session = gs::io::open_session(ctx.session);
-        const auto facts = gs::info::describe(session, config);
-        std::cout << (as_json ? facts.dump(2) + "\n" : gs::info::to_text(facts)) << std::flush;
-        if (facts["bad_scans"].get<size_t>() > 0)
+        nlohmann::json facts;
+        if (!bag.empty()) {
+          facts = gs::import::describe_bag(bag);
+        } else if (!pcd_dir.empty()) {
+          facts = gs::import::describe_pcd_dir(pcd_dir);
+        } else {
+          facts = gs::info::describe(gs::io::open_session(ctx.session), config);
+        }
+        const bool native = bag.empty() && pcd_dir.empty();
+        std::cout << (as_json ? facts.dump(2) + "\n" : native ? gs::info::to_text(facts) : gs::import::to_text(facts))
+                  << std::flush;
+        if (native && facts["bad_scans"].get<size_t>() > 0)
           throw gs::InputError(ctx.session, std::to_string(facts["bad_scans"].get<size_t>()) +
                                                 " scan(s) cannot be read (listed above)");
       },
-      [&](CLI::App& app) { app.add_flag("--json", as_json, "print the facts as JSON"); });
+      [&](CLI::App& app) {
+        app.add_flag("--json", as_json, "print the facts as JSON");
+        app.add_option("--bag", bag, "describe a ROS 1 bag instead of a session (topics, types, rates, fields)");
+        app.add_option("--pcd-dir", pcd_dir, "describe a folder of PCD scans instead of a session");
+      });
 }
