@@ -4,3 +4,9 @@
 # Sections are added as the stages that read them land.
 evaluate:
   match_tolerance_s: 0.02  # KITTI stamps come from times.txt, as the ground truth's
+odometry:
+  vertical_angle_correction_deg: 0.22  # KITTI's HDL-64E reads its beams slightly low (issue 8; peers' KITTI runs); on kitti-05-head 0 / 0.15 / 0.22 / 0.3 give a worst frame-to-frame rotation error of 0.035 / 0.027 / 0.025 / 0.023 deg
+  icp:
+    kernel_scale_m: 0.1  # real HDL-64E noise: the default's narrow 0.03 m kernel drops good points (worst frame error 2.1 cm vs 1.7 cm on kitti-05-head)
+  sliding_map:
+    range_cutoff_m: 80.0  # the paper's KITTI cut-off for the range-based map (ICP-Odom*, maintenance: range)

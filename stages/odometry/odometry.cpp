@@ -1,0 +1,499 @@
+#include "stages/odometry/odometry.hpp"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <map>
+#include <numeric>
+#include <sstream>
+
+#include <Eigen/Dense>
+
+#include "io/json_artifact.hpp"
+#include "io/scan_reader.hpp"
+#include "pipeline/errors.hpp"
+#include "pipeline/files.hpp"
+#include "pipeline/log.hpp"
+#include "pipeline/motion.hpp"
+
+namespace gs::odometry {
+namespace fs = std::filesystem;
+
+namespace {
+
+constexpr double kPi = 3.14159265358979323846;
+constexpr double kDeg = kPi / 180.0;
+
+using Clock = std::chrono::steady_clock;
+
+double ms_since(Clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+}
+
+// The high-rate motion of deskew's imu mode: T_odom_lidar at increasing times.
+struct DeskewMotion {
+  std::vector<double> times_s;
+  std::vector<Eigen::Isometry3d> T_odom_lidar;
+  bool present() const { return !times_s.empty(); }
+
+  // Pose at absolute time t (geodesic interpolation, clamped at the ends).
+  Eigen::Isometry3d at(double t) const {
+    if (t <= times_s.front()) return T_odom_lidar.front();
+    if (t >= times_s.back()) return T_odom_lidar.back();
+    const size_t j = size_t(std::upper_bound(times_s.begin(), times_s.end(), t) - times_s.begin());
+    const double s = (t - times_s[j - 1]) / (times_s[j] - times_s[j - 1]);
+    return interpolate(T_odom_lidar[j - 1], T_odom_lidar[j], s);
+  }
+
+  // The motion over one sweep [stamp + t_lo, stamp + t_hi]: only the part of
+  // the table that covers it (one sample beyond each end), so that a scan
+  // costs O(sweep) and not O(session).
+  SweepMotion sweep(double stamp_s, double t_lo_s, double t_hi_s) const {
+    auto lo = std::lower_bound(times_s.begin(), times_s.end(), stamp_s + std::min(0.0, t_lo_s));
+    auto hi = std::upper_bound(times_s.begin(), times_s.end(), stamp_s + std::max(0.0, t_hi_s));
+    size_t a = size_t(lo - times_s.begin()), b = size_t(hi - times_s.begin());
+    a = a > 0 ? a - 1 : 0;
+    b = std::min(times_s.size(), b + 1);
+    const std::vector<double> t(times_s.begin() + long(a), times_s.begin() + long(b));
+    const std::vector<Eigen::Isometry3d> T(T_odom_lidar.begin() + long(a), T_odom_lidar.begin() + long(b));
+    return SweepMotion::from_poses(t, T, stamp_s);
+  }
+};
+
+DeskewMotion read_deskew_motion(const fs::path& tum, const io::Session& session) {
+  DeskewMotion m;
+  for (const io::StampedPose& p : io::read_tum(tum)) {
+    m.times_s.push_back(p.stamp);
+    m.T_odom_lidar.push_back(p.T);
+  }
+  if (m.times_s.empty() || m.times_s.front() > session.stamps.front() ||
+      m.times_s.back() < session.stamps.back())
+    throw InputError(tum, "does not cover the session's scan stamps");
+  return m;
+}
+
+// deskew.json's mode, "" when deskew did not run.
+std::string deskew_mode(const fs::path& work) {
+  const fs::path file = work / "deskew" / "deskew.json";
+  if (!fs::exists(file)) return "";
+  const nlohmann::json doc = nlohmann::json::parse(read_file(file), nullptr, false);
+  if (doc.is_discarded() || !doc.contains("mode") || !doc["mode"].is_string())
+    throw InputError(file, "not a deskew report (no string 'mode')");
+  return doc["mode"].get<std::string>();
+}
+
+PointNoise session_noise(const io::LidarModel& lidar) {
+  PointNoise noise;
+  if (lidar.range_noise_m > 0) noise.range_sigma_m = lidar.range_noise_m;
+  if (lidar.angle_noise_deg > 0) noise.angle_sigma_rad = lidar.angle_noise_deg * kDeg;
+  return noise;
+}
+
+// The scan's points within [min_range, max_range] as doubles (reusing `out`).
+void range_filter(const PointCloud& cloud, double min_range_m, double max_range_m,
+                  std::vector<Eigen::Vector3d>& out) {
+  out.clear();
+  out.reserve(cloud.size());
+  const double lo2 = min_range_m * min_range_m, hi2 = max_range_m * max_range_m;
+  for (const Eigen::Vector3f& p : cloud.xyz) {
+    const double r2 = double(p.squaredNorm());
+    if (r2 >= lo2 && r2 <= hi2) out.push_back(p.cast<double>());
+  }
+}
+
+Matrix6d failure_covariance(const OdometryConfig& c) {
+  Vector6d var;
+  const double sr = c.failure_sigma_rotation_deg * kDeg, st = c.failure_sigma_translation_m;
+  var << sr * sr, sr * sr, sr * sr, st * st, st * st, st * st;
+  return var.asDiagonal();
+}
+
+void add_flag(std::string& flags, const char* flag) {
+  if (!flags.empty()) flags += "+";
+  flags += flag;
+}
+
+struct Summary {
+  double mean = 0, std = 0, max = 0, median = 0, p95 = 0;
+};
+
+Summary summarize(std::vector<double> v) {
+  Summary s;
+  if (v.empty()) return s;
+  const double n = double(v.size());
+  s.mean = std::accumulate(v.begin(), v.end(), 0.0) / n;
+  double ss = 0;
+  for (double x : v) ss += (x - s.mean) * (x - s.mean);
+  s.std = std::sqrt(ss / n);
+  std::sort(v.begin(), v.end());
+  s.max = v.back();
+  s.median = v[v.size() / 2];
+  s.p95 = v[std::min(v.size() - 1, size_t(std::ceil(0.95 * n)) - 1)];
+  return s;
+}
+
+nlohmann::json summary_json(const Summary& s, bool with_quantiles) {
+  nlohmann::json j = {{"mean", s.mean}, {"std", s.std}, {"max", s.max}};
+  if (with_quantiles) {
+    j["median"] = s.median;
+    j["p95"] = s.p95;
+  }
+  return j;
+}
+
+// Coarse-to-fine ICP: a wide kernel first (robust to a poor prediction, such
+// as the zero motion of the second scan), then the configured kernel from
+// there (precise: points matched across a corner no longer pull).
+IcpResult register_coarse_to_fine(const std::vector<Eigen::Vector3d>& source, VoxelHashMap& map,
+                                  const Eigen::Isometry3d& T_map_scan_guess, const OdometryConfig& config,
+                                  const PointNoise& noise) {
+  if (!(config.coarse_kernel_scale_m > config.icp.kernel_scale_m))
+    return register_point_to_plane(source, map, T_map_scan_guess, config.icp, noise);
+  IcpConfig coarse = config.icp;
+  coarse.kernel_scale_m = config.coarse_kernel_scale_m;
+  coarse.convergence_translation_m *= 10;  // the fine pass finishes the job
+  coarse.convergence_rotation_deg *= 10;
+  const IcpResult first = register_point_to_plane(source, map, T_map_scan_guess, coarse, noise);
+  IcpResult fine = register_point_to_plane(source, map, first.T_target_source, config.icp, noise);
+  fine.iterations += first.iterations;
+  return fine;
+}
+
+}  // namespace
+
+void OdometryConfig::validate() const {
+  auto positive = [](double v, const char* key) {
+    if (!(v > 0)) throw ConfigError(std::string("odometry.") + key + " must be > 0");
+  };
+  positive(max_range_m, "max_range_m");
+  positive(icp_voxel_m, "icp_voxel_m");
+  positive(failure_sigma_translation_m, "failure_sigma_translation_m");
+  positive(failure_sigma_rotation_deg, "failure_sigma_rotation_deg");
+  positive(icp.max_correspondence_distance_m, "icp.max_correspondence_distance_m");
+  positive(icp.normal_radius_m, "icp.normal_radius_m");
+  positive(sliding_map.voxel_size_m, "sliding_map.voxel_size_m");
+  positive(sliding_map.scan_voxel_m, "sliding_map.scan_voxel_m");
+  positive(covariance.scale, "covariance.scale");
+  if (!(min_range_m >= 0 && min_range_m < max_range_m))
+    throw ConfigError("odometry.min_range_m must be in [0, max_range_m)");
+  if (icp.max_iterations < 1) throw ConfigError("odometry.icp.max_iterations must be >= 1");
+  if (!(max_failed_share >= 0 && max_failed_share <= 1))
+    throw ConfigError("odometry.max_failed_share must be in [0, 1]");
+}
+
+OdometryResult run_odometry(const io::Session& session, const fs::path& work,
+                            const OdometryConfig& config) {
+  const io::LidarModel& lidar = session.meta.lidar;
+  const PointNoise noise = session_noise(lidar);
+  const size_t n = session.size();
+
+  // Which compensation runs (see the header).
+  const fs::path motion_file = work / "deskew" / "motion.tum";
+  const std::string mode = deskew_mode(work);
+  DeskewMotion deskew;
+  if (fs::exists(motion_file)) deskew = read_deskew_motion(motion_file, session);
+  OdometryResult out;
+  const bool raw_sweeps = lidar.point_time && !lidar.deskewed && mode != "off";
+  out.compensation = deskew.present() ? "deskew/motion.tum" : raw_sweeps ? "constant_velocity" : "none";
+  const bool cv = out.compensation == "constant_velocity";
+  log::info("compensation: " + out.compensation);
+
+  SlidingMap map(config.sliding_map);
+  std::vector<Eigen::Vector3d> points, source;
+  Eigen::Isometry3d T_world_prev = Eigen::Isometry3d::Identity();
+  Vector6d twist_prev = Vector6d::Zero();  // Log(T_{k-2,k-1}) / dt, [ω, v] [rad/s, m/s]
+  Eigen::Vector3d velocity_prev = Eigen::Vector3d::Zero();  // world frame [m/s]
+  Progress progress("odometry", n);
+  out.trajectory.reserve(n);
+  out.twists.reserve(n);
+  out.scans.reserve(n);
+
+  for (size_t k = 0; k < n; ++k) {
+    const Clock::time_point t0 = Clock::now();
+    ScanStats st;
+    st.scan = k;
+    st.stamp = session.stamps[k];
+    PointCloud raw = io::read_scan(session, k);
+    st.points_in = int(raw.size());
+    io::correct_vertical_angle(raw, config.vertical_angle_correction_deg);
+
+    // 1. Compensation to the stamp.
+    const double dt = k > 0 ? session.stamps[k] - session.stamps[k - 1] : 0.0;
+    Vector6d twist = Vector6d::Zero();
+    PointCloud scan;
+    if (deskew.present() && raw.has_time()) {
+      const auto [lo, hi] = std::minmax_element(raw.time_s.begin(), raw.time_s.end());
+      scan = compensate(raw, deskew.sweep(st.stamp, *lo, *hi));
+    } else if (cv && raw.has_time()) {
+      twist = twist_prev;
+      scan = compensate(raw, SweepMotion::constant_velocity(twist));
+    } else {
+      scan = std::move(raw);
+    }
+    out.twists.push_back(twist);
+    range_filter(scan, config.min_range_m, config.max_range_m, points);
+    if (points.size() < 10)
+      throw InputError(session.scan_files[k], strf("scan %zu: only %zu points within %.1f .. %.1f m", k,
+                                                   points.size(), config.min_range_m, config.max_range_m));
+    source = voxel_downsample(points, config.icp_voxel_m);
+    st.points_used = int(source.size());
+
+    if (k == 0) {
+      map.maintain(points, noise);
+      st.overlap = 1.0;
+      st.map_points = int(map.size());
+      out.trajectory.push_back({st.stamp, Eigen::Isometry3d::Identity()});
+      st.ms = ms_since(t0);
+      out.scans.push_back(st);
+      progress.tick();
+      continue;
+    }
+
+    // 2. Prediction of T_{k-1,k}.
+    const Eigen::Isometry3d T_prev_curr_guess =
+        deskew.present() ? deskew.at(session.stamps[k - 1]).inverse() * deskew.at(st.stamp)
+                         : se3_exp(twist_prev * dt);
+
+    // 3. Scan-to-map registration: the map is in L_{k-1}, so T_map_scan = T_{k-1,k}.
+    const IcpResult icp = register_coarse_to_fine(source, map.index(), T_prev_curr_guess, config, noise);
+    st.iterations = icp.iterations;
+    st.residual_m = icp.rms_m;
+    st.inliers = icp.inliers;
+    st.overlap = source.empty() ? 0.0 : double(icp.inliers) / double(source.size());
+    st.converged = icp.converged;
+    Eigen::Isometry3d T_prev_curr = icp.T_target_source;
+    Matrix6d cov = calibrate_covariance(icp.covariance, config.covariance);
+    if (!icp.converged) {
+      // Keep going with the prediction, with a covariance that says so.
+      T_prev_curr = T_prev_curr_guess;
+      cov = failure_covariance(config);
+      add_flag(st.flag, "not_converged");
+    }
+    if (icp.inliers < config.min_inliers) add_flag(st.flag, "few_inliers");
+    if (st.overlap < config.min_overlap) add_flag(st.flag, "low_overlap");
+    st.sigma_pos_m = std::sqrt(std::max(0.0, cov.bottomRightCorner<3, 3>().trace()));
+
+    // Motion beyond the platform's limits.
+    const Eigen::Isometry3d T_world_curr = T_world_prev * T_prev_curr;
+    if (dt > 0) {
+      const Eigen::Vector3d velocity = (T_world_curr.translation() - T_world_prev.translation()) / dt;
+      const double turn_rate_deg_s = rotation_angle(T_prev_curr.linear()) / kDeg / dt;
+      const bool beyond = velocity.norm() > config.limits.max_speed_m_s ||
+                          (k > 1 && (velocity - velocity_prev).norm() / dt > config.limits.max_accel_m_s2) ||
+                          turn_rate_deg_s > config.limits.max_turn_rate_deg_s;
+      if (beyond) add_flag(st.flag, "motion_limit");
+      velocity_prev = velocity;
+      twist_prev = se3_log(T_prev_curr) / dt;
+    }
+
+    // 4. The map into L_k (eqs. 5–6: T_{k,k-1} = T_{k-1,k}⁻¹ with the
+    // covariance of the inverse), then §IV-B maintenance with the scan.
+    map.move(T_prev_curr.inverse(), covariance_of_inverse(T_prev_curr, cov));
+    map.maintain(points, noise);
+    st.map_points = int(map.size());
+
+    out.edges.push_back({k - 1, k, T_prev_curr, cov});
+    out.trajectory.push_back({st.stamp, T_world_curr});
+    T_world_prev = T_world_curr;
+    st.ms = ms_since(t0);
+    out.scans.push_back(st);
+    progress.tick();
+  }
+  progress.done();
+  return out;
+}
+
+NeesStats relative_nees(const std::vector<Edge>& edges, const io::Trajectory& truth) {
+  NeesStats s;
+  if (truth.empty()) return s;
+  std::vector<double> nees;
+  for (const Edge& e : edges) {
+    if (e.to >= truth.size()) continue;
+    const Eigen::Isometry3d T_gt = truth[e.from].T.inverse() * truth[e.to].T;
+    // T_est = T_gt Exp(ε): ε = Log(T_gt⁻¹ T_est), right perturbation as Σ.
+    const Vector6d err = se3_log(T_gt.inverse() * e.T_from_to);
+    nees.push_back(err.dot(e.covariance.ldlt().solve(err)));
+  }
+  if (nees.empty()) return s;
+  s.edges = nees.size();
+  s.mean = std::accumulate(nees.begin(), nees.end(), 0.0) / double(nees.size());
+  s.mean_per_dof = s.mean / 6.0;
+  std::sort(nees.begin(), nees.end());
+  s.median = nees[nees.size() / 2];
+  return s;
+}
+
+namespace {
+
+// Ground truth matched to the scans by stamp (within 0.02 s, as evaluate), one
+// pose per scan; empty when any scan has no match.
+io::Trajectory truth_per_scan(const io::Session& session) {
+  const io::Trajectory gt = io::read_ground_truth(session);
+  if (gt.empty()) return {};
+  io::Trajectory out;
+  out.reserve(session.size());
+  size_t j = 0;
+  for (double s : session.stamps) {
+    while (j + 1 < gt.size() && std::abs(gt[j + 1].stamp - s) <= std::abs(gt[j].stamp - s)) ++j;
+    if (std::abs(gt[j].stamp - s) > 0.02) return {};
+    out.push_back(gt[j]);
+  }
+  return out;
+}
+
+// [tx, ty, tz, qx, qy, qz, qw], as a TUM line.
+nlohmann::json pose_json(const Eigen::Isometry3d& T) {
+  const Eigen::Quaterniond q(T.linear());
+  const Eigen::Vector3d t = T.translation();
+  return nlohmann::json::array({t.x(), t.y(), t.z(), q.x(), q.y(), q.z(), q.w()});
+}
+
+void write_edges(const fs::path& file, const std::vector<Edge>& edges) {
+  nlohmann::json doc;
+  doc["frame"] = "T_from_to maps points of scan `to`'s LiDAR frame into scan `from`'s; cov is the "
+                 "covariance of its right perturbation [omega, v] (rad, m), row-major 6x6";
+  nlohmann::json list = nlohmann::json::array();
+  for (const Edge& e : edges) {
+    nlohmann::json j;
+    j["from"] = e.from;
+    j["to"] = e.to;
+    j["T_from_to"] = pose_json(e.T_from_to);
+    std::vector<double> cov(36);
+    for (int r = 0; r < 6; ++r)
+      for (int c = 0; c < 6; ++c) cov[size_t(6 * r + c)] = e.covariance(r, c);
+    j["cov"] = cov;
+    list.push_back(std::move(j));
+  }
+  doc["edges"] = std::move(list);
+  io::write_artifact(file, std::move(doc), "groundslam.odometry_edges", 1);
+}
+
+void write_scans_csv(const fs::path& file, const std::vector<ScanStats>& scans) {
+  std::ostringstream out;
+  out << "scan,stamp,points_in,points_used,map_points,iterations,residual_m,inliers,overlap,"
+         "sigma_pos_m,ms,converged,flag\n";
+  for (const ScanStats& s : scans)
+    out << strf("%zu,%.9f,%d,%d,%d,%d,%.6f,%d,%.4f,%.6f,%.3f,%d,%s\n", s.scan, s.stamp, s.points_in,
+                s.points_used, s.map_points, s.iterations, s.residual_m, s.inliers, s.overlap,
+                s.sigma_pos_m, s.ms, s.converged ? 1 : 0, s.flag.c_str());
+  write_file_atomic(file, out.str());
+}
+
+}  // namespace
+
+void run(const OdometryConfig& config, StageContext& ctx) {
+  config.validate();
+  const Clock::time_point t0 = Clock::now();
+  const fs::path trajectory_file = ctx.out / "trajectory.tum", edges_file = ctx.out / "edges.json",
+                 twists_file = ctx.out / "scan_motion.csv", scans_file = ctx.out / "scans.csv";
+  // A failed run must not leave the artifacts of an earlier one behind.
+  for (const fs::path& f : {trajectory_file, edges_file, twists_file, scans_file}) fs::remove(f);
+
+  const io::Session session = io::open_session(ctx.session);
+  if (session.size() < 1) throw InputError(ctx.session, "the session has no scans");
+  if (session.kind == io::SessionKind::native) {
+    ctx.qa.input(session.dir / "session.yaml", "session");
+    if (fs::exists(session.dir / "lidar" / "stamps.txt"))
+      ctx.qa.input(session.dir / "lidar" / "stamps.txt", "stamps");
+  } else {
+    ctx.qa.input(session.dir / "times.txt", "stamps");
+  }
+  const fs::path motion_file = ctx.work / "deskew" / "motion.tum";
+  if (fs::exists(motion_file)) ctx.qa.input(motion_file, "deskew motion");
+  if (fs::exists(ctx.work / "deskew" / "deskew.json"))
+    ctx.qa.input(ctx.work / "deskew" / "deskew.json", "deskew report");
+
+  const OdometryResult r = run_odometry(session, ctx.work, config);
+  const double wall_ms = ms_since(t0);
+
+  io::write_tum(trajectory_file, r.trajectory);
+  ctx.qa.output(trajectory_file);
+  write_edges(edges_file, r.edges);
+  ctx.qa.output(edges_file);
+  if (r.compensation != "deskew/motion.tum") {
+    io::write_scan_twists(twists_file, r.twists);
+    ctx.qa.output(twists_file);
+  }
+  write_scans_csv(scans_file, r.scans);
+  ctx.qa.output(scans_file);
+
+  // QA: counts, the paper's Table I–II columns, flags, NEES.
+  std::vector<double> map_sizes, ms, iterations, residuals;
+  size_t not_converged = 0, flagged = 0;
+  nlohmann::json flagged_list = nlohmann::json::array();
+  std::map<std::string, int> flag_counts;
+  for (const ScanStats& s : r.scans) {
+    map_sizes.push_back(s.map_points);
+    ms.push_back(s.ms);
+    if (s.scan > 0) {
+      iterations.push_back(s.iterations);
+      residuals.push_back(s.residual_m);
+    }
+    if (!s.converged) ++not_converged;
+    if (s.flag.empty()) continue;
+    ++flagged;
+    std::stringstream fl(s.flag);
+    for (std::string f; std::getline(fl, f, '+');) ++flag_counts[f];
+    if (flagged_list.size() < 200) flagged_list.push_back({{"scan", s.scan}, {"flag", s.flag}});
+  }
+  double path_m = 0;
+  for (const Edge& e : r.edges) path_m += e.T_from_to.translation().norm();
+
+  const size_t n = r.scans.size();
+  ctx.qa.count("scans", double(n));
+  ctx.qa.count("edges", double(r.edges.size()));
+  ctx.qa.count("flagged_scans", double(flagged));
+  ctx.qa.count("not_converged_scans", double(not_converged));
+  nlohmann::json& q = ctx.qa.quality();
+  q["compensation"] = r.compensation;
+  q["maintenance"] = config.sliding_map.maintenance;
+  q["path_length_m"] = path_m;
+  q["map_points"] = summary_json(summarize(map_sizes), false);
+  q["ms_per_scan"] = summary_json(summarize(ms), true);
+  q["wall_ms_per_scan"] = n ? wall_ms / double(n) : 0.0;
+  q["icp"] = {{"iterations_mean", summarize(iterations).mean},
+              {"residual_m_mean", summarize(residuals).mean},
+              {"not_converged", not_converged}};
+  q["flags"] = flag_counts;
+  q["flagged"] = flagged_list;
+  q["covariance_calibration"] = {{"scale", config.covariance.scale},
+                                 {"min_sigma_translation_m", config.covariance.min_sigma_translation_m},
+                                 {"min_sigma_rotation_deg", config.covariance.min_sigma_rotation_deg}};
+
+  const io::Trajectory truth = truth_per_scan(session);
+  if (!truth.empty()) {
+    const NeesStats nees = relative_nees(r.edges, truth);
+    q["nees"] = {{"edges", nees.edges},
+                 {"mean", nees.mean},
+                 {"mean_per_dof", nees.mean_per_dof},
+                 {"median", nees.median},
+                 {"note", "NEES of the frame-to-frame edges against the ground truth, e = Log(T_gt^-1 "
+                          "T_est); mean_per_dof ~ 1 when the covariance is consistent"}};
+    log::info(strf("NEES/6 of %zu edges: %.3f", nees.edges, nees.mean_per_dof));
+  } else {
+    q["nees"] = nullptr;
+  }
+
+  if (flagged)
+    ctx.qa.warn(strf("%zu of %zu scans flagged (%s): see scans.csv", flagged, n,
+                     [&] {
+                       std::string s;
+                       for (const auto& [f, c] : flag_counts) s += (s.empty() ? "" : ", ") + f + " " + std::to_string(c);
+                       return s;
+                     }()
+                         .c_str()));
+  if (not_converged)
+    ctx.qa.warn(strf("ICP did not converge on %zu scans: their poses are the constant-velocity or "
+                     "deskew prediction",
+                     not_converged));
+  if (n > 1 && double(not_converged) > config.max_failed_share * double(n - 1))
+    ctx.qa.warn(strf("ODOMETRY UNRELIABLE: ICP failed on %zu of %zu scans (%.1f %%, more than the "
+                     "%.1f %% allowed by odometry.max_failed_share); the trajectory is mostly "
+                     "prediction there — check scans.csv before using the map",
+                     not_converged, n - 1, 100.0 * double(not_converged) / double(n - 1),
+                     100.0 * config.max_failed_share));
+  log::info(strf("%zu scans, %.1f ms/scan (wall), map %.0f points mean", n,
+                 n ? wall_ms / double(n) : 0.0, summarize(map_sizes).mean));
+}
+
+}  // namespace gs::odometry

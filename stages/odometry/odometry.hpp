@@ -1,0 +1,185 @@
+// groundslam-odometry: scan-to-map point-to-plane ICP on the sensor-centric
+// sliding map (paper §IV-B).
+//
+// Per scan k (stamp s_k):
+//   1. read the raw scan, correct the vertical angle (io::correct_vertical_angle),
+//      compensate it to its stamp (pipeline/motion.hpp) with
+//        - WORK/deskew/motion.tum when deskew ran in imu mode, else
+//        - a constant velocity ξ = Log(T_{k-2,k-1}) / (s_{k-1} - s_{k-2}) from the
+//          previous estimate (zero for the first scans), else
+//        - nothing, for already compensated scans (KITTI) or scans without
+//          per-point time;
+//   2. predict T_{k-1,k}: the deskew motion between the stamps, or constant
+//      velocity Exp(ξ (s_k - s_{k-1}));
+//   3. register the voxel-downsampled scan to the sliding map (which lives in
+//      L_{k-1}): T_{k-1,k} = T_map_scan, with Censi's covariance, scaled and
+//      floored (CovarianceCalibration);
+//   4. move the map into L_k, eqs. (5)–(6), and maintain it with the scan
+//      (observation-based, or range-based = ICP-Odom*).
+//
+// Outputs (WORK/odometry/, all atomic):
+//   trajectory.tum   T_world_lidar per scan, world = the first scan's LiDAR frame
+//   edges.json       T_{k,k+1} and its covariance per consecutive pair
+//                    (output_schema/odometry_edges.schema.json)
+//   scan_motion.csv  the twist each scan was compensated with (zeros when
+//                    none; written whenever deskew/motion.tum is absent, so
+//                    io::ScanReader compensates as the odometry did)
+//   scans.csv        per-scan statistics and flags
+//   qa.json          counts, map size and time statistics (Tables I–II), NEES
+#pragma once
+
+#include <Eigen/Geometry>
+#include <filesystem>
+#include <string>
+#include <vector>
+
+#include "io/session.hpp"
+#include "io/trajectory.hpp"
+#include "pipeline/geometry.hpp"
+#include "pipeline/registration.hpp"
+#include "pipeline/runtime.hpp"
+#include "pipeline/sliding_map.hpp"
+
+namespace gs::odometry {
+
+// Physical limits of the platform: a motion beyond them flags the scan
+// ("motion_limit"), it does not change the estimate.
+struct MotionLimits {
+  double max_speed_m_s = 30.0;         // faster: flagged [m/s]
+  double max_accel_m_s2 = 15.0;        // larger change of velocity between scans: flagged [m/s²]
+  double max_turn_rate_deg_s = 120.0;  // faster rotation: flagged [deg/s]
+  template <class V>
+  void visit(V& v) {
+    v("max_speed_m_s", max_speed_m_s, "faster: the scan is flagged motion_limit [m/s]");
+    v("max_accel_m_s2", max_accel_m_s2,
+      "larger change of velocity between consecutive scans: flagged motion_limit [m/s^2]");
+    v("max_turn_rate_deg_s", max_turn_rate_deg_s, "faster rotation: flagged motion_limit [deg/s]");
+  }
+};
+
+// The covariance defaults of the odometry. Calibrated by NEES on the
+// simulator's garage-small preset (deskew imu mode, default config): with
+// scale 1 the mean NEES/6 of the frame-to-frame edges was far above 1 (Censi
+// from ~10⁴ points is over-confident); see README.md for the figures behind
+// the factor chosen here.
+inline CovarianceCalibration default_calibration() {
+  CovarianceCalibration c;
+  c.scale = 10.0;
+  c.min_sigma_translation_m = 0.005;
+  c.min_sigma_rotation_deg = 0.02;
+  return c;
+}
+
+// The registration defaults of the odometry (pipeline's IcpConfig defaults
+// otherwise): tighter planarity and a narrow fine kernel, so that points
+// matched across an edge or corner, or to the normal of a curved ring arc,
+// bias the estimate less; a wider normal neighbourhood, so that a sparse
+// sensor's rings (16 beams at 2° are ~1 m apart on the floor) still make a
+// surface. Chosen on the box test scene and checked on KITTI 05 (never on the
+// garage presets); the coarse pass (coarse_kernel_scale_m) keeps the
+// convergence basin wide.
+inline IcpConfig default_icp() {
+  IcpConfig c;
+  c.kernel_scale_m = 0.03;
+  c.normal_radius_m = 1.5;
+  c.normal_max_neighbours = 30;
+  c.normal_max_curvature = 0.02;
+  return c;
+}
+
+struct OdometryConfig {
+  double vertical_angle_correction_deg = 0.0;  // elevation correction of every point (KITTI's HDL-64E: ~0.2) [deg]
+  double min_range_m = 1.0;                    // nearer points (the vehicle itself) are dropped [m]
+  double max_range_m = 100.0;                  // farther points are dropped [m]
+  double icp_voxel_m = 0.5;                    // the scan registered is downsampled at this [m]
+  double coarse_kernel_scale_m = 0.3;          // first ICP pass with this kernel scale, then icp.kernel_scale_m (0: one pass) [m]
+  double failure_sigma_translation_m = 0.5;    // 1σ per axis of a failed scan's edge (prediction kept) [m]
+  double failure_sigma_rotation_deg = 2.0;     // ... and of its rotation [deg]
+  double min_overlap = 0.3;                    // fewer source points matched to the map: flagged low_overlap
+  int min_inliers = 200;                       // fewer ICP inliers: flagged few_inliers
+  double max_failed_share = 0.05;              // more not-converged scans than this share: loud qa warning
+  IcpConfig icp = default_icp();               // scan-to-map registration
+  SlidingMapConfig sliding_map;                // the sensor-centric sliding map
+  CovarianceCalibration covariance = default_calibration();  // Censi's covariance scaled and floored
+  MotionLimits limits;                         // platform limits for the per-scan flags
+
+  template <class V>
+  void visit(V& v) {
+    v("vertical_angle_correction_deg", vertical_angle_correction_deg,
+      "elevation correction applied to every point (KITTI's HDL-64E needs ~0.2; 0: none) [deg]");
+    v("min_range_m", min_range_m, "nearer points (the vehicle itself) are dropped [m]");
+    v("max_range_m", max_range_m, "farther points are dropped [m]");
+    v("icp_voxel_m", icp_voxel_m, "the scan is downsampled at this before registration [m]");
+    v("coarse_kernel_scale_m", coarse_kernel_scale_m,
+      "coarse-to-fine: a first ICP pass with this wide kernel pulls in a poor prediction, the "
+      "second with icp.kernel_scale_m refines it (0: one pass) [m]");
+    v("failure_sigma_translation_m", failure_sigma_translation_m,
+      "1-sigma per axis of the edge of a scan whose ICP failed (the prediction is kept) [m]");
+    v("failure_sigma_rotation_deg", failure_sigma_rotation_deg,
+      "1-sigma per axis of the rotation of such an edge [deg]");
+    v("min_overlap", min_overlap,
+      "share of registered points matched to the map below this: flagged low_overlap");
+    v("min_inliers", min_inliers, "fewer ICP inliers: flagged few_inliers");
+    v("max_failed_share", max_failed_share,
+      "share of not-converged scans above this: a loud qa.json warning (the run still finishes)");
+    v.section("icp", icp, "scan-to-map point-to-plane ICP");
+    v.section("sliding_map", sliding_map, "sensor-centric sliding map (paper §IV-B)");
+    v.section("covariance", covariance,
+              "Censi's covariance scale and floor (NEES-calibrated on garage-small)");
+    v.section("limits", limits, "platform limits: motion beyond them flags the scan");
+  }
+  // ConfigError when a value is out of range.
+  void validate() const;
+};
+
+// One scan's statistics (a row of scans.csv).
+struct ScanStats {
+  size_t scan = 0;
+  double stamp = 0.0;
+  int points_in = 0;       // points read (finite)
+  int points_used = 0;     // points registered (range-filtered, downsampled)
+  int map_points = 0;      // sliding-map size after maintenance
+  int iterations = 0;      // ICP iterations
+  double residual_m = 0.0; // RMS point-to-plane residual of the inliers [m]
+  int inliers = 0;         // ICP inliers
+  double overlap = 0.0;    // inliers / points_used
+  double sigma_pos_m = 0.0;  // sqrt(trace) of the calibrated translation covariance [m]
+  double ms = 0.0;         // wall time of the scan, reading included [ms]
+  bool converged = true;
+  std::string flag;        // "" or flags joined by '+'
+};
+
+struct Edge {
+  size_t from = 0, to = 0;
+  Eigen::Isometry3d T_from_to = Eigen::Isometry3d::Identity();
+  Matrix6d covariance = Matrix6d::Identity();  // right perturbation of T_from_to, [ω, v]
+};
+
+struct OdometryResult {
+  io::Trajectory trajectory;       // T_world_lidar per scan
+  std::vector<Edge> edges;         // consecutive scans
+  std::vector<Vector6d> twists;    // compensation twist per scan (zeros: none)
+  std::vector<ScanStats> scans;
+  std::string compensation;        // "deskew/motion.tum" | "constant_velocity" | "none"
+};
+
+// Scan-to-map odometry over a whole session. `work` holds deskew/motion.tum
+// when deskew ran in imu mode. Throws InputError on a bad scan.
+OdometryResult run_odometry(const io::Session& session, const std::filesystem::path& work,
+                            const OdometryConfig& config);
+
+// NEES of relative-pose estimates against ground truth: e = Log(T_gt⁻¹ T_est)
+// (right perturbation), NEES = eᵀ Σ⁻¹ e, 6 dof. Mean over the edges.
+struct NeesStats {
+  size_t edges = 0;
+  double mean = 0.0;         // mean NEES
+  double mean_per_dof = 0.0; // mean / 6: ≈ 1 when the covariance is consistent
+  double median = 0.0;
+};
+NeesStats relative_nees(const std::vector<Edge>& edges, const io::Trajectory& truth);
+
+// The stage: writes WORK/odometry/{trajectory.tum, edges.json, scan_motion.csv,
+// scans.csv} and fills ctx.qa.
+void run(const OdometryConfig& config, StageContext& ctx);
+
+}  // namespace gs::odometry

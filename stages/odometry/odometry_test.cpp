@@ -1,0 +1,226 @@
+#include "stages/odometry/odometry.hpp"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <fstream>
+#include <sstream>
+
+#include "io/json_artifact.hpp"
+#include "io/scan_reader.hpp"
+#include "io/session.hpp"
+#include "io/trajectory.hpp"
+#include "pipeline/files.hpp"
+#include "pipeline/geometry.hpp"
+#include "tests/testing.hpp"
+
+namespace fs = std::filesystem;
+using gs::testing::TempDir;
+
+namespace {
+
+constexpr double kDeg = M_PI / 180.0;
+
+std::string odometry_cmd(const fs::path& session, const fs::path& work, const std::string& extra = "") {
+  return gs::testing::bin("odometry").string() + " --session " + session.string() + " --work " +
+         work.string() + " --log-level warn " + extra + " 2>&1";
+}
+
+nlohmann::json read_json(const fs::path& p) { return nlohmann::json::parse(gs::read_file(p)); }
+
+std::vector<std::string> lines_of(const fs::path& p) {
+  std::istringstream in(gs::read_file(p));
+  std::vector<std::string> lines;
+  for (std::string l; std::getline(in, l);)
+    if (!l.empty()) lines.push_back(l);
+  return lines;
+}
+
+// Largest pose error [m], [deg] of est against gt expressed in gt's first frame.
+std::pair<double, double> max_absolute_error(const gs::io::Trajectory& est, const gs::io::Trajectory& gt) {
+  double dt = 0, dr = 0;
+  const Eigen::Isometry3d T0_inv = gt.front().T.inverse();
+  for (size_t k = 0; k < std::min(est.size(), gt.size()); ++k) {
+    const Eigen::Isometry3d err = (T0_inv * gt[k].T).inverse() * est[k].T;
+    dt = std::max(dt, err.translation().norm());
+    dr = std::max(dr, gs::rotation_angle(err.linear()) / kDeg);
+  }
+  return {dt, dr};
+}
+
+// The box session's scans carry per-point time but no motion distortion:
+// deskew in mode off says so, and the odometry then compensates nothing.
+void deskew_off(const fs::path& session, const fs::path& work) {
+  const auto res = gs::testing::run(gs::testing::bin("deskew").string() + " --session " + session.string() +
+                                    " --work " + work.string() + " --log-level warn --set mode=off 2>&1");
+  ASSERT_EQ(res.exit_code, 0) << res.out;
+}
+
+}  // namespace
+
+TEST(Odometry, BoxSessionFollowsTheGroundTruthWithValidOutputs) {
+  TempDir dir;
+  const fs::path session = gs::testing::write_box_session(dir.path(), 8);
+  const fs::path work = dir / "work";
+  deskew_off(session, work);
+  const auto res = gs::testing::run(odometry_cmd(session, work));
+  ASSERT_EQ(res.exit_code, 0) << res.out;
+
+  const auto est = gs::io::read_tum(work / "odometry" / "trajectory.tum");
+  const auto gt = gs::io::read_tum(session / "ground_truth.tum");
+  ASSERT_EQ(est.size(), 8u);
+  EXPECT_TRUE(est.front().T.isApprox(Eigen::Isometry3d::Identity()));
+  for (size_t k = 0; k < est.size(); ++k) EXPECT_DOUBLE_EQ(est[k].stamp, gt[k].stamp);
+  const auto [dt, dr] = max_absolute_error(est, gt);
+  EXPECT_LT(dt, 0.01);
+  EXPECT_LT(dr, 0.1);
+
+  const nlohmann::json edges = read_json(work / "odometry" / "edges.json");
+  EXPECT_EQ(gs::testing::schema_errors(edges, "odometry_edges.schema.json"), "");
+  ASSERT_EQ(edges["edges"].size(), 7u);
+  EXPECT_EQ(edges["edges"][0]["from"], 0);
+  EXPECT_EQ(edges["edges"][0]["to"], 1);
+  EXPECT_EQ(edges["edges"][0]["cov"].size(), 36u);
+
+  const nlohmann::json qa = read_json(work / "odometry" / "qa.json");
+  EXPECT_EQ(gs::testing::schema_errors(qa, "qa.schema.json"), "");
+  EXPECT_EQ(qa["quality"]["compensation"], "none");
+  ASSERT_TRUE(qa["quality"]["nees"].is_object());
+  EXPECT_EQ(qa["quality"]["nees"]["edges"], 7);
+  EXPECT_TRUE(qa["quality"]["ms_per_scan"].contains("p95"));
+
+  const auto scans = lines_of(work / "odometry" / "scans.csv");
+  ASSERT_EQ(scans.size(), 9u);
+  EXPECT_EQ(scans[0],
+            "scan,stamp,points_in,points_used,map_points,iterations,residual_m,inliers,overlap,"
+            "sigma_pos_m,ms,converged,flag");
+  // No compensation: the twists recorded for the later stages are zeros.
+  const auto twists = gs::io::read_scan_twists(work / "odometry" / "scan_motion.csv");
+  ASSERT_EQ(twists.size(), 8u);
+  for (const auto& t : twists) EXPECT_EQ(t.norm(), 0.0);
+}
+
+TEST(Odometry, ConstantVelocityCompensationRecordsThePreviousMotion) {
+  TempDir dir;
+  const fs::path session = gs::testing::write_box_session(dir.path(), 6);
+  const fs::path work = dir / "work";
+  const auto res = gs::testing::run(odometry_cmd(session, work));  // no deskew: constant velocity
+  ASSERT_EQ(res.exit_code, 0) << res.out;
+  const nlohmann::json qa = read_json(work / "odometry" / "qa.json");
+  EXPECT_EQ(qa["quality"]["compensation"], "constant_velocity");
+  const auto est = gs::io::read_tum(work / "odometry" / "trajectory.tum");
+  const auto twists = gs::io::read_scan_twists(work / "odometry" / "scan_motion.csv");
+  ASSERT_EQ(twists.size(), 6u);
+  // Scan k was compensated with ξ = Log(T_{k-2,k-1}) / dt; none for the first two.
+  EXPECT_EQ(twists[0].norm(), 0.0);
+  EXPECT_EQ(twists[1].norm(), 0.0);
+  for (size_t k = 2; k < est.size(); ++k) {
+    const double dt = est[k - 1].stamp - est[k - 2].stamp;
+    const gs::Vector6d expected = gs::se3_log(est[k - 2].T.inverse() * est[k - 1].T) / dt;
+    EXPECT_LT((twists[k] - expected).norm(), 1e-5) << "scan " << k;
+    EXPECT_GT(twists[k][3], 1.0) << "scan " << k;  // moving forward
+  }
+}
+
+TEST(Odometry, RangeBasedMaintenanceAlsoTracks) {
+  TempDir dir;
+  const fs::path session = gs::testing::write_box_session(dir.path(), 6);
+  const fs::path work = dir / "work";
+  deskew_off(session, work);
+  const auto res = gs::testing::run(odometry_cmd(session, work, "--set sliding_map.maintenance=range"));
+  ASSERT_EQ(res.exit_code, 0) << res.out;
+  const auto est = gs::io::read_tum(work / "odometry" / "trajectory.tum");
+  const auto gt = gs::io::read_tum(session / "ground_truth.tum");
+  const auto [dt, dr] = max_absolute_error(est, gt);
+  EXPECT_LT(dt, 0.01);
+  EXPECT_LT(dr, 0.1);
+  EXPECT_EQ(read_json(work / "odometry" / "qa.json")["quality"]["maintenance"], "range");
+}
+
+TEST(Odometry, CorruptScanIsBadInputAndLeavesNoArtifacts) {
+  TempDir dir;
+  const fs::path session = gs::testing::write_box_session(dir.path(), 5);
+  const fs::path work = dir / "work";
+  // A finished run first: its artifacts must not survive the failed one.
+  ASSERT_EQ(gs::testing::run(odometry_cmd(session, work)).exit_code, 0);
+  const fs::path bad = session / "lidar" / "000002.pcd";
+  {
+    std::ofstream f(bad, std::ios::binary | std::ios::trunc);
+    f << "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 100\nHEIGHT 1\n"
+         "POINTS 100\nDATA binary\n"
+      << std::string(17, '\x01');
+  }
+  const auto res = gs::testing::run(odometry_cmd(session, work));
+  EXPECT_EQ(res.exit_code, 3) << res.out;
+  EXPECT_NE(res.out.find("000002.pcd"), std::string::npos) << res.out;
+  EXPECT_FALSE(fs::exists(work / "odometry" / "trajectory.tum"));
+  EXPECT_FALSE(fs::exists(work / "odometry" / "qa.json"));
+  EXPECT_FALSE(fs::exists(work / "odometry" / "edges.json"));
+}
+
+TEST(Odometry, ConfigRejectsUnknownKeysAndPrintsItsSection) {
+  TempDir dir;
+  const auto bad = gs::testing::run(gs::testing::bin("odometry").string() +
+                                    " --session . --work " + (dir / "w").string() +
+                                    " --set icp.max_iterationz=3 2>&1");
+  EXPECT_EQ(bad.exit_code, 2) << bad.out;
+  const auto print = gs::testing::run(gs::testing::bin("odometry").string() + " --print-config 2>&1");
+  ASSERT_EQ(print.exit_code, 0) << print.out;
+  EXPECT_EQ(print.out.rfind("odometry:\n", 0), 0u) << print.out;
+  EXPECT_NE(print.out.find("vertical_angle_correction_deg: 0"), std::string::npos);
+  EXPECT_NE(print.out.find("range_cutoff_m: 80"), std::string::npos);
+}
+
+TEST(Odometry, NeesOfExactEdgesIsZeroAndScalesWithTheError) {
+  gs::io::Trajectory truth;
+  std::vector<gs::odometry::Edge> edges;
+  for (int k = 0; k < 4; ++k)
+    truth.push_back({0.1 * k, gs::make_pose(Eigen::Vector3d(k, 0.1 * k, 0),
+                                            Eigen::Quaterniond(Eigen::AngleAxisd(0.05 * k, Eigen::Vector3d::UnitZ())))});
+  for (size_t k = 1; k < truth.size(); ++k) {
+    gs::odometry::Edge e;
+    e.from = k - 1;
+    e.to = k;
+    e.T_from_to = truth[k - 1].T.inverse() * truth[k].T;
+    e.covariance = gs::Matrix6d::Identity() * 1e-4;  // σ = 1 cm, 0.01 rad
+    edges.push_back(e);
+  }
+  EXPECT_NEAR(gs::odometry::relative_nees(edges, truth).mean, 0.0, 1e-12);
+  // A 1 cm error along x of every edge: NEES = (0.01)² / 1e-4 = 1.
+  gs::Vector6d xi = gs::Vector6d::Zero();
+  xi[3] = 0.01;
+  for (auto& e : edges) e.T_from_to = e.T_from_to * gs::se3_exp(xi);
+  const auto nees = gs::odometry::relative_nees(edges, truth);
+  EXPECT_EQ(nees.edges, 3u);
+  EXPECT_NEAR(nees.mean, 1.0, 1e-6);
+  EXPECT_NEAR(nees.mean_per_dof, 1.0 / 6.0, 1e-6);
+}
+
+// Real data (issue 8): KITTI 05, frames 0–9, with the KITTI profile.
+TEST(OdometryRealData, Kitti05HeadFrameToFrameWithinTwoCentimetresAndATenthOfADegree) {
+  GS_REQUIRE_SHARED_DATA();
+  const fs::path session = gs::testing::shared_data() / "kitti-05-head" / "sequences" / "05";
+  ASSERT_TRUE(fs::exists(session / "velodyne")) << session;
+  TempDir dir;
+  const fs::path work = dir / "work";
+  const auto res = gs::testing::run(
+      odometry_cmd(session, work, "--config " + (gs::testing::source_dir() / "config" / "kitti.yaml").string()));
+  ASSERT_EQ(res.exit_code, 0) << res.out;
+  const auto est = gs::io::read_tum(work / "odometry" / "trajectory.tum");
+  const auto gt = gs::io::read_ground_truth(gs::io::open_session(session));
+  ASSERT_EQ(est.size(), 10u);
+  ASSERT_EQ(gt.size(), 10u);
+  for (size_t k = 1; k < est.size(); ++k) {
+    const Eigen::Isometry3d rel_est = est[k - 1].T.inverse() * est[k].T;
+    const Eigen::Isometry3d rel_gt = gt[k - 1].T.inverse() * gt[k].T;
+    const Eigen::Isometry3d err = rel_gt.inverse() * rel_est;
+    EXPECT_LT(err.translation().norm(), 0.02) << "frame " << k;
+    EXPECT_LT(gs::rotation_angle(err.linear()) / kDeg, 0.1) << "frame " << k;
+  }
+  const nlohmann::json qa = read_json(work / "odometry" / "qa.json");
+  EXPECT_EQ(qa["quality"]["compensation"], "none");
+  EXPECT_EQ(qa["config"]["sliding_map"]["range_cutoff_m"], 80.0);
+  // KITTI's scans are compensated already: the recorded twists are zeros.
+  for (const auto& t : gs::io::read_scan_twists(work / "odometry" / "scan_motion.csv"))
+    EXPECT_EQ(t.norm(), 0.0);
+}
