@@ -179,7 +179,7 @@ ReplaySettings replay_settings(const KeyframeExportConfig& config, const fs::pat
                                const io::LidarModel& lidar) {
   ReplaySettings s;
   s.sliding_map = config.sliding_map;
-  s.vertical_correction_deg = config.vertical_correction_deg;
+  s.vertical_correction_deg = config.vertical_angle_correction_deg;
   s.min_range_m = config.min_range_m;
   s.max_range_m = config.max_range_m;
   // Noise: the session's sensor model, else PointNoise's defaults; the config's when set.
@@ -340,7 +340,7 @@ Result run(const KeyframeExportConfig& config, StageContext& ctx) {
   if (settings.source == "odometry/config.yaml") ctx.qa.input(odo_config, "odometry config");
   else if (config.replay_settings == "odometry")
     ctx.qa.warn("no " + odo_config.string() + ": the replay uses keyframe-export's own sliding_map, "
-                "vertical_correction_deg, noise and range settings");
+                "vertical_angle_correction_deg, noise and range settings");
   const SlidingMapConfig& map_config = settings.sliding_map;
   const io::ScanReader reader(session, ctx.work, settings.vertical_correction_deg);
   const size_t n = session.size();

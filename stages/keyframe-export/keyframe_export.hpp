@@ -59,20 +59,23 @@ struct KeyframeThresholds {
 };
 
 // The replay's own settings. With replay_settings = odometry (default) the
-// sliding map, the vertical-angle correction, the point noise and the range
-// limits are taken from WORK/odometry/config.yaml (the effective config the
-// odometry ran with) where it holds them, so the replay is the odometry's
-// map; the fields below are used for what it does not hold (and all of them
-// when the file is absent, with a warning). replay_settings = own: these only.
+// sliding map (odometry.sliding_map), the vertical-angle correction
+// (odometry.vertical_angle_correction_deg) and the range limits
+// (odometry.min_range_m, max_range_m) are taken from WORK/odometry/config.yaml
+// (the effective config the odometry ran with) where it holds them, so the
+// replay is the odometry's map; the fields below, with the odometry's
+// defaults, are used for what it does not hold (all of them when the file is
+// absent, with a warning). replay_settings = own: these only. The point
+// noise is the session's sensor model, as the odometry's.
 struct KeyframeExportConfig {
   KeyframeThresholds keyframes;             // key-frame selection
   std::string replay_settings = "odometry"; // odometry | own
   SlidingMapConfig sliding_map;             // the map maintenance replayed (defaults as the odometry's)
-  double vertical_correction_deg = 0.0;     // elevation-angle correction of the scans [deg]
+  double vertical_angle_correction_deg = 0.0;  // elevation-angle correction of the scans [deg]
   double range_sigma_m = 0.0;               // point noise along the ray (0: session.yaml's, else 0.02) [m]
   double angle_sigma_deg = 0.0;             // point noise across it (0: session.yaml's, else 0.086) [deg]
-  double min_range_m = 0.0;                 // scan points nearer than this are dropped [m]
-  double max_range_m = 0.0;                 // ... farther than this (0: no limit) [m]
+  double min_range_m = 1.0;                 // scan points nearer than this are dropped (as the odometry) [m]
+  double max_range_m = 100.0;               // ... farther than this (0: no limit) [m]
   double max_edge_mismatch_m = 0.01;        // edges.json vs trajectory.tum: larger gap is bad input [m]
   double max_edge_mismatch_deg = 0.05;      // ... in rotation [deg]
   std::string pcd_encoding = "binary_compressed";  // local maps: binary_compressed | binary
@@ -83,7 +86,7 @@ struct KeyframeExportConfig {
              "odometry: sliding map, vertical correction, noise and range limits from "
              "WORK/odometry/config.yaml where it has them; own: this section only");
     v.section("sliding_map", sliding_map, "the sliding-map maintenance replayed (as the odometry's)");
-    v("vertical_correction_deg", vertical_correction_deg,
+    v("vertical_angle_correction_deg", vertical_angle_correction_deg,
       "elevation-angle correction of the scans (as the odometry's) [deg]");
     v("range_sigma_m", range_sigma_m, "point noise along the ray; 0: session.yaml's, else 0.02 [m]");
     v("angle_sigma_deg", angle_sigma_deg, "point noise across the ray; 0: session.yaml's, else 0.086 [deg]");

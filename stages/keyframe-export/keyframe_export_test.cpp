@@ -232,8 +232,9 @@ TEST_F(BoxRoom, LocalMapsAreTheSlidingMapOnTheRoomsSurfaces) {
       const Eigen::Isometry3d T_prev_cur = truth[size_t(k - 1)].T.inverse() * truth[size_t(k)].T;
       map.move(T_prev_cur.inverse(), covariance_of_inverse(T_prev_cur, fixture_edge_cov()));
     }
-    std::vector<Eigen::Vector3d> pts;
-    for (const auto& p : reader.read(size_t(k)).xyz) pts.push_back(p.cast<double>());
+    std::vector<Eigen::Vector3d> pts;  // within the default range limits, 1–100 m
+    for (const auto& p : reader.read(size_t(k)).xyz)
+      if (p.norm() >= 1.0f && p.norm() <= 100.0f) pts.push_back(p.cast<double>());
     map.maintain(pts, noise);
   }
   const PointCloud cloud = io::read_pcd(io::local_map_path(ctx.out, kfs.back().id));
@@ -324,7 +325,10 @@ TEST_F(BoxRoom, GroundFitReadsTheOutput) {
     const testing::CommandResult r = testing::run(gf.string() + " --session " + session_.string() + " --work " +
                                                   work.string() + " --log-level warn");
     EXPECT_EQ(r.exit_code, 0) << r.out;
-    EXPECT_TRUE(fs::exists(work / "ground-fit" / "planes.json"));
+    const nlohmann::json planes = io::read_artifact(work / "ground-fit" / "planes.json", "groundslam.planes", 1);
+    // Every key-frame read and judged (the box room's 16 beams see the floor
+    // only beyond 6.7 m, off the short path: few ground points near it).
+    EXPECT_EQ(planes["keyframes"].size(), kfs.keyframes.size());
   }
 }
 
@@ -351,7 +355,7 @@ TEST_F(BoxRoom, SettingsComeFromTheOdometrysConfig) {
   const fs::path work = fresh_work("settings");
   std::ofstream(work / "odometry" / "config.yaml") << "odometry:\n"
                                                       "  max_range_m: 50  # c\n"
-                                                      "  vertical_correction_deg: 0.25\n"
+                                                      "  vertical_angle_correction_deg: 0.25\n"
                                                       "  icp:\n"
                                                       "    max_iterations: 30\n"
                                                       "  sliding_map:\n"
