@@ -350,7 +350,7 @@ Result run(const KeyframeExportConfig& config, StageContext& ctx) {
   std::vector<int> kf_of_scan(n, -1);
   for (size_t k = 0; k < kf_scans.size(); ++k) kf_of_scan[size_t(kf_scans[k])] = int(k);
   const io::PcdEncoding encoding =
-      config.pcd_encoding == "binary" ? io::PcdEncoding::binary : io::PcdEncoding::binary_compressed;
+      config.pcd_encoding == "binary_compressed" ? io::PcdEncoding::binary_compressed : io::PcdEncoding::binary;
 
   std::vector<fs::path> written;
   try {

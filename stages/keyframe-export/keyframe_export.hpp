@@ -78,7 +78,10 @@ struct KeyframeExportConfig {
   double max_range_m = 100.0;               // ... farther than this (0: no limit) [m]
   double max_edge_mismatch_m = 0.01;        // edges.json vs trajectory.tum: larger gap is bad input [m]
   double max_edge_mismatch_deg = 0.05;      // ... in rotation [deg]
-  std::string pcd_encoding = "binary_compressed";  // local maps: binary_compressed | binary
+  // Local maps: binary (default) | binary_compressed. LZF does not pay on
+  // float coordinates and covariances: on garage-small the compressed local
+  // maps were 2.6 % larger than binary.
+  std::string pcd_encoding = "binary";
   template <class V>
   void visit(V& v) {
     v.section("keyframes", keyframes, "key-frame selection thresholds");
@@ -95,7 +98,8 @@ struct KeyframeExportConfig {
     v("max_edge_mismatch_m", max_edge_mismatch_m,
       "an odometry edge and the trajectory's relative pose further apart than this: bad input [m]");
     v("max_edge_mismatch_deg", max_edge_mismatch_deg, "... in rotation [deg]");
-    v.choice("pcd_encoding", pcd_encoding, {"binary_compressed", "binary"}, "local map PCD encoding");
+    v.choice("pcd_encoding", pcd_encoding, {"binary", "binary_compressed"},
+             "local map PCD encoding (compression does not pay on float covariances: ~3 % larger)");
   }
   void validate() const;  // ConfigError when a value is out of range
 };
