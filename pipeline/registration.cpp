@@ -133,14 +133,50 @@ void VoxelHashMap::build(const std::vector<Eigen::Vector3d>& points, double voxe
 int VoxelHashMap::nearest(const Eigen::Vector3d& q, double max_dist_m, double* dist2_m2) const {
   int best = -1;
   double best_d2 = max_dist_m * max_dist_m;
+  if (!points_ || voxels_ == 0) {
+    if (dist2_m2) *dist2_m2 = best_d2;
+    return best;
+  }
   const std::vector<Eigen::Vector3d>& pts = *points_;
-  for_each_near(q, max_dist_m, [&](int i) {
-    const double d2 = (pts[i] - q).squaredNorm();
-    if (d2 < best_d2) {
-      best_d2 = d2;
-      best = i;
+  const Eigen::Vector3i c = voxel_of(q);
+  const int r = std::max(1, int(std::ceil(max_dist_m * inv_voxel_)));
+  // q's offset inside its voxel [m]: the distance from q to the voxel at
+  // offset d along one axis is 0 for d = 0, (d - 1) · voxel + (voxel - f) for
+  // d > 0, and (-d - 1) · voxel + f for d < 0.
+  const Eigen::Vector3d f = q - c.cast<double>() * voxel_m_;
+  auto gap = [&](int d, double fa) {
+    return d == 0 ? 0.0 : d > 0 ? (d - 1) * voxel_m_ + (voxel_m_ - fa) : (-d - 1) * voxel_m_ + fa;
+  };
+  auto scan_voxel = [&](const Eigen::Vector3i& v) {
+    const int64_t s = find_slot(voxel_key(v));
+    if (s < 0) return;
+    const uint32_t* it = order_.data() + slot_begin_[s];
+    const uint32_t* end = it + slot_count_[s];
+    for (; it != end; ++it) {
+      const double d2 = (pts[*it] - q).squaredNorm();
+      if (d2 < best_d2) {
+        best_d2 = d2;
+        best = int(*it);
+      }
     }
-  });
+  };
+  // q's own voxel first (the likely winner), then the others unless their
+  // box lies farther than the best so far: same result, far fewer lookups.
+  scan_voxel(c);
+  for (int dx = -r; dx <= r; ++dx) {
+    const double gx = gap(dx, f.x()), gx2 = gx * gx;
+    if (gx2 >= best_d2) continue;
+    for (int dy = -r; dy <= r; ++dy) {
+      const double gy = gap(dy, f.y()), gxy2 = gx2 + gy * gy;
+      if (gxy2 >= best_d2) continue;
+      for (int dz = -r; dz <= r; ++dz) {
+        if (dx == 0 && dy == 0 && dz == 0) continue;
+        const double gz = gap(dz, f.z());
+        if (gxy2 + gz * gz >= best_d2) continue;
+        scan_voxel(c + Eigen::Vector3i(dx, dy, dz));
+      }
+    }
+  }
   if (dist2_m2) *dist2_m2 = best_d2;
   return best;
 }
