@@ -83,6 +83,48 @@ deskew:
   max_imu_gap_s: 0.05  # IMU intervals longer than this are counted and warned about [s]
   output_blend_s: 10.0  # the output motion follows the filter's pose with this time constant (0: pure chain of increments) [s]
 
+odometry:
+  vertical_angle_correction_deg: 0.0  # elevation correction applied to every point (KITTI's HDL-64E needs ~0.2; 0: none) [deg]
+  min_range_m: 1.0  # nearer points (the vehicle itself) are dropped [m]
+  max_range_m: 100.0  # farther points are dropped [m]
+  icp_voxel_m: 0.5  # the scan is downsampled at this before registration [m]
+  coarse_kernel_scale_m: 0.3  # coarse-to-fine: a first ICP pass with this wide kernel pulls in a poor prediction, the second with icp.kernel_scale_m refines it (0: one pass) [m]
+  failure_sigma_translation_m: 0.5  # 1-sigma per axis of the edge of a scan whose ICP failed (the prediction is kept) [m]
+  failure_sigma_rotation_deg: 2.0  # 1-sigma per axis of the rotation of such an edge [deg]
+  min_overlap: 0.3  # share of registered points matched to the map below this: flagged low_overlap
+  min_inliers: 200  # fewer ICP inliers: flagged few_inliers
+  max_failed_share: 0.05  # share of not-converged scans above this: a loud qa.json warning (the run still finishes)
+  icp:  # scan-to-map point-to-plane ICP
+    max_iterations: 30  # Gauss-Newton iterations at most
+    max_correspondence_distance_m: 1.0  # nearest map point farther away: no match [m]
+    kernel: "geman_mcclure"  # robust kernel on the point-to-plane residual
+    kernel_scale_m: 0.03  # kernel scale (Geman-McClure kappa, Huber k) [m]
+    normal_radius_m: 1.5  # neighbours of a map point for its normal [m]
+    normal_min_neighbours: 5  # fewer neighbours: no normal, no match
+    normal_max_neighbours: 30  # the normal is fitted to at most this many nearest neighbours
+    normal_max_curvature: 0.02  # surface variation lambda_min/sum above this: not planar, no match
+    convergence_translation_m: 0.0001  # converged when an update moves less than this [m]
+    convergence_rotation_deg: 0.001  # ... and turns less than this [deg]
+    min_inliers: 30  # fewer matches: not converged
+  sliding_map:  # sensor-centric sliding map (paper §IV-B)
+    maintenance: "observation"  # observation-based (ICP-Odom) or range-based (ICP-Odom*) map maintenance
+    voxel_size_m: 1.0  # voxel of the map's hash and of its point bound [m]
+    max_points_per_voxel: 20  # a full voxel takes no new points
+    scan_voxel_m: 0.3  # the scan is downsampled at this before maintenance [m]
+    association: "euclidean"  # metric associating scan points with map points (step 1)
+    association_distance_m: 0.3  # euclidean: nearest map point within this [m]
+    association_chi2: 11.34  # mahalanobis: gate on the squared distance (3 dof; 11.34 = 99 %)
+    max_point_sigma_m: 0.2  # observation: drop a point once sqrt(trace cov) exceeds this [m]; 0.2 m: an unobserved point at 20 m lives ~22 s at 10 Hz standing still, at 80 m ~0.7 s
+    range_cutoff_m: 80.0  # range: drop points farther from the sensor [m]
+  covariance:  # Censi's covariance scale and floor (NEES-calibrated on garage-small)
+    scale: 1.0  # factor on Censi's covariance (provisional, pending NEES calibration)
+    min_sigma_translation_m: 0.001  # floor of the 1-sigma translation per axis, per scan [m]
+    min_sigma_rotation_deg: 0.005  # floor of the 1-sigma rotation per axis, per scan [deg]
+  limits:  # platform limits: motion beyond them flags the scan
+    max_speed_m_s: 30.0  # faster: the scan is flagged motion_limit [m/s]
+    max_accel_m_s2: 15.0  # larger change of velocity between consecutive scans: flagged motion_limit [m/s^2]
+    max_turn_rate_deg_s: 120.0  # faster rotation: flagged motion_limit [deg/s]
+
 ground-fit:
   lateral_half_width_m: 1.5  # ground within this of the path, sideways [m]
   path_half_length_m: 10.0  # path used: this far along it either side of the key-frame [m]

@@ -57,16 +57,19 @@ struct MotionLimits {
   }
 };
 
-// The covariance defaults of the odometry. Calibrated by NEES on the
-// simulator's garage-small preset (deskew imu mode, default config): with
-// scale 1 the mean NEES/6 of the frame-to-frame edges was far above 1 (Censi
-// from ~10⁴ points is over-confident); see README.md for the figures behind
-// the factor chosen here.
+// The covariance defaults of the odometry, calibrated by NEES on the
+// simulator's garage-small preset (deskew imu mode, default config; never on
+// the session measured). Mean NEES/6 of the 284 frame-to-frame edges against
+// the ground truth: scale 10, floors 5 mm / 0.02° (pipeline's provisional
+// defaults): 0.09 (far too pessimistic); scale 1, same floors: 0.37; scale 3,
+// floors 1 mm / 0.005°: 0.31; scale 1, floors 1 mm / 0.005°: 1.00. The
+// simulator's noise is the sensor model Censi assumes; on real data expect
+// NEES/6 above 1 (systematic errors) and raise `scale` in the profile.
 inline CovarianceCalibration default_calibration() {
   CovarianceCalibration c;
-  c.scale = 10.0;
-  c.min_sigma_translation_m = 0.005;
-  c.min_sigma_rotation_deg = 0.02;
+  c.scale = 1.0;
+  c.min_sigma_translation_m = 0.001;
+  c.min_sigma_rotation_deg = 0.005;
   return c;
 }
 
