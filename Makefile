@@ -47,5 +47,11 @@ maps-only:
 	  $(if $(CONFIG),CONFIG="$(CONFIG)") BIN="$(BIN)" || rc=$$?; \
 	  scripts/maps-summary "$(SESSIONS)" "$(OUT)"; exit $$rc
 
+# Benchmarks (speed and memory are measured here, never in timed tests).
+# BENCH_PRESET=garage-small for a quick run.
+BENCH_PRESET ?= garage
+bench: build
+	scripts/bench-odometry $(BIN) $(abspath $(BUILD))/bench-cache $(ROOT)/bench/odometry.json $(BENCH_PRESET)
+
 clean:
 	rm -rf $(BUILD)

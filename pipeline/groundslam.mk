@@ -32,6 +32,9 @@ SESSION := $(abspath $(SESSION))
 WORK := $(abspath $(WORK))
 THREADS ?=
 LOG_LEVEL ?= info
+# OpenMP threads sleep when idle instead of spinning: on a shared 2-core
+# machine spinning workers slow the stages down several times.
+export OMP_WAIT_POLICY ?= passive
 
 # A KITTI-layout folder runs with config/kitti.yaml unless CONFIG is given.
 ifeq ($(CONFIG),)
