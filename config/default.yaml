@@ -212,6 +212,7 @@ assemble-map:
   max_ray_m: 30.0  # rays are cut at this length, free space up to it [m]
   octree_points_per_scan: 10000  # scans downsampled to about this many points for ray casting
   octree_scan_stride: 5  # every N-th scan is ray cast into the octree
+  octree_batch_scans: 10  # ray-cast scans counted together, then one tree update per cell (1: per scan)
   max_range_m: 80.0  # points farther from the sensor are dropped [m]
   min_range_m: 1.0  # points closer to the sensor (the vehicle) are dropped [m]
   ground_band_m: 0.2  # ground points: within this of the floor's plane [m]

@@ -4,13 +4,16 @@
 
 #include <Eigen/Eigenvalues>
 #include <algorithm>
+#include <chrono>
 #include <cmath>
+#include <exception>
 #include <fstream>
 #include <limits>
 
 #include "io/json_artifact.hpp"
 #include "io/keyframes.hpp"
 #include "io/pcd.hpp"
+#include "io/scan_reader.hpp"
 #include "io/session.hpp"
 #include "io/trajectory.hpp"
 #include "pipeline/errors.hpp"
@@ -32,6 +35,7 @@ void AssembleMapConfig::validate() const {
   require(max_ray_m > 0, "max_ray_m must be > 0");
   require(octree_points_per_scan > 0, "octree_points_per_scan must be > 0");
   require(octree_scan_stride >= 1, "octree_scan_stride must be >= 1");
+  require(octree_batch_scans >= 1, "octree_batch_scans must be >= 1");
   require(max_range_m > min_range_m && min_range_m >= 0, "max_range_m must be > min_range_m >= 0");
   require(ground_band_m > 0, "ground_band_m must be > 0");
   require(thickness_voxel_m > 0, "thickness_voxel_m must be > 0");
@@ -42,17 +46,20 @@ void AssembleMapConfig::validate() const {
 void VoxelCentroids::add(const Eigen::Vector3d& p) {
   const Eigen::Vector3i c = (p * inv_).array().floor().cast<int>();
   Cell& cell = cells_[voxel_key(c)];
-  cell.sum += p;
+  cell.sum[0] += p.x(), cell.sum[1] += p.y(), cell.sum[2] += p.z();
   ++cell.n;
 }
 
 std::vector<Eigen::Vector3d> VoxelCentroids::centroids() const {
-  std::vector<Eigen::Vector3d> out;
-  out.reserve(cells_.size());
-  for (const auto& kv : cells_) out.push_back(kv.second.sum / kv.second.n);
-  std::sort(out.begin(), out.end(), [](const auto& a, const auto& b) {
-    return a.x() != b.x() ? a.x() < b.x() : a.y() != b.y() ? a.y() < b.y() : a.z() < b.z();
+  std::vector<std::pair<uint64_t, Eigen::Vector3d>> kc;
+  kc.reserve(cells_.size());
+  cells_.for_each([&](uint64_t k, const Cell& c) {
+    kc.emplace_back(k, Eigen::Vector3d(c.sum[0], c.sum[1], c.sum[2]) / double(c.n));
   });
+  std::sort(kc.begin(), kc.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
+  std::vector<Eigen::Vector3d> out;
+  out.reserve(kc.size());
+  for (const auto& e : kc) out.push_back(e.second);
   return out;
 }
 
@@ -121,26 +128,157 @@ json raster_side(const std::vector<Eigen::Vector3d>& points, double cell_m, int 
   });
 }
 
+namespace {
+uint64_t pack(const octomap::OcTreeKey& k) { return (uint64_t(k[0]) << 32) | (uint64_t(k[1]) << 16) | uint64_t(k[2]); }
+// Morton code of a packed key (x, y, z bits interleaved, x the most significant of each triple).
+uint64_t spread16(uint64_t v) {
+  v &= 0xFFFF;
+  v = (v | (v << 16)) & 0x0000FF0000FFull;
+  v = (v | (v << 8)) & 0x00F00F00F00Full;
+  v = (v | (v << 4)) & 0x0C30C30C30C3ull;
+  v = (v | (v << 2)) & 0x249249249249ull;
+  return v;
+}
+uint64_t compact16(uint64_t v) {
+  v &= 0x249249249249ull;
+  v = (v | (v >> 2)) & 0x0C30C30C30C3ull;
+  v = (v | (v >> 4)) & 0x00F00F00F00Full;
+  v = (v | (v >> 8)) & 0x0000FF0000FFull;
+  v = (v | (v >> 16)) & 0xFFFF;
+  return v;
+}
+uint64_t morton(uint64_t packed) {
+  return (spread16(packed >> 32) << 2) | (spread16(packed >> 16) << 1) | spread16(packed);
+}
+octomap::OcTreeKey unmorton(uint64_t m) {
+  return octomap::OcTreeKey(uint16_t(compact16(m >> 2)), uint16_t(compact16(m >> 1)), uint16_t(compact16(m)));
+}
+struct Counts {
+  uint16_t misses = 0, hits = 0;
+};
+}  // namespace
+
 struct Octree::Impl {
   octomap::OcTree tree;
   double max_ray_m;
+  int batch_scans;
+  int in_batch = 0;
+  FlatTable<Counts> batch;
   size_t rays = 0;
-  Impl(double res, double max_ray) : tree(res), max_ray_m(max_ray) {}
+  size_t size_at_prune = 0;
+  Impl(double res, double max_ray, int batch_n) : tree(res), max_ray_m(max_ray), batch_scans(std::max(1, batch_n)) {}
 };
 
-Octree::Octree(double resolution_m, double max_ray_m) : impl_(new Impl(resolution_m, max_ray_m)) {}
+Octree::Octree(double resolution_m, double max_ray_m, int batch_scans)
+    : impl_(new Impl(resolution_m, max_ray_m, batch_scans)) {}
 Octree::~Octree() { delete impl_; }
 
+void Octree::ray_keys(const std::vector<Eigen::Vector3d>& points_world, const Eigen::Vector3d& origin_world,
+                      RayKeys& out) const {
+  const octomap::OcTree& tree = impl_->tree;
+  thread_local FlatTable<uint8_t> ends;   // end cell → 1 when within max_ray_m (occupied)
+  thread_local FlatTable<uint8_t> frees;  // cells the rays cross
+  thread_local std::vector<octomap::OcTreeKey> end_keys;
+  thread_local octomap::KeyRay ray;
+  ends.clear(), frees.clear(), end_keys.clear();
+  out.free.clear(), out.occupied.clear();
+  out.rays = 0;
+  const octomap::point3d o(float(origin_world.x()), float(origin_world.y()), float(origin_world.z()));
+  // Discretized: one ray to the centre of each end cell.
+  octomap::OcTreeKey k;
+  for (const auto& p : points_world)
+    if (tree.coordToKeyChecked(octomap::point3d(float(p.x()), float(p.y()), float(p.z())), k) && ends.insert(pack(k)))
+      end_keys.push_back(k);
+  const double max_ray = impl_->max_ray_m;
+  for (const octomap::OcTreeKey& ek : end_keys) {
+    octomap::point3d e = tree.keyToCoord(ek);
+    const double d = (e - o).norm();
+    if (d <= max_ray) {
+      ends[pack(ek)] = 1;
+      out.occupied.push_back(pack(ek));
+    } else {
+      e = o + (e - o) * float(max_ray / d);
+    }
+    if (!tree.computeRayKeys(o, e, ray)) continue;
+    ++out.rays;
+    for (const octomap::OcTreeKey& rk : ray) frees.insert(pack(rk));
+  }
+  out.free.reserve(frees.size());
+  frees.for_each([&](uint64_t key, uint8_t) {
+    const uint8_t* occ = ends.find(key);
+    if (!occ || *occ == 0) out.free.push_back(key);
+  });
+}
+
+void Octree::add(const RayKeys& keys) {
+  Impl& m = *impl_;
+  for (uint64_t k : keys.free) {
+    Counts& c = m.batch[k];
+    if (c.misses < 65535) ++c.misses;
+  }
+  for (uint64_t k : keys.occupied) {
+    Counts& c = m.batch[k];
+    if (c.hits < 65535) ++c.hits;
+  }
+  m.rays += keys.rays;
+  if (++m.in_batch >= m.batch_scans) flush();
+}
+
+void Octree::flush() {
+  Impl& m = *impl_;
+  if (m.in_batch == 0) return;
+  const float hit = m.tree.getProbHitLog(), miss = m.tree.getProbMissLog();
+  const float lo_min = m.tree.getClampingThresMinLog(), lo_max = m.tree.getClampingThresMaxLog();
+  octomap::OcTree& t = m.tree;
+  const unsigned depth = t.getTreeDepth();
+  // One descent a cell (updateNode would search first, then descend again), lazy: the inner
+  // nodes are updated once in finish_and_write.
+  // In Morton order, so consecutive descents share their path (cache-friendly).
+  std::vector<std::pair<uint64_t, Counts>> cells;
+  cells.reserve(m.batch.size());
+  m.batch.for_each([&](uint64_t kv, const Counts& c) { cells.emplace_back(morton(kv), c); });
+  std::sort(cells.begin(), cells.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
+  for (const auto& [code, c] : cells) {
+    const octomap::OcTreeKey key = unmorton(code);
+    const float update = float(c.hits) * hit + float(c.misses) * miss;
+    if (!t.getRoot()) {  // the first cell creates the root
+      t.updateNode(key, update, true);
+      continue;
+    }
+    octomap::OcTreeNode* node = t.getRoot();
+    bool created = false;
+    for (unsigned d = 0; d < depth; ++d) {
+      const unsigned pos = octomap::computeChildIdx(key, int(depth - 1 - d));
+      if (!t.nodeChildExists(node, pos)) {
+        if (!t.nodeHasChildren(node) && !created) {
+          t.expandNode(node);  // a pruned node: its children take its value
+        } else {
+          t.createNodeChild(node, pos);
+          created = true;
+        }
+      }
+      node = t.getNodeChild(node, pos);
+    }
+    const float v = node->getLogOdds() + update;
+    node->setLogOdds(std::min(lo_max, std::max(lo_min, v)));
+  }
+  m.batch.clear();
+  m.in_batch = 0;
+  // Memory: collapse the (clamped, equal) free leaves when the tree has doubled since.
+  if (m.tree.size() > 2 * m.size_at_prune + 1000000) {
+    m.tree.prune();
+    m.size_at_prune = m.tree.size();
+  }
+}
+
 void Octree::insert(const std::vector<Eigen::Vector3d>& points_world, const Eigen::Vector3d& origin_world) {
-  octomap::Pointcloud cloud;
-  cloud.reserve(points_world.size());
-  for (const auto& p : points_world) cloud.push_back(float(p.x()), float(p.y()), float(p.z()));
-  impl_->tree.insertPointCloud(cloud, octomap::point3d(float(origin_world.x()), float(origin_world.y()), float(origin_world.z())),
-                               impl_->max_ray_m, /*lazy_eval=*/false, /*discretize=*/true);
-  impl_->rays += points_world.size();
+  RayKeys keys;
+  ray_keys(points_world, origin_world, keys);
+  add(keys);
 }
 
 OctreeStats Octree::finish_and_write(const fs::path& file) {
+  flush();
   impl_->tree.updateInnerOccupancy();
   impl_->tree.prune();
   OctreeStats s;
@@ -162,6 +300,16 @@ int octree_state(const fs::path& file, const Eigen::Vector3d& p) {
 }
 
 namespace {
+struct Stopwatch {
+  std::chrono::steady_clock::time_point t0 = std::chrono::steady_clock::now();
+  double lap() {
+    const auto t = std::chrono::steady_clock::now();
+    const double s = std::chrono::duration<double>(t - t0).count();
+    t0 = t;
+    return s;
+  }
+};
+
 std::vector<Eigen::Vector3d> stride_sample(const std::vector<Eigen::Vector3d>& pts, int target) {
   if (int(pts.size()) <= target) return pts;
   std::vector<Eigen::Vector3d> out;
@@ -192,23 +340,6 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
   if (traj.size() != session.scan_files.size())
     ctx.qa.warn(strf("%s has %zu poses for %zu scans: the first %zu assembled", traj_file.c_str(), traj.size(),
                      session.scan_files.size(), n_scans));
-
-  // Motion for the compensation: deskew's table, else constant velocity from the trajectory.
-  const fs::path motion_file = ctx.work / "deskew" / "motion.tum";
-  std::vector<double> mt;
-  std::vector<Eigen::Isometry3d> mT;
-  if (fs::exists(motion_file)) {
-    for (const auto& p : io::read_tum(motion_file)) mt.push_back(p.stamp), mT.push_back(p.T);
-    ctx.qa.input(motion_file, "deskew motion");
-  }
-  auto motion_of = [&](size_t s) {
-    if (session.meta.lidar.deskewed) return SweepMotion();
-    if (!mt.empty()) return SweepMotion::from_poses(mt, mT, traj[s].stamp);
-    const size_t a = s + 1 < n_scans ? s : (s > 0 ? s - 1 : s), b = std::min(a + 1, n_scans - 1);
-    if (a == b) return SweepMotion();
-    const double dt = traj[b].stamp - traj[a].stamp;
-    return SweepMotion::constant_velocity(se3_log(traj[a].T.inverse() * traj[b].T) / dt);
-  };
 
   // Floors: the key-frames of each floor; a scan goes with its last key-frame.
   std::vector<int> scan_floor(n_scans, -1);
@@ -246,30 +377,64 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
   }
   if (ctx.floor && floor_plane.is_null()) throw InputError(floors_file, strf("no floor %d", *ctx.floor));
 
+  // Scans through io::ScanReader (compensated as every stage after the odometry sees them), read,
+  // transformed and ray cast in parallel a chunk at a time; accumulated in scan order.
+  const io::ScanReader reader(session, ctx.work);
+  if (reader.motion_source() != "none") ctx.qa.input(ctx.work / reader.motion_source(), "scan motion");
+  std::vector<size_t> todo;
+  for (size_t s = 0; s < n_scans; ++s)
+    if (!ctx.floor || scan_floor[s] == *ctx.floor) todo.push_back(s);
   VoxelCentroids map(config.voxel_m);
-  Octree octree(config.octree_resolution_m, config.max_ray_m);
+  Octree octree(config.octree_resolution_m, config.max_ray_m, config.octree_batch_scans);
   Result result;
-  Progress progress(ctx.floor ? strf("assembling floor %d", *ctx.floor) : std::string("assembling the site"), n_scans);
-  size_t used = 0;
-  for (size_t s = 0; s < n_scans; ++s) {
-    progress.tick();
-    if (ctx.floor && scan_floor[s] != *ctx.floor) continue;
-    const PointCloud scan = compensate(io::read_scan(session, s), motion_of(s));
-    const Eigen::Isometry3d& T = traj[s].T;
-    std::vector<Eigen::Vector3d> world;
-    world.reserve(scan.size());
-    for (const auto& p : scan.xyz) {
-      const double r = p.cast<double>().norm();
-      if (r < config.min_range_m || r > config.max_range_m) continue;
-      world.push_back(T * p.cast<double>());
-      map.add(world.back());
+  Progress progress(ctx.floor ? strf("assembling floor %d", *ctx.floor) : std::string("assembling the site"), todo.size());
+  const size_t chunk = size_t(std::max(1, ctx.threads)) * 4;
+  Stopwatch sw;
+  double t_read = 0, t_voxels = 0, t_octree = 0;
+  const size_t stride = size_t(config.octree_scan_stride);
+  std::vector<std::vector<Eigen::Vector3d>> world(chunk);
+  std::vector<RayKeys> keys(chunk);
+  for (size_t c0 = 0; c0 < todo.size(); c0 += chunk) {
+    const int n = int(std::min(chunk, todo.size() - c0));
+    std::exception_ptr error;
+#pragma omp parallel for schedule(dynamic, 1)
+    for (int i = 0; i < n; ++i) {
+      try {
+        const size_t s = todo[c0 + size_t(i)];
+        const PointCloud scan = reader.read(s);
+        const Eigen::Isometry3d& T = traj[s].T;
+        std::vector<Eigen::Vector3d>& w = world[size_t(i)];
+        w.clear();
+        w.reserve(scan.size());
+        const double r0 = config.min_range_m * config.min_range_m, r1 = config.max_range_m * config.max_range_m;
+        for (const auto& p : scan.xyz) {
+          const Eigen::Vector3d q = p.cast<double>();
+          const double r2 = q.squaredNorm();
+          if (r2 < r0 || r2 > r1) continue;
+          w.push_back(T * q);
+        }
+        if ((c0 + size_t(i)) % stride == 0)
+          octree.ray_keys(stride_sample(w, config.octree_points_per_scan), T.translation(), keys[size_t(i)]);
+      } catch (...) {
+#pragma omp critical(assemble_map_error)
+        if (!error) error = std::current_exception();
+      }
     }
-    result.points += world.size();
-    if (used % size_t(config.octree_scan_stride) == 0)
-      octree.insert(stride_sample(world, config.octree_points_per_scan), T.translation());
-    ++used;
+    if (error) std::rethrow_exception(error);
+    t_read += sw.lap();
+    for (int i = 0; i < n; ++i) {
+      for (const auto& p : world[size_t(i)]) map.add(p);
+      result.points += world[size_t(i)].size();
+      t_voxels += sw.lap();
+      if ((c0 + size_t(i)) % stride == 0) octree.add(keys[size_t(i)]);
+      t_octree += sw.lap();
+      progress.tick();
+    }
   }
   progress.done();
+  const size_t used = todo.size();
+  world.clear();
+  keys.clear();
   result.scans = used;
   if (used == 0) ctx.qa.warn(ctx.floor ? strf("no scan on floor %d", *ctx.floor) : std::string("no scans"));
 
@@ -280,9 +445,13 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
   for (const auto& p : pts) cloud.xyz.push_back(p.cast<float>());
   const fs::path pcd_file = ctx.floor ? ctx.out / strf("floor_%d.pcd", *ctx.floor) : ctx.out / "map.pcd";
   const fs::path bt_file = ctx.floor ? ctx.out / strf("floor_%d.bt", *ctx.floor) : ctx.out / "map.bt";
-  io::write_pcd(pcd_file, cloud, io::PcdEncoding::binary_compressed);
+  // Binary: LZF does not pay on float centroids (4.8 MB compressed for 4.9 MB raw on garage-small).
+  const double t_centroids = sw.lap();
+  io::write_pcd(pcd_file, cloud, io::PcdEncoding::binary);
+  const double t_pcd = sw.lap();
   ctx.qa.output(pcd_file);
   const OctreeStats os = octree.finish_and_write(bt_file);
+  const double t_bt = sw.lap();
   ctx.qa.output(bt_file);
 
   ctx.qa.count("scans", double(result.scans));
@@ -330,6 +499,12 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
     q["max_angle_between_floors_deg"] = max_angle * 180.0 / M_PI;
     log::info(strf("site: %zu scans, %zu voxels, %zu floors merged", used, pts.size(), floors.size()));
   }
+  q["timing_s"] = {{"read_transform_raycast", t_read}, {"voxels", t_voxels}, {"octree_update", t_octree},
+                   {"centroids", t_centroids}, {"write_pcd", t_pcd}, {"octree_finish_write", t_bt},
+                   {"qa", sw.lap()}};
+  log::info(strf("timing [s]: read+transform+ray cast %.2f, voxels %.2f, octree update %.2f, centroids %.2f, "
+                 "pcd %.2f, octree finish+write %.2f",
+                 t_read, t_voxels, t_octree, t_centroids, t_pcd, t_bt));
   return result;
 }
 

@@ -27,7 +27,8 @@
 #include <filesystem>
 #include <nlohmann/json.hpp>
 #include <string>
-#include <unordered_map>
+#include <algorithm>
+#include <cstdint>
 #include <vector>
 
 #include "pipeline/runtime.hpp"
@@ -40,6 +41,7 @@ struct AssembleMapConfig {
   double max_ray_m = 30.0;             // rays longer than this are cut (free space up to it) [m]
   int octree_points_per_scan = 10000;  // each scan downsampled to about this many points for ray casting
   int octree_scan_stride = 5;          // every N-th scan is ray cast into the octree
+  int octree_batch_scans = 10;         // ray-cast scans counted together, then one tree update per cell
   double max_range_m = 80.0;           // points farther from the sensor are dropped [m]
   double min_range_m = 1.0;            // points closer (the vehicle) are dropped [m]
   double ground_band_m = 0.2;          // ground points: within this of the floor's plane [m]
@@ -53,6 +55,7 @@ struct AssembleMapConfig {
     v("max_ray_m", max_ray_m, "rays are cut at this length, free space up to it [m]");
     v("octree_points_per_scan", octree_points_per_scan, "scans downsampled to about this many points for ray casting");
     v("octree_scan_stride", octree_scan_stride, "every N-th scan is ray cast into the octree");
+    v("octree_batch_scans", octree_batch_scans, "ray-cast scans counted together, then one tree update per cell (1: per scan)");
     v("max_range_m", max_range_m, "points farther from the sensor are dropped [m]");
     v("min_range_m", min_range_m, "points closer to the sensor (the vehicle) are dropped [m]");
     v("ground_band_m", ground_band_m, "ground points: within this of the floor's plane [m]");
@@ -63,21 +66,88 @@ struct AssembleMapConfig {
   void validate() const;
 };
 
-// Voxel-hash of centroids.
+// An open-addressing hash table keyed by uint64 (linear probing, power-of-two
+// capacity, at most half full; the key ~0 is reserved): no allocation per
+// entry, memory ~ 2 (8 + sizeof(V)) bytes an entry.
+template <class V>
+class FlatTable {
+ public:
+  static constexpr uint64_t kEmpty = ~uint64_t(0);
+  explicit FlatTable(size_t expected = 0) { reserve(expected); }
+  void reserve(size_t n) {
+    size_t cap = 16;
+    while (cap < 2 * n) cap <<= 1;
+    if (cap > keys_.size()) rehash(cap);
+  }
+  // The value of `key`, value-initialized when new.
+  V& operator[](uint64_t key) {
+    if (2 * (size_ + 1) > keys_.size()) rehash(std::max<size_t>(16, 2 * keys_.size()));
+    size_t i = slot(key);
+    if (keys_[i] == kEmpty) keys_[i] = key, vals_[i] = V(), ++size_;
+    return vals_[i];
+  }
+  // Inserts key; true when it was new.
+  bool insert(uint64_t key) {
+    if (2 * (size_ + 1) > keys_.size()) rehash(std::max<size_t>(16, 2 * keys_.size()));
+    const size_t i = slot(key);
+    if (keys_[i] != kEmpty) return false;
+    keys_[i] = key, vals_[i] = V(), ++size_;
+    return true;
+  }
+  const V* find(uint64_t key) const {
+    if (keys_.empty()) return nullptr;
+    const size_t i = slot(key);
+    return keys_[i] == kEmpty ? nullptr : &vals_[i];
+  }
+  size_t size() const { return size_; }
+  void clear() {
+    std::fill(keys_.begin(), keys_.end(), kEmpty);
+    size_ = 0;
+  }
+  template <class F>
+  void for_each(F&& f) const {
+    for (size_t i = 0; i < keys_.size(); ++i)
+      if (keys_[i] != kEmpty) f(keys_[i], vals_[i]);
+  }
+
+ private:
+  size_t slot(uint64_t key) const {
+    const size_t mask = keys_.size() - 1;
+    size_t i = size_t((key * 0x9E3779B97F4A7C15ull) >> 17) & mask;
+    while (keys_[i] != kEmpty && keys_[i] != key) i = (i + 1) & mask;
+    return i;
+  }
+  void rehash(size_t cap) {
+    std::vector<uint64_t> k(cap, kEmpty);
+    std::vector<V> v(cap);
+    k.swap(keys_), v.swap(vals_);
+    for (size_t i = 0; i < k.size(); ++i)
+      if (k[i] != kEmpty) {
+        const size_t j = slot(k[i]);
+        keys_[j] = k[i], vals_[j] = v[i];
+      }
+  }
+  std::vector<uint64_t> keys_;
+  std::vector<V> vals_;
+  size_t size_ = 0;
+};
+
+// Voxel-hash of centroids (flat: ~64 bytes a voxel, no allocation per point).
 class VoxelCentroids {
  public:
-  explicit VoxelCentroids(double voxel_m) : inv_(1.0 / voxel_m) {}
+  explicit VoxelCentroids(double voxel_m, size_t expected_voxels = 0) : inv_(1.0 / voxel_m), cells_(expected_voxels) {}
   void add(const Eigen::Vector3d& p);
+  // Sorted by voxel (x, then y, then z index): the same order for the same points.
   std::vector<Eigen::Vector3d> centroids() const;
   size_t size() const { return cells_.size(); }
 
  private:
   struct Cell {
-    Eigen::Vector3d sum = Eigen::Vector3d::Zero();
-    int n = 0;
+    double sum[3] = {0, 0, 0};
+    uint32_t n = 0;
   };
   double inv_;
-  std::unordered_map<uint64_t, Cell> cells_;
+  FlatTable<Cell> cells_;
 };
 
 struct Thickness {
@@ -97,21 +167,40 @@ nlohmann::json raster_side(const std::vector<Eigen::Vector3d>& points, double ce
 
 // The OctoMap of rays from origins to their points; written to `file`
 // (binary .bt, atomically). Returns counts of leaf nodes.
+//
+// Insertion is discretized as insertPointCloud(discretize = true) does it: a
+// scan's end points are merged per octree cell, one ray to each cell's
+// centre; the cells a scan's rays cross are free once per scan (minus its
+// end cells), its end cells (within max_ray_m) occupied once. The rays of a
+// scan are cast by ray_keys(), const and thread-safe, so scans can be cast in
+// parallel; add() counts them into a batch of `batch_scans` scans, applied to
+// the tree once per cell (log-odds: hits · hit + misses · miss, then clamped;
+// lazy, the inner nodes updated once in finish_and_write). Batching only
+// differs from one update per scan for cells both hit and missed in the batch
+// near the clamping bounds.
 struct OctreeStats {
   size_t occupied_leaves = 0, free_leaves = 0;
   size_t rays = 0;
 };
+struct RayKeys {
+  std::vector<uint64_t> free, occupied;  // packed octomap keys, unique within the scan
+  size_t rays = 0;
+};
 class Octree {
  public:
-  Octree(double resolution_m, double max_ray_m);
+  Octree(double resolution_m, double max_ray_m, int batch_scans = 1);
   ~Octree();
   Octree(const Octree&) = delete;
   Octree& operator=(const Octree&) = delete;
-  // Discretized insertion (insertPointCloud with discretize = true).
+  // The cells of one scan's rays (thread-safe).
+  void ray_keys(const std::vector<Eigen::Vector3d>& points_world, const Eigen::Vector3d& origin_world, RayKeys& out) const;
+  void add(const RayKeys& keys);
+  // ray_keys + add.
   void insert(const std::vector<Eigen::Vector3d>& points_world, const Eigen::Vector3d& origin_world);
   OctreeStats finish_and_write(const std::filesystem::path& file);
 
  private:
+  void flush();
   struct Impl;
   Impl* impl_;
 };
