@@ -129,9 +129,10 @@ ground-fit:
   lateral_half_width_m: 1.5  # ground within this of the path, sideways [m]
   path_half_length_m: 10.0  # path used: this far along it either side of the key-frame [m]
   path_step_m: 0.5  # the path is resampled at this spacing [m]
+  path_max_tilt_deg: 1.0  # the path ends where its up leaves the key-frame's by more than this: the ground beyond is another plane, e.g. a ramp [deg]
   height_tolerance_m: 0.3  # within this of the ground the sensor mounting predicts [m]
   lidar_height_m: 0.0  # > 0: the LiDAR is this high above a level ground, overriding the session's T_base_lidar [m]
-  normal_radius_m: 0.4  # neighbourhood of a point's local normal [m]
+  normal_radius_m: 0.8  # neighbourhood of a point's local normal; about 2.5x the local map's point spacing (0.3 m scan voxel), or the neighbours lie on one ring and the normal is arbitrary [m]
   normal_min_neighbors: 5  # fewer neighbours: no normal, not ground
   max_point_normal_angle_deg: 20.0  # local normal within this of the path pose's up [deg]
   ransac_iterations: 300  # RANSAC hypotheses per key-frame
@@ -141,7 +142,7 @@ ground-fit:
   seed: 1  # RANSAC random seed (per key-frame: seed + id)
   max_iterations: 20  # Gauss-Newton iterations at most
   convergence_m: 1e-09  # converged when the update's norm falls below this [m]
-  min_inliers: 100  # fewer inliers: no ground observation
+  min_inliers: 40  # fewer inliers: no ground observation
   min_rcond: 0.001  # smallest/largest eigenvalue of the fit's information below this: ill-conditioned
   min_plane_distance_m: 0.3  # plane closer than this to the LiDAR: too near CP's singularity, rejected [m]
   cov_scale: 1.0  # eq. (13)'s covariance is multiplied by this

@@ -45,6 +45,7 @@ void GroundFitConfig::validate() const {
   require(lateral_half_width_m > 0, "lateral_half_width_m must be > 0");
   require(path_half_length_m >= 0, "path_half_length_m must be >= 0");
   require(path_step_m > 0, "path_step_m must be > 0");
+  require(path_max_tilt_deg > 0 && path_max_tilt_deg < 90, "path_max_tilt_deg must be in (0, 90)");
   require(height_tolerance_m > 0, "height_tolerance_m must be > 0");
   require(lidar_height_m >= 0, "lidar_height_m must be >= 0");
   require(normal_radius_m > 0, "normal_radius_m must be > 0");
@@ -101,6 +102,19 @@ std::vector<PathSample> path_near(const std::vector<Eigen::Isometry3d>& T_world_
     out.push_back({T_kf_base.translation(), T_kf_base.linear().col(2), T_kf_base.linear().col(0)});
   }
   return out;
+}
+
+std::vector<PathSample> path_on_own_plane(const std::vector<PathSample>& path, int* keyframe_sample,
+                                          double max_tilt_deg) {
+  const int k = *keyframe_sample;
+  assert(k >= 0 && k < int(path.size()));
+  const double cos_max = std::cos(max_tilt_deg * kDeg);
+  const Eigen::Vector3d& up = path[size_t(k)].up;
+  int lo = k, hi = k;
+  while (lo > 0 && path[size_t(lo - 1)].up.dot(up) >= cos_max) --lo;
+  while (hi + 1 < int(path.size()) && path[size_t(hi + 1)].up.dot(up) >= cos_max) ++hi;
+  *keyframe_sample = k - lo;
+  return {path.begin() + lo, path.begin() + hi + 1};
 }
 
 std::vector<int> segment_ground(const LocalMap& map, const std::vector<PathSample>& path,
@@ -268,9 +282,13 @@ Eigen::Matrix3d scaled_covariance(const Eigen::Vector3d& cp, const Eigen::Matrix
          tangential * tangential * (Eigen::Matrix3d::Identity() - along);
 }
 
-GroundFit fit_keyframe(const LocalMap& map, const std::vector<PathSample>& path, int keyframe_sample,
+GroundFit fit_keyframe(const LocalMap& map, const std::vector<PathSample>& full_path, int keyframe_sample,
                        const GroundFitConfig& config, unsigned seed) {
   GroundFit out;
+  // Only the ground the vehicle stands on: at a ramp junction or on a
+  // vertical curve the path beyond is another plane, whose points within the
+  // height band would tilt the fit.
+  const std::vector<PathSample> path = path_on_own_plane(full_path, &keyframe_sample, config.path_max_tilt_deg);
   out.path_samples = int(path.size());
   const PathSample& vehicle = path[size_t(keyframe_sample)];
   const std::vector<int> candidates = segment_ground(map, path, keyframe_sample, config);

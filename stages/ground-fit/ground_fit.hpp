@@ -32,9 +32,10 @@ struct GroundFitConfig {
   double lateral_half_width_m = 1.5;          // ground within this of the path, sideways [m]
   double path_half_length_m = 10.0;           // path used: this far along it either side of the key-frame [m]
   double path_step_m = 0.5;                   // the path is resampled at this spacing [m]
+  double path_max_tilt_deg = 1.0;             // the path ends where its up leaves the key-frame's by more than this: the ground beyond is another plane (ramp) [deg]
   double height_tolerance_m = 0.3;            // within this of the ground the mounting predicts [m]
   double lidar_height_m = 0.0;                // > 0: the LiDAR is this high above a level ground (overrides the session's T_base_lidar) [m]
-  double normal_radius_m = 0.4;               // neighbourhood of a point's local normal [m]
+  double normal_radius_m = 0.8;               // neighbourhood of a point's local normal [m]; ~2.5x the local map's point spacing (the sliding map keeps scans at 0.3 m), else the neighbours are one ring and the normal is arbitrary
   int normal_min_neighbors = 5;               // fewer neighbours: no normal, not ground
   double max_point_normal_angle_deg = 20.0;   // local normal within this of the path pose's up [deg]
   int ransac_iterations = 300;                // RANSAC hypotheses per key-frame
@@ -44,7 +45,7 @@ struct GroundFitConfig {
   int seed = 1;                               // RANSAC random seed (per key-frame: seed + id)
   int max_iterations = 20;                    // Gauss-Newton iterations at most
   double convergence_m = 1e-9;                // converged when ‖ΔΠ‖ falls below this [m]
-  int min_inliers = 100;                      // fewer inliers: no ground observation
+  int min_inliers = 40;                       // fewer inliers: no ground observation (a 16-beam local map holds ~20 ground points per metre of path: 40 ≈ 2 m)
   double min_rcond = 1e-3;                    // λmin/λmax of Σ JᵢᵀΩᵢJᵢ below this: ill-conditioned
   double min_plane_distance_m = 0.3;          // ‖Π‖ below this: too close to CP's singularity [m]
   double cov_scale = 1.0;                     // eq. (13)'s Σ_Π is multiplied by this
@@ -56,11 +57,14 @@ struct GroundFitConfig {
     v("path_half_length_m", path_half_length_m,
       "path used: this far along it either side of the key-frame [m]");
     v("path_step_m", path_step_m, "the path is resampled at this spacing [m]");
+    v("path_max_tilt_deg", path_max_tilt_deg,
+      "the path ends where its up leaves the key-frame's by more than this: the ground beyond is another plane, e.g. a ramp [deg]");
     v("height_tolerance_m", height_tolerance_m,
       "within this of the ground the sensor mounting predicts [m]");
     v("lidar_height_m", lidar_height_m,
       "> 0: the LiDAR is this high above a level ground, overriding the session's T_base_lidar [m]");
-    v("normal_radius_m", normal_radius_m, "neighbourhood of a point's local normal [m]");
+    v("normal_radius_m", normal_radius_m,
+      "neighbourhood of a point's local normal; about 2.5x the local map's point spacing (0.3 m scan voxel), or the neighbours lie on one ring and the normal is arbitrary [m]");
     v("normal_min_neighbors", normal_min_neighbors, "fewer neighbours: no normal, not ground");
     v("max_point_normal_angle_deg", max_point_normal_angle_deg,
       "local normal within this of the path pose's up [deg]");
@@ -93,6 +97,12 @@ struct PathSample {
   Eigen::Vector3d up;       // base z axis
   Eigen::Vector3d forward;  // base x axis
 };
+
+// The part of the path on the key-frame's own ground plane: from the key-frame's
+// sample outwards while each sample's up stays within max_tilt_deg of the
+// key-frame's (a ramp's start or a vertical curve ends it). Updates *keyframe_sample.
+std::vector<PathSample> path_on_own_plane(const std::vector<PathSample>& path, int* keyframe_sample,
+                                          double max_tilt_deg);
 
 // A local map: points in the key-frame's LiDAR frame with their covariances.
 struct LocalMap {

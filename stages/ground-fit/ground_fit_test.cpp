@@ -195,6 +195,60 @@ TEST(GroundFit, RampJunctionPlaneUnderTheVehicleWins) {
   }
 }
 
+// A gentle ramp (4°, as garage ramps are): its points pass the height band near
+// the junction, and a fit over both planes tilts. The plane under the vehicle
+// must come out level in its frame, to a small fraction of a degree.
+TEST(GroundFit, GentleRampDoesNotTiltTheFloorFit) {
+  const Site site{0.0, 4.0};
+  for (double x_kf : {-6.0, -3.0, 3.0, 6.0}) {
+    std::mt19937 rng(11);
+    const GroundFit fit = fit_at(site, x_kf, rng);
+    ASSERT_TRUE(fit.accepted) << "x_kf " << x_kf << ": " << fit.reason;
+    EXPECT_LT(normal_angle(fit.cp_lidar, Eigen::Vector3d::UnitZ()), 0.05 * kDeg) << "x_kf " << x_kf;
+    EXPECT_NEAR(fit.cp_lidar.norm(), kLidarHeight, 0.005) << "x_kf " << x_kf;
+  }
+}
+
+TEST(GroundFit, PathOnOwnPlaneStopsAtTheRamp) {
+  std::vector<PathSample> path;
+  for (int i = 0; i < 10; ++i) {
+    const double pitch = i < 6 ? 0.0 : 4.0 * kDeg;
+    path.push_back({Eigen::Vector3d(i, 0, 0), Eigen::Vector3d(-std::sin(pitch), 0, std::cos(pitch)),
+                    Eigen::Vector3d(std::cos(pitch), 0, std::sin(pitch))});
+  }
+  int sample = 3;
+  const std::vector<PathSample> own = path_on_own_plane(path, &sample, 1.0);
+  EXPECT_EQ(own.size(), 6u);
+  EXPECT_EQ(sample, 3);
+}
+
+// The key-frame local maps are sparse: the sliding map keeps each scan at a
+// 0.3 m voxel, and a 16-beam sensor lays the ground down in rings. Here: rings
+// across the path every 0.5 m, a point every 0.3 m along each. The local
+// normals must still be found (with a radius below the ring spacing the
+// neighbours all lie on one ring and the normal is arbitrary).
+TEST(GroundFit, SparseLocalMapStillYieldsGround) {
+  const Eigen::Isometry3d T_kf_world = Site{}.T_world_lidar(0.0).inverse();
+  LocalMap map;
+  std::mt19937 rng(12);
+  for (double x = -15; x <= 15; x += 0.5)
+    for (double y = -5; y <= 5; y += 0.3) {
+      const Eigen::Vector3d p = T_kf_world * Eigen::Vector3d(x, y, 0.0);
+      const Eigen::Matrix3d cov = ray_covariance(p, 0.02, 0.003 * p.norm() + 0.002);
+      map.points.push_back(p + sample(cov, rng));
+      map.covariances.push_back(cov);
+    }
+  const GroundFitConfig config;
+  const std::vector<Eigen::Isometry3d> poses = path_poses(Site{}, -20, 20, 0.25);
+  int s = 0;
+  const std::vector<PathSample> path = path_near(poses, 80, lidar_base(), config, &s);
+  const GroundFit fit = fit_keyframe(map, path, s, config, 3);
+  ASSERT_TRUE(fit.accepted) << fit.reason;
+  // ±10 m × ±1.5 m of ground, 0.5 m × 0.3 m: ~400 points, nearly all of them ground.
+  EXPECT_GT(fit.candidates, 300);
+  EXPECT_LT((fit.cp_lidar - Eigen::Vector3d(0, 0, -kLidarHeight)).norm(), 0.01);
+}
+
 TEST(GroundFit, RejectsWithAReason) {
   std::mt19937 rng(5);
   GroundFitConfig few;
