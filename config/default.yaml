@@ -147,7 +147,7 @@ ground-fit:
   min_plane_distance_m: 0.3  # plane closer than this to the LiDAR: too near CP's singularity, rejected [m]
   cov_scale: 1.0  # eq. (13)'s covariance is multiplied by this
   sigma_floor_distance_m: 0.01  # added to the covariance: sigma of the plane distance [m]
-  sigma_floor_angle_deg: 0.1  # added to the covariance: sigma of the normal's tilt [deg]
+  sigma_floor_angle_deg: 0.12  # added to the covariance: sigma of the normal's tilt [deg]
 
 associate:
   probability: 0.999  # chi-square test probability (3 dof) for the same plane
