@@ -43,18 +43,33 @@ void AssembleMapConfig::validate() const {
   require(raster_max_cells >= 8, "raster_max_cells must be >= 8");
 }
 
+namespace {
+// The voxel of a voxel_key (pipeline/registration.hpp).
+Eigen::Vector3d voxel_corner(uint64_t k, double voxel_m) {
+  constexpr int64_t kOffset = int64_t(1) << 20;
+  constexpr uint64_t kMask = (uint64_t(1) << 21) - 1;
+  return Eigen::Vector3d(double(int64_t((k >> 42) & kMask) - kOffset), double(int64_t((k >> 21) & kMask) - kOffset),
+                         double(int64_t(k & kMask) - kOffset)) *
+         voxel_m;
+}
+}  // namespace
+
 void VoxelCentroids::add(const Eigen::Vector3d& p) {
-  const Eigen::Vector3i c = (p * inv_).array().floor().cast<int>();
+  const Eigen::Vector3d q = p * inv_;
+  const Eigen::Vector3d f = q.array().floor();
+  const Eigen::Vector3i c = f.cast<int>();
   Cell& cell = cells_[voxel_key(c)];
-  cell.sum[0] += p.x(), cell.sum[1] += p.y(), cell.sum[2] += p.z();
+  const Eigen::Vector3d r = p - f / inv_;  // within the voxel
+  cell.sum[0] += float(r.x()), cell.sum[1] += float(r.y()), cell.sum[2] += float(r.z());
   ++cell.n;
 }
 
 std::vector<Eigen::Vector3d> VoxelCentroids::centroids() const {
   std::vector<std::pair<uint64_t, Eigen::Vector3d>> kc;
   kc.reserve(cells_.size());
+  const double voxel_m = 1.0 / inv_;
   cells_.for_each([&](uint64_t k, const Cell& c) {
-    kc.emplace_back(k, Eigen::Vector3d(c.sum[0], c.sum[1], c.sum[2]) / double(c.n));
+    kc.emplace_back(k, voxel_corner(k, voxel_m) + Eigen::Vector3d(c.sum[0], c.sum[1], c.sum[2]) / double(c.n));
   });
   std::sort(kc.begin(), kc.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
   std::vector<Eigen::Vector3d> out;
@@ -166,6 +181,7 @@ struct Octree::Impl {
   FlatTable<Counts> batch;
   size_t rays = 0;
   size_t size_at_prune = 0;
+  OctreeStats stats;
   Impl(double res, double max_ray, int batch_n) : tree(res), max_ray_m(max_ray), batch_scans(std::max(1, batch_n)) {}
 };
 
@@ -227,6 +243,8 @@ void Octree::add(const RayKeys& keys) {
 void Octree::flush() {
   Impl& m = *impl_;
   if (m.in_batch == 0) return;
+  const auto t0 = std::chrono::steady_clock::now();
+  m.stats.max_batch_cells = std::max(m.stats.max_batch_cells, m.batch.size());
   const float hit = m.tree.getProbHitLog(), miss = m.tree.getProbMissLog();
   const float lo_min = m.tree.getClampingThresMinLog(), lo_max = m.tree.getClampingThresMaxLog();
   octomap::OcTree& t = m.tree;
@@ -265,10 +283,12 @@ void Octree::flush() {
   m.batch.clear();
   m.in_batch = 0;
   // Memory: collapse the (clamped, equal) free leaves when the tree has doubled since.
+  m.stats.max_nodes = std::max(m.stats.max_nodes, m.tree.size());
   if (m.tree.size() > 2 * m.size_at_prune + 1000000) {
     m.tree.prune();
     m.size_at_prune = m.tree.size();
   }
+  m.stats.tree_update_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
 }
 
 void Octree::insert(const std::vector<Eigen::Vector3d>& points_world, const Eigen::Vector3d& origin_world) {
@@ -279,9 +299,10 @@ void Octree::insert(const std::vector<Eigen::Vector3d>& points_world, const Eige
 
 OctreeStats Octree::finish_and_write(const fs::path& file) {
   flush();
+  impl_->batch.release();
   impl_->tree.updateInnerOccupancy();
   impl_->tree.prune();
-  OctreeStats s;
+  OctreeStats s = impl_->stats;
   s.rays = impl_->rays;
   for (auto it = impl_->tree.begin_leafs(), end = impl_->tree.end_leafs(); it != end; ++it)
     (impl_->tree.isNodeOccupied(*it) ? s.occupied_leaves : s.free_leaves) += 1;
@@ -459,6 +480,9 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
   ctx.qa.count("voxels", double(result.voxels));
   ctx.qa.count("octree_occupied_leaves", double(os.occupied_leaves));
   ctx.qa.count("octree_free_leaves", double(os.free_leaves));
+  ctx.qa.count("octree_rays", double(os.rays));
+  ctx.qa.count("octree_max_nodes", double(os.max_nodes));
+  ctx.qa.count("octree_max_batch_cells", double(os.max_batch_cells));
   json& q = ctx.qa.quality();
   q["trajectory"] = source;
   q["rasters"] = json::array({raster_top(pts, config.raster_cell_m, config.raster_max_cells),
@@ -499,12 +523,13 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
     q["max_angle_between_floors_deg"] = max_angle * 180.0 / M_PI;
     log::info(strf("site: %zu scans, %zu voxels, %zu floors merged", used, pts.size(), floors.size()));
   }
-  q["timing_s"] = {{"read_transform_raycast", t_read}, {"voxels", t_voxels}, {"octree_update", t_octree},
+  q["timing_s"] = {{"read_transform_raycast", t_read}, {"voxels", t_voxels}, {"octree_update", t_octree}, {"octree_tree_update", os.tree_update_s},
                    {"centroids", t_centroids}, {"write_pcd", t_pcd}, {"octree_finish_write", t_bt},
                    {"qa", sw.lap()}};
-  log::info(strf("timing [s]: read+transform+ray cast %.2f, voxels %.2f, octree update %.2f, centroids %.2f, "
-                 "pcd %.2f, octree finish+write %.2f",
-                 t_read, t_voxels, t_octree, t_centroids, t_pcd, t_bt));
+  log::info(strf("timing [s]: read+transform+ray cast %.2f, voxels %.2f, octree counts+update %.2f (tree %.2f), "
+                 "centroids %.2f, pcd %.2f, octree finish+write %.2f; octree max %zu nodes, batch %zu cells",
+                 t_read, t_voxels, t_octree, os.tree_update_s, t_centroids, t_pcd, t_bt, os.max_nodes,
+                 os.max_batch_cells));
   return result;
 }
 

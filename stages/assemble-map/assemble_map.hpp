@@ -68,7 +68,7 @@ struct AssembleMapConfig {
 
 // An open-addressing hash table keyed by uint64 (linear probing, power-of-two
 // capacity, at most half full; the key ~0 is reserved): no allocation per
-// entry, memory ~ 2 (8 + sizeof(V)) bytes an entry.
+// entry, memory ~ 2 sizeof(key, value) bytes an entry, one cache line a lookup.
 template <class V>
 class FlatTable {
  public:
@@ -77,58 +77,65 @@ class FlatTable {
   void reserve(size_t n) {
     size_t cap = 16;
     while (cap < 2 * n) cap <<= 1;
-    if (cap > keys_.size()) rehash(cap);
+    if (cap > slots_.size()) rehash(cap);
   }
   // The value of `key`, value-initialized when new.
   V& operator[](uint64_t key) {
-    if (2 * (size_ + 1) > keys_.size()) rehash(std::max<size_t>(16, 2 * keys_.size()));
-    size_t i = slot(key);
-    if (keys_[i] == kEmpty) keys_[i] = key, vals_[i] = V(), ++size_;
-    return vals_[i];
+    if (2 * (size_ + 1) > slots_.size()) rehash(std::max<size_t>(16, 2 * slots_.size()));
+    Slot& e = slots_[slot(key)];
+    if (e.key == kEmpty) e.key = key, e.val = V(), ++size_;
+    return e.val;
   }
   // Inserts key; true when it was new.
   bool insert(uint64_t key) {
-    if (2 * (size_ + 1) > keys_.size()) rehash(std::max<size_t>(16, 2 * keys_.size()));
-    const size_t i = slot(key);
-    if (keys_[i] != kEmpty) return false;
-    keys_[i] = key, vals_[i] = V(), ++size_;
+    if (2 * (size_ + 1) > slots_.size()) rehash(std::max<size_t>(16, 2 * slots_.size()));
+    Slot& e = slots_[slot(key)];
+    if (e.key != kEmpty) return false;
+    e.key = key, e.val = V(), ++size_;
     return true;
   }
   const V* find(uint64_t key) const {
-    if (keys_.empty()) return nullptr;
-    const size_t i = slot(key);
-    return keys_[i] == kEmpty ? nullptr : &vals_[i];
+    if (slots_.empty()) return nullptr;
+    const Slot& e = slots_[slot(key)];
+    return e.key == kEmpty ? nullptr : &e.val;
   }
   size_t size() const { return size_; }
+  size_t capacity() const { return slots_.size(); }
   void clear() {
-    std::fill(keys_.begin(), keys_.end(), kEmpty);
+    for (Slot& e : slots_) e.key = kEmpty;
+    size_ = 0;
+  }
+  // Frees the memory too.
+  void release() {
+    std::vector<Slot>().swap(slots_);
     size_ = 0;
   }
   template <class F>
   void for_each(F&& f) const {
-    for (size_t i = 0; i < keys_.size(); ++i)
-      if (keys_[i] != kEmpty) f(keys_[i], vals_[i]);
+    for (const Slot& e : slots_)
+      if (e.key != kEmpty) f(e.key, e.val);
   }
 
  private:
+  struct Slot {
+    uint64_t key = kEmpty;
+    V val{};
+  };
   size_t slot(uint64_t key) const {
-    const size_t mask = keys_.size() - 1;
-    size_t i = size_t((key * 0x9E3779B97F4A7C15ull) >> 17) & mask;
-    while (keys_[i] != kEmpty && keys_[i] != key) i = (i + 1) & mask;
+    const size_t mask = slots_.size() - 1;
+    uint64_t h = key;  // murmur3's finalizer: every key bit reaches the slot bits
+    h ^= h >> 33, h *= 0xff51afd7ed558ccdull, h ^= h >> 33, h *= 0xc4ceb9fe1a85ec53ull, h ^= h >> 33;
+    size_t i = size_t(h) & mask;
+    while (slots_[i].key != kEmpty && slots_[i].key != key) i = (i + 1) & mask;
     return i;
   }
   void rehash(size_t cap) {
-    std::vector<uint64_t> k(cap, kEmpty);
-    std::vector<V> v(cap);
-    k.swap(keys_), v.swap(vals_);
-    for (size_t i = 0; i < k.size(); ++i)
-      if (k[i] != kEmpty) {
-        const size_t j = slot(k[i]);
-        keys_[j] = k[i], vals_[j] = v[i];
-      }
+    std::vector<Slot> old(cap);
+    old.swap(slots_);
+    for (const Slot& e : old)
+      if (e.key != kEmpty) slots_[slot(e.key)] = e;
   }
-  std::vector<uint64_t> keys_;
-  std::vector<V> vals_;
+  std::vector<Slot> slots_;
   size_t size_ = 0;
 };
 
@@ -143,7 +150,7 @@ class VoxelCentroids {
 
  private:
   struct Cell {
-    double sum[3] = {0, 0, 0};
+    float sum[3] = {0, 0, 0};  // relative to the voxel's corner: float keeps ~1e-8 m
     uint32_t n = 0;
   };
   double inv_;
@@ -181,6 +188,9 @@ nlohmann::json raster_side(const std::vector<Eigen::Vector3d>& points, double ce
 struct OctreeStats {
   size_t occupied_leaves = 0, free_leaves = 0;
   size_t rays = 0;
+  size_t max_batch_cells = 0;  // the largest batch (cells with counts)
+  size_t max_nodes = 0;        // the tree's size before the final prune
+  double tree_update_s = 0;    // time in the tree updates (the batches' flushes)
 };
 struct RayKeys {
   std::vector<uint64_t> free, occupied;  // packed octomap keys, unique within the scan

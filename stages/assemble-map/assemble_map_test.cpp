@@ -6,6 +6,7 @@
 
 #include <cmath>
 #include <random>
+#include <tuple>
 
 #include "tests/testing.hpp"
 
@@ -61,6 +62,60 @@ TEST(AssembleMap, OctreeHasFreeCellsAlongRays) {
   EXPECT_EQ(octree_state(dir / "t.bt", {8.0, 0.01, 0.01}), -1);   // behind the wall: unknown
 }
 
+// Batched insertion (one tree update per cell for several scans) gives the
+// same map as one update per scan when no cell is both hit and missed near
+// the clamping bounds: two views of a wall.
+TEST(AssembleMap, OctreeBatchedEqualsPerScan) {
+  gs::testing::TempDir dir;
+  std::vector<Eigen::Vector3d> wall;
+  for (double y = -3; y <= 3; y += 0.04)
+    for (double z = -1; z <= 1; z += 0.04) wall.emplace_back(6.0, y, z);
+  const std::vector<Eigen::Vector3d> origins = {{0, 0, 0}, {1.0, 1.0, 0.2}, {0.5, -1.0, -0.1}};
+  OctreeStats st[2];
+  for (int b = 0; b < 2; ++b) {
+    Octree tree(0.1, 30.0, b == 0 ? 1 : 3);
+    for (const auto& o : origins) tree.insert(wall, o);
+    st[b] = tree.finish_and_write(dir / (b == 0 ? "a.bt" : "b.bt"));
+  }
+  EXPECT_EQ(st[0].occupied_leaves, st[1].occupied_leaves);
+  EXPECT_EQ(st[0].free_leaves, st[1].free_leaves);
+  EXPECT_GT(st[0].rays, 1000u);
+  for (double x = -0.45; x < 8; x += 0.5)
+    for (double y = -2.95; y < 3; y += 0.5) {
+      const Eigen::Vector3d p(x, y, 0.05);
+      EXPECT_EQ(octree_state(dir / "a.bt", p), octree_state(dir / "b.bt", p)) << p.transpose();
+    }
+}
+
+// Rays longer than max_ray_m are cut: free up to the cut, the end not occupied.
+TEST(AssembleMap, OctreeCutsLongRays) {
+  gs::testing::TempDir dir;
+  std::vector<Eigen::Vector3d> far;
+  for (double y = -1; y <= 1; y += 0.05) far.emplace_back(12.0, y, 0.0);
+  Octree tree(0.1, 5.0);
+  tree.insert(far, Eigen::Vector3d::Zero());
+  const OctreeStats s = tree.finish_and_write(dir / "t.bt");
+  EXPECT_EQ(s.occupied_leaves, 0u);
+  EXPECT_EQ(octree_state(dir / "t.bt", {4.0, 0.01, 0.01}), 0);
+  EXPECT_EQ(octree_state(dir / "t.bt", {7.0, 0.01, 0.01}), -1);
+  EXPECT_EQ(octree_state(dir / "t.bt", {12.02, 0.01, 0.01}), -1);
+}
+
+TEST(AssembleMap, FlatTable) {
+  FlatTable<int> t;
+  for (uint64_t k = 0; k < 10000; ++k) t[k * 7919] += int(k);
+  for (uint64_t k = 0; k < 10000; ++k) t[k * 7919] += 1;
+  EXPECT_EQ(t.size(), 10000u);
+  ASSERT_NE(t.find(42 * 7919), nullptr);
+  EXPECT_EQ(*t.find(42 * 7919), 43);
+  EXPECT_EQ(t.find(3), nullptr);
+  EXPECT_FALSE(t.insert(7919));
+  EXPECT_TRUE(t.insert(3));
+  t.clear();
+  EXPECT_EQ(t.size(), 0u);
+  EXPECT_EQ(t.find(7919), nullptr);
+}
+
 TEST(AssembleMap, VoxelCentroids) {
   VoxelCentroids v(1.0);
   v.add({0.2, 0.2, 0.2});
@@ -68,7 +123,18 @@ TEST(AssembleMap, VoxelCentroids) {
   v.add({1.5, 0.0, 0.0});
   ASSERT_EQ(v.size(), 2u);
   const auto c = v.centroids();
-  EXPECT_NEAR(c[0].x(), 0.3, 1e-12);
+  EXPECT_NEAR(c[0].x(), 0.3, 1e-7);  // float sums within the voxel: ~1e-8 of the voxel
+  // Sorted by voxel, whatever the hash order.
+  VoxelCentroids w(0.1);
+  std::mt19937 rng(2);
+  std::uniform_real_distribution<double> u(-5, 5);
+  for (int i = 0; i < 20000; ++i) w.add({u(rng), u(rng), u(rng)});
+  const auto d = w.centroids();
+  ASSERT_EQ(d.size(), w.size());
+  for (size_t i = 1; i < d.size(); ++i) {
+    const Eigen::Vector3i a = (d[i - 1] / 0.1).array().floor().cast<int>(), b = (d[i] / 0.1).array().floor().cast<int>();
+    ASSERT_TRUE(std::tie(a.x(), a.y(), a.z()) < std::tie(b.x(), b.y(), b.z())) << i;
+  }
 }
 
 }  // namespace
