@@ -55,12 +55,12 @@ std::string full_config(const std::vector<std::string>& stages) {
   return text;
 }
 
-// Changes the first number in `section` of a config text (adds 1 % to it).
+// Changes the first non-zero decimal in `section` of a config text (adds 1 % to it).
 std::string bump_first_number(const std::string& text, const std::string& section) {
   const auto at = text.find("\n" + section + ":\n") == std::string::npos ? text.find(section + ":\n")
                                                                          : text.find("\n" + section + ":\n");
   EXPECT_NE(at, std::string::npos) << section;
-  const std::regex number(": ([0-9]+\\.[0-9]+)  #");
+  const std::regex number(": ([1-9][0-9]*\\.[0-9]+|0\\.0*[1-9][0-9]*)  #");  // non-zero
   std::smatch m;
   std::string tail = text.substr(at);
   EXPECT_TRUE(std::regex_search(tail, m, number)) << section;
