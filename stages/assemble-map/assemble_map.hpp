@@ -11,8 +11,11 @@
 // (associate/floors.json lists each floor's key-frames); scans of key-frames
 // without a floor (ramps) go to the site map only.
 //
-// Memory is bounded by streaming: one scan at a time, a voxel hash of
-// centroids (the map's size, not the session's), the octree.
+// Memory is bounded by streaming: a chunk of 4 × threads scans at a time
+// (read, transformed and ray cast in parallel through io::ScanReader, then
+// accumulated in scan order), a flat voxel hash of centroids (~48 bytes a
+// voxel: the map's size, not the session's), the octree and one batch of
+// ray-cast cell counts.
 //
 // QA (quality): points, voxels; ground thickness = RMS distance of the
 // floor's ground points (within ground_band_m of the floor's plane from the
