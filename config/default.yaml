@@ -168,6 +168,9 @@ optimize:
   function_tolerance: 1e-10  # relative cost change below which LM has converged
   plane_loss: "none"  # robust loss on the plane factors
   plane_loss_scale: 3.0  # scale of the plane loss in sigma (whitened residual)
+  landmark_frame: "world"  # landmark CP parameter: world (the paper's eq. 19) or the first observer's frame
+  min_world_cp_norm_m: 0.5  # world frame: a landmark with |CP| below this (near CP's singularity) is anchored instead [m]
+  plane_covariance_updates: 0  # the plane residual covariance is recomputed at the current estimate and re-solved this many times
 
 loop-close:
   enabled: true  # loop closure on; false: the trajectory is optimize's (Ground-Odom)
@@ -206,6 +209,9 @@ loop-close:
   loss_scale: 3.0  # scale of the loop loss in sigma (whitened residual)
   annealing: true  # the loop loss narrows from wide to loss_scale over several solves
   max_iterations: 100  # Levenberg-Marquardt iterations per solve at most
+  landmark_frame: "world"  # plane factors of the joint solve: landmark CP in the world frame (eq. 19) or the first observer's
+  min_world_cp_norm_m: 0.5  # world frame: a landmark with |CP| below this (near CP's singularity) is anchored instead [m]
+  plane_covariance_updates: 0  # the plane residual covariance is recomputed at the current estimate and re-solved this many times
 
 assemble-map:
   voxel_m: 0.05  # map voxel (one centroid per voxel) [m]

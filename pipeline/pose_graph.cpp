@@ -212,15 +212,29 @@ struct RelativePoseFactor {
 //
 // Information: the residual's uncertainty comes from the observation Π^j,
 // so Σ_r = J_o Σ_Π^j J_oᵀ with J_o = ∂r/∂Π^j (eq. 17 with the sign of r;
-// DESIGN.md: propagate Σ_Π^j through ∂r/∂Π^j), evaluated once at the graph's
-// initial estimate and held fixed during the solve. Whitened: S r, SᵀS = Σ_r⁻¹.
+// DESIGN.md: propagate Σ_Π^j through ∂r/∂Π^j), evaluated at the graph's
+// initial estimate, held fixed during one Ceres solve and recomputed at the
+// current estimate between solves (SolverOptions::plane_covariance_updates).
+// Whitened: S r, SᵀS = Σ_r⁻¹.
 //
 // When j is the anchor itself the residual is r = Π^a − Π^a_observed; it
 // has no pose block (PlaneAtAnchorFactor).
-class PlaneFactor final : public ceres::SizedCostFunction<3, 3, 7, 7> {
+// The whitening S of a plane factor, replaceable between solves (Σ_r is
+// recomputed at the current estimate, SolverOptions::plane_covariance_updates).
+class WhitenedPlaneFactor {
+ public:
+  explicit WhitenedPlaneFactor(const Eigen::Matrix3d& cov_r) : S_(sqrt_information<3>(cov_r)) {}
+  virtual ~WhitenedPlaneFactor() = default;
+  void set_covariance(const Eigen::Matrix3d& cov_r) { S_ = sqrt_information<3>(cov_r); }
+
+ protected:
+  Eigen::Matrix3d S_;
+};
+
+class PlaneFactor final : public ceres::SizedCostFunction<3, 3, 7, 7>, public WhitenedPlaneFactor {
  public:
   PlaneFactor(const Eigen::Vector3d& cp_j, const Eigen::Matrix3d& cov_r)
-      : cp_j_(cp_j), S_(sqrt_information<3>(cov_r)) {}
+      : WhitenedPlaneFactor(cov_r), cp_j_(cp_j) {}
 
   bool Evaluate(double const* const* parameters, double* residuals,
                 double** jacobians) const override {
@@ -248,13 +262,12 @@ class PlaneFactor final : public ceres::SizedCostFunction<3, 3, 7, 7> {
 
  private:
   Eigen::Vector3d cp_j_;
-  Eigen::Matrix3d S_;
 };
 
-class PlaneAtAnchorFactor final : public ceres::SizedCostFunction<3, 3> {
+class PlaneAtAnchorFactor final : public ceres::SizedCostFunction<3, 3>, public WhitenedPlaneFactor {
  public:
   PlaneAtAnchorFactor(const Eigen::Vector3d& cp_a_observed, const Eigen::Matrix3d& cov_r)
-      : cp_obs_(cp_a_observed), S_(sqrt_information<3>(cov_r)) {}
+      : WhitenedPlaneFactor(cov_r), cp_obs_(cp_a_observed) {}
 
   bool Evaluate(double const* const* parameters, double* residuals,
                 double** jacobians) const override {
@@ -270,7 +283,52 @@ class PlaneAtAnchorFactor final : public ceres::SizedCostFunction<3, 3> {
 
  private:
   Eigen::Vector3d cp_obs_;
-  Eigen::Matrix3d S_;
+};
+
+// SE3-plane factor in the world frame: eq. (19) exactly as the paper writes it.
+//
+// The landmark is its world CP Π^w (a free 3-vector); key-frame j (pose T_wj)
+// observes it as Π^j, HF [n^j, d^j]:
+//   n^w = R_wj n^j,   d^w = d^j + (n^w)ᵀ t_wj                        eqs. (3)–(4)
+//   r = Π^w − d^j R_wj n^j − (R_wj n^j)ᵀ t_wj (R_wj n^j)             eq. (19)
+//     = Π^w − transform_cp(Π^j, T_wj⁻¹)     (gs::plane_residual)
+// Jacobians (exact; gs::plane_residual_jacobians):
+//   ∂r/∂Π^w = I                                                      eq. (20)
+//   ∂r/∂ω_j = (d^w [n^w]× + n^w t_wjᵀ [n^w]×) R_wj
+//            (eq. 21, J_R ≈ −d^j (R n^j)^∧, drops the terms in t_wj and
+//             perturbs R on the left)
+//   ∂r/∂v_j = −n^w (n^w)ᵀ R_wj                                       (eq. 22, right perturbation)
+// lifted to Ceres' ambient 7-vector by J_ambient = J_ξ P⁺ (Se3Manifold).
+// Information: Σ_r = J_o Σ_Π^j J_oᵀ, J_o = ∂r/∂Π^j = −eq. (17) at T_wj⁻¹
+// (DESIGN.md: the information of (19) lives in the world frame); it grows
+// with the lever arm ‖t_wj‖ (a tilt σ of Π^j moves Π^w by ~σ‖t‖), and is
+// recomputed at the current estimate between solves.
+class WorldPlaneFactor final : public ceres::SizedCostFunction<3, 3, 7>, public WhitenedPlaneFactor {
+ public:
+  WorldPlaneFactor(const Eigen::Vector3d& cp_j, const Eigen::Matrix3d& cov_r)
+      : WhitenedPlaneFactor(cov_r), cp_j_(cp_j) {}
+
+  bool Evaluate(double const* const* parameters, double* residuals,
+                double** jacobians) const override {
+    const Eigen::Map<const Eigen::Vector3d> cp_w(parameters[0]);
+    const Eigen::Isometry3d T_wj = from_block(parameters[1]);
+    Eigen::Map<Eigen::Vector3d> r(residuals);
+    r = S_ * plane_residual(cp_w, T_wj, cp_j_);
+    if (!jacobians) return true;
+    const PlaneResidualJacobians J = plane_residual_jacobians(cp_w, T_wj, cp_j_);
+    if (jacobians[0]) {
+      Eigen::Map<Eigen::Matrix<double, 3, 3, Eigen::RowMajor>> J0(jacobians[0]);
+      J0 = S_ * J.J_landmark;
+    }
+    if (jacobians[1]) {
+      Eigen::Map<Eigen::Matrix<double, 3, 7, Eigen::RowMajor>> J1(jacobians[1]);
+      J1 = S_ * J.J_pose * Se3Manifold::plus_jacobian_left_inverse(parameters[1]);
+    }
+    return true;
+  }
+
+ private:
+  Eigen::Vector3d cp_j_;
 };
 
 ceres::LossFunction* make_loss(const std::string& name, double scale) {
@@ -287,14 +345,46 @@ double loss_weight(const std::string& name, double scale, double s) {
   return 1.0;
 }
 
+// Which landmarks take the world form (1) and which the anchored one (0) at
+// the graph's estimate: the world form unless options say anchor, or the
+// landmark's ‖Π^w‖ is below min_world_cp_norm_m (CP's singularity).
+std::vector<char> world_form(const Graph& graph, const SolverOptions& options) {
+  if (options.landmark_frame != "world" && options.landmark_frame != "anchor")
+    throw std::invalid_argument("unknown landmark_frame '" + options.landmark_frame + "' (world, anchor)");
+  std::vector<char> out(graph.landmarks.size(), 0);
+  if (options.landmark_frame != "world") return out;
+  for (size_t l = 0; l < graph.landmarks.size(); ++l) {
+    const PlaneLandmark& lm = graph.landmarks[l];
+    const Eigen::Vector3d cp_w = transform_cp(lm.cp_anchor, graph.T_world_kf[size_t(lm.anchor)].inverse());
+    out[l] = cp_w.norm() >= options.min_world_cp_norm_m;
+  }
+  return out;
+}
+
+// The landmark's solve parameter: Π^w (world form) or Π^a.
+Eigen::Vector3d landmark_parameter(const Graph& graph, size_t l, bool world) {
+  const PlaneLandmark& lm = graph.landmarks[l];
+  return world ? transform_cp(lm.cp_anchor, graph.T_world_kf[size_t(lm.anchor)].inverse()) : lm.cp_anchor;
+}
+
+// The eq. (19) residual of observation o of landmark l in its form.
+Eigen::Vector3d plane_residual_of(const Graph& graph, size_t l, const PlaneObservation& o, bool world) {
+  const PlaneLandmark& lm = graph.landmarks[l];
+  if (world) return plane_residual(landmark_parameter(graph, l, true), graph.T_world_kf[size_t(o.keyframe)], o.cp_kf);
+  return anchored_plane_residual(lm.cp_anchor, graph.T_world_kf[size_t(lm.anchor)],
+                                 graph.T_world_kf[size_t(o.keyframe)], o.cp_kf);
+}
+
 // Σ_r of every plane observation at the given graph: [landmark][observation].
-std::vector<std::vector<Eigen::Matrix3d>> plane_covariances(const Graph& graph) {
+std::vector<std::vector<Eigen::Matrix3d>> plane_covariances(const Graph& graph, const std::vector<char>& world) {
   std::vector<std::vector<Eigen::Matrix3d>> out(graph.landmarks.size());
   for (size_t l = 0; l < graph.landmarks.size(); ++l) {
     const PlaneLandmark& lm = graph.landmarks[l];
     for (const PlaneObservation& o : lm.observations)
-      out[l].push_back(plane_residual_covariance(lm.cp_anchor, graph.T_world_kf[size_t(lm.anchor)],
-                                                 graph.T_world_kf[size_t(o.keyframe)], o));
+      out[l].push_back(world[l] ? world_plane_residual_covariance(Eigen::Vector3d::Zero(),
+                                                                  graph.T_world_kf[size_t(o.keyframe)], o)
+                                : plane_residual_covariance(lm.cp_anchor, graph.T_world_kf[size_t(lm.anchor)],
+                                                            graph.T_world_kf[size_t(o.keyframe)], o));
   }
   return out;
 }
@@ -339,7 +429,7 @@ FactorStats edge_stats(const Graph& graph, const std::vector<RelativeEdge>& edge
 }
 
 GraphStats graph_stats(const Graph& graph, const SolverOptions& options,
-                       const std::vector<std::vector<Eigen::Matrix3d>>& plane_cov) {
+                       const std::vector<std::vector<Eigen::Matrix3d>>& plane_cov, const std::vector<char>& world) {
   GraphStats st;
   st.odometry = edge_stats(graph, graph.odometry);
   st.loops = edge_stats(graph, graph.loops);
@@ -350,8 +440,7 @@ GraphStats graph_stats(const Graph& graph, const SolverOptions& options,
       const PlaneLandmark& lm = graph.landmarks[l];
       for (size_t k = 0; k < lm.observations.size(); ++k) {
         const PlaneObservation& o = lm.observations[k];
-        const Eigen::Vector3d r = anchored_plane_residual(
-            lm.cp_anchor, graph.T_world_kf[size_t(lm.anchor)], graph.T_world_kf[size_t(o.keyframe)], o.cp_kf);
+        const Eigen::Vector3d r = plane_residual_of(graph, l, o, world[l]);
         chi2.push_back(r.dot(plane_cov[l][k].inverse() * r));
         sum2 += r.squaredNorm();
         max_m = std::max(max_m, r.norm());
@@ -380,6 +469,13 @@ Eigen::Matrix3d plane_residual_covariance(const Eigen::Vector3d& cp_anchor,
                                           const PlaneObservation& observation) {
   const AnchoredResidualJacobians J =
       anchored_plane_residual_jacobians(cp_anchor, T_world_anchor, T_world_kf, observation.cp_kf);
+  const Eigen::Matrix3d cov = J.J_observation * observation.cov * J.J_observation.transpose();
+  return 0.5 * (cov + cov.transpose());
+}
+
+Eigen::Matrix3d world_plane_residual_covariance(const Eigen::Vector3d& cp_world, const Eigen::Isometry3d& T_world_kf,
+                                                const PlaneObservation& observation) {
+  const PlaneResidualJacobians J = plane_residual_jacobians(cp_world, T_world_kf, observation.cp_kf);
   const Eigen::Matrix3d cov = J.J_observation * observation.cov * J.J_observation.transpose();
   return 0.5 * (cov + cov.transpose());
 }
@@ -423,7 +519,8 @@ void validate(const Graph& graph) {
 
 GraphStats evaluate(const Graph& graph, const SolverOptions& options) {
   validate(graph);
-  return graph_stats(graph, options, plane_covariances(graph));
+  const std::vector<char> world = world_form(graph, options);
+  return graph_stats(graph, options, plane_covariances(graph, world), world);
 }
 
 SolveResult optimize(const Graph& graph, const SolverOptions& options) {
@@ -431,14 +528,16 @@ SolveResult optimize(const Graph& graph, const SolverOptions& options) {
   SolveResult result;
   result.graph = graph;
   result.fixed_keyframe = options.fixed_keyframe;
-  const auto plane_cov = plane_covariances(graph);  // at the initial estimate, held fixed
-  result.before = graph_stats(graph, options, plane_cov);
+  const std::vector<char> world = world_form(graph, options);
+  auto plane_cov = plane_covariances(graph, world);  // at the initial estimate (updated between solves)
+  result.before = graph_stats(graph, options, plane_cov, world);
 
   std::vector<PoseBlock> poses;
   poses.reserve(graph.T_world_kf.size());
   for (const Eigen::Isometry3d& T : graph.T_world_kf) poses.push_back(to_block(T));
+  // Π^w (world form, from the initial estimate of the anchor, its first observer) or Π^a.
   std::vector<Eigen::Vector3d> cps;
-  for (const PlaneLandmark& lm : graph.landmarks) cps.push_back(lm.cp_anchor);
+  for (size_t l = 0; l < graph.landmarks.size(); ++l) cps.push_back(landmark_parameter(graph, l, world[l]));
 
   Se3Manifold manifold;
   ceres::Problem::Options problem_options;
@@ -462,21 +561,39 @@ SolveResult optimize(const Graph& graph, const SolverOptions& options) {
     }
     problem.AddResidualBlock(RelativePoseFactor::create(e), loss, pose(e.from), pose(e.to));
   }
+  std::vector<std::vector<WhitenedPlaneFactor*>> plane_factors(graph.landmarks.size());
   if (options.use_planes) {
     for (size_t l = 0; l < graph.landmarks.size(); ++l) {
       const PlaneLandmark& lm = graph.landmarks[l];
+      (world[l] ? result.world_landmarks : result.anchored_landmarks) += 1;
       for (size_t k = 0; k < lm.observations.size(); ++k) {
         const PlaneObservation& o = lm.observations[k];
         ceres::LossFunction* loss = make_loss(options.plane_loss, options.plane_loss_scale);
-        if (o.keyframe == lm.anchor)
-          problem.AddResidualBlock(new PlaneAtAnchorFactor(o.cp_kf, plane_cov[l][k]), loss, cps[l].data());
-        else
-          problem.AddResidualBlock(new PlaneFactor(o.cp_kf, plane_cov[l][k]), loss, cps[l].data(),
-                                   pose(lm.anchor), pose(o.keyframe));
+        if (world[l]) {
+          auto* f = new WorldPlaneFactor(o.cp_kf, plane_cov[l][k]);
+          problem.AddResidualBlock(f, loss, cps[l].data(), pose(o.keyframe));
+          plane_factors[l].push_back(f);
+        } else if (o.keyframe == lm.anchor) {
+          auto* f = new PlaneAtAnchorFactor(o.cp_kf, plane_cov[l][k]);
+          problem.AddResidualBlock(f, loss, cps[l].data());
+          plane_factors[l].push_back(f);
+        } else {
+          auto* f = new PlaneFactor(o.cp_kf, plane_cov[l][k]);
+          problem.AddResidualBlock(f, loss, cps[l].data(), pose(lm.anchor), pose(o.keyframe));
+          plane_factors[l].push_back(f);
+        }
         ++result.plane_factors;
       }
     }
   }
+  // The graph at the current values of the parameter blocks (Π^a stored).
+  auto current_graph = [&]() {
+    Graph g = graph;
+    for (size_t k = 0; k < poses.size(); ++k) g.T_world_kf[k] = from_block(poses[k].data());
+    for (size_t l = 0; l < cps.size(); ++l)
+      g.landmarks[l].cp_anchor = world[l] ? transform_cp(cps[l], g.T_world_kf[size_t(g.landmarks[l].anchor)]) : cps[l];
+    return g;
+  };
   // Gauge freedom (the graph is invariant to one global SE(3)): fix one pose.
   if (!poses.empty() && options.fixed_keyframe >= 0 && options.fixed_keyframe < int(poses.size()) &&
       problem.HasParameterBlock(poses[size_t(options.fixed_keyframe)].data()))
@@ -512,7 +629,16 @@ SolveResult optimize(const Graph& graph, const SolverOptions& options) {
         scales.push_back(c);
     }
     scales.push_back(options.loop_loss_scale);
+    // Σ_r recomputed at the current estimate between solves; the last
+    // plane_covariance_updates solves are at the final loop scale.
+    if (result.plane_factors > 0)
+      for (int u = 0; u < options.plane_covariance_updates; ++u) scales.push_back(options.loop_loss_scale);
     for (size_t round = 0; round < scales.size(); ++round) {
+      if (round > 0 && result.plane_factors > 0 && options.plane_covariance_updates > 0) {
+        plane_cov = plane_covariances(current_graph(), world);
+        for (size_t l = 0; l < plane_factors.size(); ++l)
+          for (size_t k = 0; k < plane_factors[l].size(); ++k) plane_factors[l][k]->set_covariance(plane_cov[l][k]);
+      }
       for (ceres::LossFunctionWrapper* w : loop_losses)
         w->Reset(make_loss(options.loop_loss, scales[round]), ceres::TAKE_OWNERSHIP);
       ceres::Solver::Summary summary;
@@ -531,11 +657,8 @@ SolveResult optimize(const Graph& graph, const SolverOptions& options) {
     result.converged = result.usable = true;
   }
 
-  if (result.usable) {
-    for (size_t k = 0; k < poses.size(); ++k) result.graph.T_world_kf[k] = from_block(poses[k].data());
-    for (size_t l = 0; l < cps.size(); ++l) result.graph.landmarks[l].cp_anchor = cps[l];
-  }
-  result.after = graph_stats(result.graph, options, plane_cov);
+  if (result.usable) result.graph = current_graph();
+  result.after = graph_stats(result.graph, options, plane_cov, world);
   edge_stats(result.graph, result.graph.loops, &result.loop_chi2);
   for (double c : result.loop_chi2) result.loop_weight.push_back(loss_weight(options.loop_loss, options.loop_loss_scale, c));
   return result;
@@ -576,6 +699,15 @@ JacobianCheck check_plane_factor(const Eigen::Vector3d& cp_anchor, const Eigen::
   Se3Manifold manifold;
   const PoseBlock a = to_block(T_world_anchor), j = to_block(T_world_kf);
   return run_checker(f, {nullptr, &manifold, &manifold}, {cp_anchor.data(), a.data(), j.data()});
+}
+
+JacobianCheck check_world_plane_factor(const Eigen::Vector3d& cp_world, const Eigen::Isometry3d& T_world_kf,
+                                       const PlaneObservation& observation) {
+  const Eigen::Matrix3d cov = world_plane_residual_covariance(cp_world, T_world_kf, observation);
+  WorldPlaneFactor f(observation.cp_kf, cov);
+  Se3Manifold manifold;
+  const PoseBlock j = to_block(T_world_kf);
+  return run_checker(f, {nullptr, &manifold}, {cp_world.data(), j.data()});
 }
 
 JacobianCheck check_relative_pose_factor(const Eigen::Isometry3d& T_world_from, const Eigen::Isometry3d& T_world_to,

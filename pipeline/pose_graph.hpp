@@ -17,13 +17,29 @@
 // are perturbed on the right, T ⊞ ξ = T · Exp(ξ), ξ = [ω, v]; the Ceres
 // manifold of a pose is exactly that (pose_graph.cpp, Se3Manifold).
 //
-// Landmarks are ANCHORED (DESIGN.md, pipeline/plane.hpp): a landmark's CP
-// parameter Π^a lives in the LiDAR frame of its anchor key-frame, which sits
-// ~1–2 m above the ground, so ‖Π^a‖ never approaches CP's singularity the way
-// a world-frame CP of a floor through the world origin would.
+// Landmark parameterization (SolverOptions::landmark_frame; DESIGN.md, "CP is
+// singular for a plane through the origin: anchor OR reject ‖Π‖ below a
+// documented bound"):
+//   - "world" (the paper's eq. 19 as written): the landmark's parameter is its
+//     CP in the world frame, Π^w, a free 3-vector; each observation of
+//     key-frame j gives r = Π^w − f(Π^j, T_j^w), a factor on Π^w and T_w_j
+//     only. The world origin is the first LiDAR frame (~1.8 m above floor 0),
+//     so floors are far from CP's singularity; a landmark with
+//     ‖Π^w‖ < min_world_cp_norm_m at the initial estimate (a ramp whose plane
+//     passes near the world origin) falls back to the anchored form below.
+//   - "anchor": Π^a lives in the LiDAR frame of its anchor key-frame, ~1–2 m
+//     above the ground; each observation's factor then also depends on the
+//     anchor's pose (T_a_j = T_w_a⁻¹ T_w_j), which couples the anchor's tilt
+//     with far key-frames through long lever arms.
+// Either way the graph stores Π^a (PlaneLandmark::cp_anchor): the world form
+// converts at entry (Π^w = f(Π^a, T_a_w) at the initial estimate) and back
+// at exit with the optimized anchor pose.
 //
 // Gauge: the pose of key-frame `fixed_keyframe` (0: the first) is held
-// constant; everything else (poses and landmarks) is free.
+// constant; everything else (poses and landmarks) is free. In the world form
+// the fixed key-frame's own observation then determines the Π^w of its floor
+// (up to that observation's Σ_Π), and with it the height and tilt of all the
+// key-frames that see the floor.
 #pragma once
 
 #include <Eigen/Core>
@@ -81,6 +97,20 @@ struct SolverOptions {
   double loop_loss_scale = 3.0;        // loss scale in σ (whitened units)
   bool loop_loss_annealing = true;     // graduated non-convexity: the loop loss narrows from wide to loop_loss_scale
   double loop_loss_annealing_factor = 3.0;  // the scale shrinks by this factor per solve
+  // Landmark parameterization (see the header comment): world | anchor.
+  std::string landmark_frame = "world";
+  // World form: a landmark with ‖Π^w‖ below this at the initial estimate is
+  // anchored instead [m] (CP's singularity; the floors of a garage are ≥ ~1 m
+  // from the first LiDAR frame, a ramp's infinite plane may pass closer).
+  double min_world_cp_norm_m = 0.5;
+  // Σ_r = J_Π Σ_Π^j J_Πᵀ (J_Π = ∂r/∂Π^j) depends on the estimate. It is
+  // computed at the initial estimate, then recomputed at the current one and
+  // the problem solved again, this many times (0: frozen at the initial estimate).
+  // Default 0, measured: garage-demo Ground-Odom ATE 0.357 m / 0.895 deg with 0,
+  // 0.393 / 1.147 with 2, 0.409 / 1.252 with 5 (world form; garage-small 0.025 m
+  // either way): re-linearizing at an estimate the planes have already bent
+  // does not help while the observations disagree with each other.
+  int plane_covariance_updates = 0;
   int threads = 1;
 };
 
@@ -115,6 +145,8 @@ struct SolveResult {
   std::vector<double> loop_chi2;  // per loop edge, after
   std::vector<double> loop_weight;  // per loop edge, the robust loss's weight ρ'(χ²) after (1: fully trusted)
   int plane_factors = 0;          // SE3-plane residual blocks in the problem
+  int world_landmarks = 0;        // landmarks solved as Π^w (landmark_frame world)
+  int anchored_landmarks = 0;     // ... as Π^a (landmark_frame anchor, or the ‖Π^w‖ fallback)
   int fixed_keyframe = 0;
 };
 
@@ -164,6 +196,14 @@ struct JacobianCheck {
   double max_relative_error = 0.0;  // as Ceres reports it
   std::string message;              // GradientChecker's report when not ok
 };
+// The world-frame SE3-plane factor (eq. 19 as written) for observation `cp_j`
+// of key-frame j and the landmark Π^w.
+JacobianCheck check_world_plane_factor(const Eigen::Vector3d& cp_world, const Eigen::Isometry3d& T_world_kf,
+                                       const PlaneObservation& observation);
+// Covariance of the world-frame eq. (19) residual: Σ_r = J Σ_Π^j Jᵀ, J = ∂r/∂Π^j
+// (it depends on T_w_j, not on Π^w).
+Eigen::Matrix3d world_plane_residual_covariance(const Eigen::Vector3d& cp_world, const Eigen::Isometry3d& T_world_kf,
+                                                const PlaneObservation& observation);
 // The SE3-plane factor (anchored eq. 19) for observation `cp_j` of key-frame j
 // with the landmark in anchor a's frame.
 JacobianCheck check_plane_factor(const Eigen::Vector3d& cp_anchor, const Eigen::Isometry3d& T_world_anchor,

@@ -37,6 +37,8 @@ void LoopCloseConfig::validate() const {
   require(min_overlap >= 0 && min_overlap <= 1, "min_overlap must be in [0, 1]");
   require(overlap_distance_m > 0, "overlap_distance_m must be > 0");
   require(max_rms_m > 0, "max_rms_m must be > 0");
+  require(min_world_cp_norm_m > 0, "min_world_cp_norm_m must be > 0");
+  require(plane_covariance_updates >= 0, "plane_covariance_updates must be >= 0");
   require(max_correction_deg > 0, "max_correction_deg must be > 0");
   require(loss_scale > 0, "loss_scale must be > 0");
   require(max_iterations >= 1, "max_iterations must be >= 1");
@@ -293,6 +295,9 @@ Result run(const LoopCloseConfig& config, StageContext& ctx) {
     so.loop_loss_scale = config.loss_scale;
     so.loop_loss_annealing = config.annealing;
     so.max_iterations = config.max_iterations;
+    so.landmark_frame = config.landmark_frame;
+    so.min_world_cp_norm_m = config.min_world_cp_norm_m;
+    so.plane_covariance_updates = config.plane_covariance_updates;
     so.threads = ctx.threads;
     result.solve = pose_graph::optimize(graph, so);
     if (!result.solve.usable) throw std::runtime_error("Ceres returned no usable solution: " + result.solve.termination);
@@ -313,7 +318,11 @@ Result run(const LoopCloseConfig& config, StageContext& ctx) {
                                           : "no loop candidate verified: the trajectory is optimize's");
     result.solve.graph = graph;
     result.solve.usable = result.solve.converged = true;
-    result.solve.before = result.solve.after = pose_graph::evaluate(graph, pose_graph::SolverOptions{});
+    pose_graph::SolverOptions so;
+    so.use_planes = ground;
+    so.landmark_frame = config.landmark_frame;
+    so.min_world_cp_norm_m = config.min_world_cp_norm_m;
+    result.solve.before = result.solve.after = pose_graph::evaluate(graph, so);
   }
 
   io::write_artifact(loops_file, loops, "groundslam.loops", 1);
@@ -351,6 +360,7 @@ Result run(const LoopCloseConfig& config, StageContext& ctx) {
   q["enabled"] = true;
   q["ground"] = ground;
   q["reoptimized"] = result.reoptimized;
+  q["landmark_frame"] = config.landmark_frame;
   if (result.reoptimized) {
     q["termination"] = result.solve.termination;
     q["cost_initial"] = result.solve.cost_initial;

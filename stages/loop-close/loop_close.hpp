@@ -64,6 +64,11 @@ struct LoopCloseConfig {
   double loss_scale = 3.0;               // its scale in σ (whitened residual)
   bool annealing = true;                 // the loop loss narrows from wide to loss_scale over several solves
   int max_iterations = 100;              // LM iterations per solve at most
+  // The plane factors of the joint solve, as optimize's (keep them equal to
+  // optimize.landmark_frame / min_world_cp_norm_m / plane_covariance_updates).
+  std::string landmark_frame = "world";  // world (Π^w, eq. 19 as written) | anchor (Π^a)
+  double min_world_cp_norm_m = 0.5;      // world: a landmark with |Π^w| below this is anchored instead [m]
+  int plane_covariance_updates = 0;      // Σ_r recomputed at the current estimate and re-solved this many times
   template <class V>
   void visit(V& v) {
     v("enabled", enabled, "loop closure on; false: the trajectory is optimize's (Ground-Odom)");
@@ -88,6 +93,12 @@ struct LoopCloseConfig {
     v("loss_scale", loss_scale, "scale of the loop loss in sigma (whitened residual)");
     v("annealing", annealing, "the loop loss narrows from wide to loss_scale over several solves");
     v("max_iterations", max_iterations, "Levenberg-Marquardt iterations per solve at most");
+    v.choice("landmark_frame", landmark_frame, {"world", "anchor"},
+             "plane factors of the joint solve: landmark CP in the world frame (eq. 19) or the first observer's");
+    v("min_world_cp_norm_m", min_world_cp_norm_m,
+      "world frame: a landmark with |CP| below this (near CP's singularity) is anchored instead [m]");
+    v("plane_covariance_updates", plane_covariance_updates,
+      "the plane residual covariance is recomputed at the current estimate and re-solved this many times");
   }
   void validate() const;  // ConfigError when a value is out of range
 };

@@ -21,6 +21,8 @@ void OptimizeConfig::validate() const {
   if (max_iterations < 1) throw ConfigError("optimize.max_iterations must be >= 1");
   if (!(function_tolerance > 0)) throw ConfigError("optimize.function_tolerance must be > 0");
   if (!(plane_loss_scale > 0)) throw ConfigError("optimize.plane_loss_scale must be > 0");
+  if (!(min_world_cp_norm_m > 0)) throw ConfigError("optimize.min_world_cp_norm_m must be > 0");
+  if (plane_covariance_updates < 0) throw ConfigError("optimize.plane_covariance_updates must be >= 0");
 }
 
 std::vector<GroundObservation> read_planes(const fs::path& file) {
@@ -140,6 +142,9 @@ pose_graph::SolverOptions solver_options(const OptimizeConfig& config, int threa
   o.function_tolerance = config.function_tolerance;
   o.plane_loss = config.plane_loss;
   o.plane_loss_scale = config.plane_loss_scale;
+  o.landmark_frame = config.landmark_frame;
+  o.min_world_cp_norm_m = config.min_world_cp_norm_m;
+  o.plane_covariance_updates = config.plane_covariance_updates;
   o.threads = threads;
   return o;
 }
@@ -290,9 +295,12 @@ Result run(const OptimizeConfig& config, StageContext& ctx) {
   ctx.qa.count("odometry_edges", double(graph.odometry.size()));
   ctx.qa.count("landmarks", double(config.ground ? graph.landmarks.size() : 0));
   ctx.qa.count("plane_factors", double(r.plane_factors));
+  ctx.qa.count("world_landmarks", double(r.world_landmarks));
+  ctx.qa.count("anchored_landmarks", double(r.anchored_landmarks));
   ctx.qa.count("iterations", double(r.iterations));
   json& q = ctx.qa.quality();
   q["ground"] = config.ground;
+  q["landmark_frame"] = config.landmark_frame;
   q["converged"] = r.converged;
   q["termination"] = r.termination;
   q["cost_initial"] = r.cost_initial;

@@ -38,6 +38,9 @@ struct OptimizeConfig {
   double function_tolerance = 1e-10;    // relative cost change for convergence
   std::string plane_loss = "none";      // robust loss on the plane factors: none | huber | cauchy
   double plane_loss_scale = 3.0;        // its scale in σ (whitened residual)
+  std::string landmark_frame = "world"; // landmark CP parameter: world (Π^w, eq. 19 as written) | anchor (Π^a)
+  double min_world_cp_norm_m = 0.5;     // world: a landmark with |Π^w| below this is anchored instead [m]
+  int plane_covariance_updates = 0;     // Σ_r recomputed at the current estimate and re-solved this many times
   template <class V>
   void visit(V& v) {
     v("ground", ground, "SE3-plane factors of eq. (19); false: odometry edges only (ICP-Odom)");
@@ -47,6 +50,12 @@ struct OptimizeConfig {
     v("function_tolerance", function_tolerance, "relative cost change below which LM has converged");
     v.choice("plane_loss", plane_loss, {"none", "huber", "cauchy"}, "robust loss on the plane factors");
     v("plane_loss_scale", plane_loss_scale, "scale of the plane loss in sigma (whitened residual)");
+    v.choice("landmark_frame", landmark_frame, {"world", "anchor"},
+             "landmark CP parameter: world (the paper's eq. 19) or the first observer's frame");
+    v("min_world_cp_norm_m", min_world_cp_norm_m,
+      "world frame: a landmark with |CP| below this (near CP's singularity) is anchored instead [m]");
+    v("plane_covariance_updates", plane_covariance_updates,
+      "the plane residual covariance is recomputed at the current estimate and re-solved this many times");
   }
   void validate() const;  // ConfigError when a value is out of range
 };
