@@ -143,6 +143,26 @@ json raster_side(const std::vector<Eigen::Vector3d>& points, double cell_m, int 
   });
 }
 
+json raster_ground_residual(const std::vector<Eigen::Vector3d>& points, const Eigen::Vector3d& n, double d,
+                            double band_m, double cell_m, int max_cells) {
+  // The paper's Fig. 1: the signed distance of each ground point to the
+  // floor's plane, averaged per cell over x, y; a bowl shows as a ring.
+  std::vector<Eigen::Vector3d> ground;
+  for (const auto& p : points)
+    if (std::abs(n.dot(p) - d) <= band_m) ground.push_back(p);
+  json sum = raster("ground_residual", ground, 0, 1, cell_m, max_cells, [&](double& c, const Eigen::Vector3d& p) {
+    c = (std::isnan(c) ? 0.0 : c) + (n.dot(p) - d);
+  });
+  const json count = raster("count", ground, 0, 1, cell_m, max_cells, [](double& c, const Eigen::Vector3d&) {
+    c = std::isnan(c) ? 1.0 : c + 1.0;
+  });
+  for (size_t i = 0; i < sum["values"].size(); ++i)
+    if (!sum["values"][i].is_null()) sum["values"][i] = sum["values"][i].get<double>() / count["values"][i].get<double>();
+  sum["kind"] = "ground_residual";
+  sum["unit"] = "m";
+  return sum;
+}
+
 namespace {
 uint64_t pack(const octomap::OcTreeKey& k) { return (uint64_t(k[0]) << 32) | (uint64_t(k[1]) << 16) | uint64_t(k[2]); }
 // Morton code of a packed key (x, y, z bits interleaved, x the most significant of each triple).
@@ -485,8 +505,15 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
   ctx.qa.count("octree_max_batch_cells", double(os.max_batch_cells));
   json& q = ctx.qa.quality();
   q["trajectory"] = source;
-  q["rasters"] = json::array({raster_top(pts, config.raster_cell_m, config.raster_max_cells),
-                              raster_side(pts, config.raster_cell_m, config.raster_max_cells)});
+  json top = raster_top(pts, config.raster_cell_m, config.raster_max_cells);
+  json side = raster_side(pts, config.raster_cell_m, config.raster_max_cells);
+  top["kind"] = "top_view";
+  top["unit"] = "m";
+  side["kind"] = "side_view";
+  side["unit"] = "points";
+  side["axes"] = {"x [m]", "z [m]"};
+  if (ctx.floor) top["floor"] = side["floor"] = *ctx.floor;
+  q["rasters"] = json::array({top, side});
   if (ctx.floor) {
     const Eigen::Vector3d n = io::matrix_from_json<3, 1>(floor_plane.at("normal"), floors_file, "floor normal").normalized();
     const Thickness t = ground_thickness(pts, n, floor_plane.at("offset_m").get<double>(), config.ground_band_m,
@@ -497,6 +524,10 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
     q["ground_thickness_m"] = t.rms_m;
     q["ground_normal"] = {t.normal.x(), t.normal.y(), t.normal.z()};
     q["ground_offset_m"] = t.offset_m;
+    json residual = raster_ground_residual(pts, t.normal, t.offset_m, config.ground_band_m, config.raster_cell_m,
+                                           config.raster_max_cells);
+    residual["floor"] = *ctx.floor;
+    q["rasters"].push_back(residual);
     log::info(strf("floor %d: %zu scans, %zu voxels, ground thickness %.3f m", *ctx.floor, used, pts.size(), t.rms_m));
   } else {
     // Merge the floors' QA: thickness and the angle between floors (parallelism, Fig. 10).

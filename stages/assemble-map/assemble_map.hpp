@@ -174,6 +174,10 @@ Thickness ground_thickness(const std::vector<Eigen::Vector3d>& points, const Eig
 // Rasters: "top" max z per x-y cell, "side" counts per x-z cell.
 nlohmann::json raster_top(const std::vector<Eigen::Vector3d>& points, double cell_m, int max_cells);
 nlohmann::json raster_side(const std::vector<Eigen::Vector3d>& points, double cell_m, int max_cells);
+// Mean signed distance [m] of the ground points (within band_m of the plane
+// n·p = d) to that plane per x, y cell (kind "ground_residual").
+nlohmann::json raster_ground_residual(const std::vector<Eigen::Vector3d>& points, const Eigen::Vector3d& n,
+                                      double d, double band_m, double cell_m, int max_cells);
 
 // The OctoMap of rays from origins to their points; written to `file`
 // (binary .bt, atomically). Returns counts of leaf nodes.

@@ -139,3 +139,15 @@ TEST(AssembleMap, VoxelCentroids) {
 
 }  // namespace
 }  // namespace gs::assemble_map
+
+// The Fig. 1 raster: a floor bent up at its far edge shows positive cells there.
+TEST(Rasters, GroundResidualShowsTheBend) {
+  std::vector<Eigen::Vector3d> pts;
+  for (double x = 0; x < 20; x += 0.1)
+    for (double y = 0; y < 5; y += 0.1) pts.emplace_back(x, y, x > 15 ? 0.05 : 0.0);
+  const auto r = gs::assemble_map::raster_ground_residual(pts, Eigen::Vector3d::UnitZ(), 0.0, 0.2, 1.0, 100);
+  EXPECT_EQ(r["kind"], "ground_residual");
+  const int W = r["width"];
+  EXPECT_NEAR(r["values"][0].get<double>(), 0.0, 1e-9);
+  EXPECT_NEAR(r["values"][W - 1].get<double>(), 0.05, 1e-9);
+}

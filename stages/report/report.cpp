@@ -701,7 +701,8 @@ std::string Builder::loops_section() {
     return section("loops", title,
                    "<p class=\"flag\">" + escape(rel(loops_file.string()) + ": " + e.what()) + "</p>");
   }
-  if (loops.is_object()) loops = loops.value("loops", json::array());
+  // loop-close writes {"candidates": [...]}; {"loops": [...]} and a bare array are read too.
+  if (loops.is_object()) loops = loops.contains("candidates") ? loops["candidates"] : loops.value("loops", json::array());
   if (!loops.is_array()) loops = json::array();
 
   // Key-frame positions.
