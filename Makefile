@@ -53,5 +53,10 @@ BENCH_PRESET ?= garage
 bench: build
 	scripts/bench-odometry $(BIN) $(abspath $(BUILD))/bench-cache $(ROOT)/bench/odometry.json $(BENCH_PRESET)
 
+# The paper's four variants on one session (WORK/ablation.md, Tables I–IV).
+ablation: build
+	@test -n "$(SESSION)" -a -n "$(WORK)" || { echo "usage: make ablation SESSION=DIR WORK=DIR [CONFIG=FILE]"; exit 2; }
+	@scripts/ablation "$(SESSION)" "$(WORK)" "$(CONFIG)" "$(BIN)"
+
 clean:
 	rm -rf $(BUILD)

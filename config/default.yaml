@@ -125,6 +125,31 @@ odometry:
     max_accel_m_s2: 15.0  # larger change of velocity between consecutive scans: flagged motion_limit [m/s^2]
     max_turn_rate_deg_s: 120.0  # faster rotation: flagged motion_limit [deg/s]
 
+keyframe-export:
+  keyframes:  # key-frame selection thresholds
+    distance_m: 1.0  # a new key-frame once the LiDAR is this far from the last one [m]
+    angle_deg: 10.0  # ... or has turned this much relative to it [deg]
+    time_s: 2.0  # ... or this long has passed since it (0: off) [s]
+  replay_settings: "odometry"  # odometry: sliding map, vertical correction, noise and range limits from WORK/odometry/config.yaml where it has them; own: this section only
+  sliding_map:  # the sliding-map maintenance replayed (as the odometry's)
+    maintenance: "observation"  # observation-based (ICP-Odom) or range-based (ICP-Odom*) map maintenance
+    voxel_size_m: 1.0  # voxel of the map's hash and of its point bound [m]
+    max_points_per_voxel: 20  # a full voxel takes no new points
+    scan_voxel_m: 0.3  # the scan is downsampled at this before maintenance [m]
+    association: "euclidean"  # metric associating scan points with map points (step 1)
+    association_distance_m: 0.3  # euclidean: nearest map point within this [m]
+    association_chi2: 11.34  # mahalanobis: gate on the squared distance (3 dof; 11.34 = 99 %)
+    max_point_sigma_m: 0.2  # observation: drop a point once sqrt(trace cov) exceeds this [m]; 0.2 m: an unobserved point at 20 m lives ~22 s at 10 Hz standing still, at 80 m ~0.7 s
+    range_cutoff_m: 80.0  # range: drop points farther from the sensor [m]
+  vertical_angle_correction_deg: 0.0  # elevation-angle correction of the scans (as the odometry's) [deg]
+  range_sigma_m: 0.0  # point noise along the ray; 0: session.yaml's, else 0.02 [m]
+  angle_sigma_deg: 0.0  # point noise across the ray; 0: session.yaml's, else 0.086 [deg]
+  min_range_m: 1.0  # scan points nearer than this are dropped [m]
+  max_range_m: 100.0  # scan points farther than this are dropped (0: no limit) [m]
+  max_edge_mismatch_m: 0.01  # an odometry edge and the trajectory's relative pose further apart than this: bad input [m]
+  max_edge_mismatch_deg: 0.05  # ... in rotation [deg]
+  pcd_encoding: "binary"  # local map PCD encoding (compression does not pay on float covariances: ~3 % larger)
+
 ground-fit:
   lateral_half_width_m: 1.5  # ground within this of the path, sideways [m]
   path_half_length_m: 10.0  # path used: this far along it either side of the key-frame [m]
