@@ -188,7 +188,8 @@ std::vector<std::string> stage_folders(const fs::path& work) {
   std::error_code ec;
   for (const auto& e : fs::directory_iterator(work, ec)) {
     const std::string name = e.path().filename().string();
-    if (!e.is_directory() || name.empty() || name[0] == '.' || name == "report") continue;
+    // "ablation" holds make ablation's extra work dirs, not a stage.
+    if (!e.is_directory() || name.empty() || name[0] == '.' || name == "report" || name == "ablation") continue;
     if (std::find(kChain.begin(), kChain.end(), name) == kChain.end()) others.push_back(name);
   }
   std::sort(others.begin(), others.end());
@@ -214,6 +215,7 @@ class Builder {
   std::string accuracy_section();
   std::string rasters_sections(std::string& side_view);
   std::string loops_section();
+  std::string ablation_section();
   std::string ground_fit_flags();
   std::string details_section();
   std::string overview();
@@ -967,6 +969,50 @@ summary { cursor: pointer; color: #1d4ed8; font-size: 13px; }
 pre { background: #f3f4f6; padding: 8px; border-radius: 4px; font-size: 12px; overflow-x: auto; max-height: 360px; }
 )CSS";
 
+// WORK/ablation.md (make ablation): its Markdown tables as HTML tables,
+// other lines as paragraphs. The paper's Tables I–IV for this session.
+std::string Builder::ablation_section() {
+  const std::string title = "Ablation (paper Tables I–IV)";
+  const fs::path file = work_ / "ablation.md";
+  if (!fs::exists(file)) {
+    sections_["ablation"] = "skipped: no ablation.md";
+    return section("ablation", title, note("Run make ablation SESSION=... WORK=... to compare the paper's four variants."));
+  }
+  std::string text;
+  try {
+    text = read_file(file);
+  } catch (const std::exception& e) {
+    sections_["ablation"] = "skipped: unreadable ablation.md";
+    return section("ablation", title, "<p class=\"flag\">" + escape(e.what()) + "</p>");
+  }
+  std::string o;
+  bool in_table = false, header = false;
+  std::istringstream lines(text);
+  for (std::string line; std::getline(lines, line);) {
+    if (line.rfind("|", 0) == 0) {
+      if (line.find("---") != std::string::npos) continue;  // the header rule
+      if (!in_table) o += "<table>", in_table = header = true;
+      o += "<tr>";
+      std::istringstream cells(line.substr(1));
+      for (std::string cell; std::getline(cells, cell, '|');) {
+        const auto b = cell.find_first_not_of(' '), e = cell.find_last_not_of(' ');
+        const std::string v = b == std::string::npos ? "" : cell.substr(b, e - b + 1);
+        o += (header ? "<th>" : "<td>") + escape(v) + (header ? "</th>" : "</td>");
+      }
+      o += "</tr>";
+      header = false;
+      continue;
+    }
+    if (in_table) o += "</table>", in_table = false;
+    if (line.rfind("# ", 0) == 0) continue;  // the page has its own title
+    if (!line.empty()) o += "<p>" + escape(line) + "</p>";
+  }
+  if (in_table) o += "</table>";
+  input(file, "ablation");
+  sections_["ablation"] = "shown";
+  return section("ablation", title, o);
+}
+
 std::string Builder::build(std::vector<Flag>& flags) {
   load_qa();
   load_trajectories();
@@ -975,6 +1021,7 @@ std::string Builder::build(std::vector<Flag>& flags) {
   const std::string trajectories = trajectories_section();
   const std::string odometry = odometry_section();
   const std::string accuracy = accuracy_section();
+  const std::string ablation = ablation_section();
   std::string side_view;
   const std::string ground = section("ground", "Ground residual map", rasters_sections(side_view));
   const std::string floors = section("floors", "Floors, side view", side_view);
@@ -996,13 +1043,14 @@ std::string Builder::build(std::vector<Flag>& flags) {
                                                         {"trajectories", "Trajectories"},
                                                         {"odometry", "Odometry"},
                                                         {"accuracy", "Accuracy"},
+                                                        {"ablation", "Ablation"},
                                                         {"ground", "Ground residual"},
                                                         {"floors", "Floors"},
                                                         {"loops", "Loops"},
                                                         {"stages", "Stage details"}})
     html += "<a href=\"#" + id + "\">" + escape(label) + "</a>";
   html += "</nav>\n<main>\n";
-  html += head + trajectories + odometry + accuracy + ground + floors + loops + details;
+  html += head + trajectories + odometry + accuracy + ablation + ground + floors + loops + details;
   html += "</main>\n</body>\n</html>\n";
 
   qa_.count("stages", double(std::count_if(stages_.begin(), stages_.end(),

@@ -255,6 +255,9 @@ void write_work(const fs::path& work) {
               {"trajectories", {ate_row("ICP-Odom", "odometry", 0.62), ate_row("Ground-Odom", "optimize", 0.11)}}};
   ASSERT_EQ(testing::schema_errors(ate, "ate.schema.json"), "");
   write(work / "evaluate" / "ate.json", ate.dump(2));
+  write(work / "ablation.md",
+        "# Ablation\n\nSliding-map point number:\n\n| Approach | Mean-num |\n|---|---|\n| ICP-Odom* | 28348.6 |\n"
+        "| ICP-Odom | 14507.1 |\n");
 
   // Key-frames every 10th scan of the odometry, three loop candidates.
   const io::Trajectory odo = lap(0.004, 0.0004);
@@ -304,6 +307,7 @@ TEST(ReportStage, WritesThePageAndItsQa) {
   EXPECT_NE(html.find("not run"), std::string::npos);      // deskew... associate never ran
   EXPECT_NE(html.find("incomplete"), std::string::npos);   // loop-close: no qa.json
   EXPECT_NE(html.find("assemble-map (floor 0)"), std::string::npos);
+  EXPECT_NE(html.find("<td>14507.1</td>"), std::string::npos);  // the ablation table
   size_t grounds = 0;
   for (size_t at = html.find("ground residual, floor 0 —"); at != std::string::npos;
        at = html.find("ground residual, floor 0 —", at + 1))
