@@ -191,7 +191,7 @@ optimize:
   one_landmark_per_floor: true  # the landmarks of one floor (revisits of a level) become one landmark
   max_iterations: 100  # Levenberg-Marquardt iterations at most
   function_tolerance: 1e-10  # relative cost change below which LM has converged
-  plane_loss: "none"  # robust loss on the plane factors
+  plane_loss: "cauchy"  # robust loss on the plane factors
   plane_loss_scale: 3.0  # scale of the plane loss in sigma (whitened residual)
   landmark_frame: "world"  # landmark CP parameter: world (the paper's eq. 19) or the first observer's frame
   min_world_cp_norm_m: 0.5  # world frame: a landmark with |CP| below this (near CP's singularity) is anchored instead [m]
@@ -208,7 +208,7 @@ loop-close:
   voxel_m: 0.25  # local maps downsampled to this voxel before ICP [m]
   coarse_correspondence_m: 3.0  # first ICP pass: matches up to this far [m]
   icp:  # the fine ICP pass
-    max_iterations: 30  # Gauss-Newton iterations at most
+    max_iterations: 50  # Gauss-Newton iterations at most
     max_correspondence_distance_m: 1.0  # nearest map point farther away: no match [m]
     kernel: "geman_mcclure"  # robust kernel on the point-to-plane residual
     kernel_scale_m: 0.1  # kernel scale (Geman-McClure kappa, Huber k) [m]
@@ -216,8 +216,8 @@ loop-close:
     normal_min_neighbours: 5  # fewer neighbours: no normal, no match
     normal_max_neighbours: 20  # the normal is fitted to at most this many nearest neighbours
     normal_max_curvature: 0.1  # surface variation lambda_min/sum above this: not planar, no match
-    convergence_translation_m: 0.0001  # converged when an update moves less than this [m]
-    convergence_rotation_deg: 0.001  # ... and turns less than this [deg]
+    convergence_translation_m: 0.001  # converged when an update moves less than this [m]
+    convergence_rotation_deg: 0.01  # ... and turns less than this [deg]
     min_inliers: 30  # fewer matches: not converged
   range_sigma_m: 0.02  # point noise for the covariance: range 1-sigma [m]
   angle_sigma_rad: 0.0015  # point noise for the covariance: angular 1-sigma [rad]
@@ -237,6 +237,8 @@ loop-close:
   landmark_frame: "world"  # plane factors of the joint solve: landmark CP in the world frame (eq. 19) or the first observer's
   min_world_cp_norm_m: 0.5  # world frame: a landmark with |CP| below this (near CP's singularity) is anchored instead [m]
   plane_covariance_updates: 0  # the plane residual covariance is recomputed at the current estimate and re-solved this many times
+  plane_loss: "cauchy"  # robust loss on the plane factors (as optimize's)
+  plane_loss_scale: 3.0  # scale of the plane loss in sigma (whitened residual)
 
 assemble-map:
   voxel_m: 0.05  # map voxel (one centroid per voxel) [m]

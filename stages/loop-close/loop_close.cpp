@@ -298,6 +298,8 @@ Result run(const LoopCloseConfig& config, StageContext& ctx) {
     so.landmark_frame = config.landmark_frame;
     so.min_world_cp_norm_m = config.min_world_cp_norm_m;
     so.plane_covariance_updates = config.plane_covariance_updates;
+    so.plane_loss = config.plane_loss;
+    so.plane_loss_scale = config.plane_loss_scale;
     so.threads = ctx.threads;
     result.solve = pose_graph::optimize(graph, so);
     if (!result.solve.usable) throw std::runtime_error("Ceres returned no usable solution: " + result.solve.termination);

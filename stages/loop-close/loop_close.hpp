@@ -41,6 +41,19 @@
 
 namespace gs::loop_close {
 
+// The verification ICP: registration's defaults, but converged at 1 mm and
+// 0.01° within 50 iterations. Local maps of tens of thousands of points
+// settle to sub-millimetre oscillation, never to registration's 0.1 mm /
+// 0.001° (on garage 40 of 56 candidates failed only on that), and a loop
+// edge's own uncertainty is centimetres.
+inline IcpConfig verification_icp() {
+  IcpConfig c;
+  c.max_iterations = 50;
+  c.convergence_translation_m = 1e-3;
+  c.convergence_rotation_deg = 1e-2;
+  return c;
+}
+
 struct LoopCloseConfig {
   bool enabled = true;                   // false: no loop closure (the trajectory is optimize's)
   double search_radius_m = 4.0;          // base search radius [m]
@@ -51,7 +64,7 @@ struct LoopCloseConfig {
   int candidate_stride = 3;              // at most one candidate per this many consecutive key-frames
   double voxel_m = 0.25;                 // local maps downsampled to this voxel before ICP [m]
   double coarse_correspondence_m = 3.0;  // first ICP pass: matches up to this far [m]
-  IcpConfig icp;                         // the fine ICP pass
+  IcpConfig icp = verification_icp();    // the fine ICP pass
   double range_sigma_m = 0.02;           // point noise for Censi's covariance: range 1σ [m]
   double angle_sigma_rad = 0.0015;       // ... angular 1σ [rad]
   double min_fitness = 0.4;              // matched fraction of the source points at least
@@ -69,6 +82,8 @@ struct LoopCloseConfig {
   std::string landmark_frame = "world";  // world (Π^w, eq. 19 as written) | anchor (Π^a)
   double min_world_cp_norm_m = 0.5;      // world: a landmark with |Π^w| below this is anchored instead [m]
   int plane_covariance_updates = 0;      // Σ_r recomputed at the current estimate and re-solved this many times
+  std::string plane_loss = "cauchy";     // robust loss on the plane factors: none | huber | cauchy (as optimize's)
+  double plane_loss_scale = 3.0;         // its scale in σ (whitened residual)
   template <class V>
   void visit(V& v) {
     v("enabled", enabled, "loop closure on; false: the trajectory is optimize's (Ground-Odom)");
@@ -99,6 +114,8 @@ struct LoopCloseConfig {
       "world frame: a landmark with |CP| below this (near CP's singularity) is anchored instead [m]");
     v("plane_covariance_updates", plane_covariance_updates,
       "the plane residual covariance is recomputed at the current estimate and re-solved this many times");
+    v.choice("plane_loss", plane_loss, {"none", "huber", "cauchy"}, "robust loss on the plane factors (as optimize's)");
+    v("plane_loss_scale", plane_loss_scale, "scale of the plane loss in sigma (whitened residual)");
   }
   void validate() const;  // ConfigError when a value is out of range
 };

@@ -36,7 +36,10 @@ struct OptimizeConfig {
   bool one_landmark_per_floor = true;   // merge a floor's landmarks into one
   int max_iterations = 100;             // LM iterations at most
   double function_tolerance = 1e-10;    // relative cost change for convergence
-  std::string plane_loss = "none";      // robust loss on the plane factors: none | huber | cauchy
+  // Cauchy by default: one wrongly associated or biased ground observation
+  // must not bend the trajectory (measured: garage Ground-Odom trans ATE
+  // 6.89 m without, 1.02 m with; garage-demo 0.67 / 0.43 m; garage-small 0.030 / 0.034 m).
+  std::string plane_loss = "cauchy";    // robust loss on the plane factors: none | huber | cauchy
   double plane_loss_scale = 3.0;        // its scale in σ (whitened residual)
   std::string landmark_frame = "world"; // landmark CP parameter: world (Π^w, eq. 19 as written) | anchor (Π^a)
   double min_world_cp_norm_m = 0.5;     // world: a landmark with |Π^w| below this is anchored instead [m]

@@ -102,7 +102,10 @@ TEST(Optimize, GroundPlanesFlattenTheTrajectory) {
   gs::testing::TempDir dir;
   const Fixture f = write_work(dir.path(), 30, true);
   StageContext ctx = context(dir.path());
-  const Result r = run(OptimizeConfig{}, ctx);
+  // The factors alone, least squares: the 3 m drift goes below 0.1 m.
+  OptimizeConfig plain;
+  plain.plane_loss = "none";
+  const Result r = run(plain, ctx);
   EXPECT_TRUE(r.ground_used);
   EXPECT_TRUE(r.solve.converged) << r.solve.termination;
 
@@ -113,6 +116,11 @@ TEST(Optimize, GroundPlanesFlattenTheTrajectory) {
   EXPECT_GT(before, 1.0);
   EXPECT_LT(after, 0.1) << "before " << before;
   for (size_t s = 0; s < opt.size(); ++s) EXPECT_EQ(opt[s].stamp, odom[s].stamp);
+  // The default robust (Cauchy) plane loss starts with every plane many σ off
+  // and still removes more than 95 % of the drift.
+  StageContext ctx_default = context(dir.path());
+  run(OptimizeConfig{}, ctx_default);
+  EXPECT_LT(max_z_error(io::read_tum(ctx_default.out / "trajectory.tum"), f), 0.05 * before);
 
   const json doc = io::read_artifact(ctx.out / "keyframes_optimized.json", "groundslam.keyframes_optimized", 1);
   EXPECT_EQ(gs::testing::schema_errors(doc, "keyframes_optimized.schema.json"), "");
