@@ -91,6 +91,8 @@ odometry:
   coarse_kernel_scale_m: 0.3  # coarse-to-fine: a first ICP pass with this wide kernel pulls in a poor prediction, the second with icp.kernel_scale_m refines it (0: one pass) [m]
   failure_sigma_translation_m: 0.5  # 1-sigma per axis of the edge of a scan whose ICP failed (the prediction is kept) [m]
   failure_sigma_rotation_deg: 2.0  # 1-sigma per axis of the rotation of such an edge [deg]
+  failure_sigma_deskew_translation_m: 0.02  # 1-sigma per axis of a failed scan's edge when the prediction is deskew's IMU + wheel motion [m]
+  failure_sigma_deskew_rotation_deg: 0.1  # ... and of its rotation [deg]
   min_overlap: 0.3  # share of registered points matched to the map below this: flagged low_overlap
   min_inliers: 200  # fewer ICP inliers: flagged few_inliers
   max_failed_share: 0.05  # share of not-converged scans above this: a loud qa.json warning (the run still finishes)

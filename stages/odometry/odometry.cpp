@@ -101,9 +101,11 @@ void range_filter(const PointCloud& cloud, double min_range_m, double max_range_
   }
 }
 
-Matrix6d failure_covariance(const OdometryConfig& c) {
+// The covariance of a failed scan's edge: that of the prediction it keeps.
+Matrix6d failure_covariance(const OdometryConfig& c, bool deskew_prediction) {
   Vector6d var;
-  const double sr = c.failure_sigma_rotation_deg * kDeg, st = c.failure_sigma_translation_m;
+  const double sr = (deskew_prediction ? c.failure_sigma_deskew_rotation_deg : c.failure_sigma_rotation_deg) * kDeg;
+  const double st = deskew_prediction ? c.failure_sigma_deskew_translation_m : c.failure_sigma_translation_m;
   var << sr * sr, sr * sr, sr * sr, st * st, st * st, st * st;
   return var.asDiagonal();
 }
@@ -169,6 +171,8 @@ void OdometryConfig::validate() const {
   positive(icp_voxel_m, "icp_voxel_m");
   positive(failure_sigma_translation_m, "failure_sigma_translation_m");
   positive(failure_sigma_rotation_deg, "failure_sigma_rotation_deg");
+  positive(failure_sigma_deskew_translation_m, "failure_sigma_deskew_translation_m");
+  positive(failure_sigma_deskew_rotation_deg, "failure_sigma_deskew_rotation_deg");
   positive(icp.max_correspondence_distance_m, "icp.max_correspondence_distance_m");
   positive(icp.normal_radius_m, "icp.normal_radius_m");
   positive(sliding_map.voxel_size_m, "sliding_map.voxel_size_m");
@@ -263,10 +267,16 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     st.converged = icp.converged;
     Eigen::Isometry3d T_prev_curr = icp.T_target_source;
     Matrix6d cov = calibrate_covariance(icp.covariance, config.covariance);
+    // The covariance the map is moved with (eq. 6): the edge's, except after a
+    // failed registration, when the map ages as if the motion were unknown
+    // (failure_sigma_*), so the points it holds are re-observed or dropped
+    // before they mislead the next scans.
+    Matrix6d cov_map = cov;
     if (!icp.converged) {
-      // Keep going with the prediction, with a covariance that says so.
+      // Keep going with the prediction; the edge carries that prediction's covariance.
       T_prev_curr = T_prev_curr_guess;
-      cov = failure_covariance(config);
+      cov = failure_covariance(config, deskew.present());
+      cov_map = failure_covariance(config, false);
       add_flag(st.flag, "not_converged");
     }
     if (icp.inliers < config.min_inliers) add_flag(st.flag, "few_inliers");
@@ -288,7 +298,7 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
 
     // 4. The map into L_k (eqs. 5–6: T_{k,k-1} = T_{k-1,k}⁻¹ with the
     // covariance of the inverse), then §IV-B maintenance with the scan.
-    map.move(T_prev_curr.inverse(), covariance_of_inverse(T_prev_curr, cov));
+    map.move(T_prev_curr.inverse(), covariance_of_inverse(T_prev_curr, cov_map));
     map.maintain(points, noise);
     st.map_points = int(map.size());
 

@@ -96,8 +96,14 @@ struct OdometryConfig {
   double max_range_m = 100.0;                  // farther points are dropped [m]
   double icp_voxel_m = 0.5;                    // the scan registered is downsampled at this [m]
   double coarse_kernel_scale_m = 0.3;          // first ICP pass with this kernel scale, then icp.kernel_scale_m (0: one pass) [m]
-  double failure_sigma_translation_m = 0.5;    // 1σ per axis of a failed scan's edge (prediction kept) [m]
+  double failure_sigma_translation_m = 0.5;    // 1σ per axis of a failed scan's edge without deskew motion, and of the map's ageing after any failure [m]
   double failure_sigma_rotation_deg = 2.0;     // ... and of its rotation [deg]
+  // With deskew's IMU + wheel motion as the prediction a failed scan keeps a
+  // motion whose error over one scan the EKF holds under 1 cm and 0.05°
+  // (deskew's tests; garage-small: 5 mm, 0.016° RMS): twice that as 1σ, so a
+  // failed scan does not become a hinge the ground constraints bend.
+  double failure_sigma_deskew_translation_m = 0.02;  // 1σ per axis of a failed scan's edge, deskew prediction [m]
+  double failure_sigma_deskew_rotation_deg = 0.1;    // ... and of its rotation [deg]
   double min_overlap = 0.3;                    // fewer source points matched to the map: flagged low_overlap
   int min_inliers = 200;                       // fewer ICP inliers: flagged few_inliers
   double max_failed_share = 0.05;              // more not-converged scans than this share: loud qa warning
@@ -120,6 +126,9 @@ struct OdometryConfig {
       "1-sigma per axis of the edge of a scan whose ICP failed (the prediction is kept) [m]");
     v("failure_sigma_rotation_deg", failure_sigma_rotation_deg,
       "1-sigma per axis of the rotation of such an edge [deg]");
+    v("failure_sigma_deskew_translation_m", failure_sigma_deskew_translation_m,
+      "1-sigma per axis of a failed scan's edge when the prediction is deskew's IMU + wheel motion [m]");
+    v("failure_sigma_deskew_rotation_deg", failure_sigma_deskew_rotation_deg, "... and of its rotation [deg]");
     v("min_overlap", min_overlap,
       "share of registered points matched to the map below this: flagged low_overlap");
     v("min_inliers", min_inliers, "fewer ICP inliers: flagged few_inliers");
