@@ -29,6 +29,11 @@
 // 40 m about 70 scans, one at 80 m about 7 scans (unobserved_lifetime_scans()
 // computes it; sliding_map_test checks it against the map). In motion the
 // points the sensor drives away from grow faster (r increases) and go sooner.
+// The odometry's calibrated floors (1 mm, 0.005°; stages/odometry) are far
+// lower: there the growth follows each scan's own Censi covariance, and a
+// point at 20 m can live up to ~4,000 scans on the floors alone, which is why
+// its observation-based map is barely smaller than the range-based one on
+// short, slow sessions (garage-small: 94 %; garage-demo: 43 %).
 #pragma once
 
 #include <Eigen/Core>
