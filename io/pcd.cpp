@@ -24,6 +24,15 @@ using detail::format;
 
 namespace {
 
+// The header line starting at pos (without its '\n'); pos moves past it.
+std::string_view take_line(const std::string& bytes, size_t& pos) {
+  size_t end = bytes.find('\n', pos);
+  if (end == std::string::npos) end = bytes.size();
+  const std::string_view line(bytes.data() + pos, end - pos);
+  pos = end + 1;
+  return line;
+}
+
 // ---------------------------------------------------------------------------
 // Field layout shared by PCD and PLY.
 
@@ -244,10 +253,7 @@ PcdHeader parse_pcd_header(const std::string& bytes, const fs::path& path) {
   bool have_width = false, have_points = false, have_data = false;
   size_t pos = 0, line_no = 0;
   while (pos < bytes.size() && !have_data) {
-    size_t end = bytes.find('\n', pos);
-    if (end == std::string::npos) end = bytes.size();
-    const std::string_view line(bytes.data() + pos, end - pos);
-    pos = end + 1;
+    const std::string_view line = take_line(bytes, pos);
     ++line_no;
     const std::string where = "header " + at_line(line_no);
     if (line.size() > 4096 || line.find('\0') != std::string_view::npos)
@@ -678,10 +684,7 @@ PointCloud read_ply(const fs::path& path, CloudReadStats* stats) {
   std::vector<PlyElement> elements;
   size_t pos = 0, line_no = 0;
   while (pos < bytes.size() && !have_end) {
-    size_t end = bytes.find('\n', pos);
-    if (end == std::string::npos) end = bytes.size();
-    const std::string_view line(bytes.data() + pos, end - pos);
-    pos = end + 1;
+    const std::string_view line = take_line(bytes, pos);
     ++line_no;
     const std::string where = "header " + at_line(line_no);
     const auto tokens = detail::split_ws(line);
