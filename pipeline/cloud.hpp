@@ -23,4 +23,14 @@ struct PointCloud {
   bool has_time() const { return !time_s.empty(); }
 };
 
+// The columns a cloud holds, as a PCD FIELDS line names them ("x y z t intensity ring ...").
+inline std::string field_names(const PointCloud& c) {
+  std::string f = "x y z";
+  if (c.has_time()) f += " t";
+  if (!c.intensity.empty()) f += " intensity";
+  if (!c.ring.empty()) f += " ring";
+  for (const auto& e : c.extra) f += " " + e.first;
+  return f;
+}
+
 }  // namespace gs

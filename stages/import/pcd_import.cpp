@@ -148,15 +148,6 @@ LoadedScan load_scan(const PcdScan& scan, const ImportConfig& config) {
   return r;
 }
 
-std::string fields_of(const PointCloud& c) {
-  std::string f = "x y z";
-  if (c.has_time()) f += " t";
-  if (!c.intensity.empty()) f += " intensity";
-  if (!c.ring.empty()) f += " ring";
-  for (const auto& e : c.extra) f += " " + e.first;
-  return f;
-}
-
 }  // namespace
 
 json describe_pcd_dir(const fs::path& dir, const PcdDirOptions& options, const ImportConfig& config) {
@@ -176,7 +167,7 @@ json describe_pcd_dir(const fs::path& dir, const PcdDirOptions& options, const I
   j["rate_hz"] = detail::median_rate_hz(stamps);
   const LoadedScan first = load_scan(plan.scans.front(), config);
   j["first_scan_points"] = first.cloud.size();
-  j["lidar_fields"] = fields_of(first.cloud);
+  j["lidar_fields"] = field_names(first.cloud);
   if (first.cloud.has_time()) {
     const auto [lo, hi] = std::minmax_element(first.cloud.time_s.begin(), first.cloud.time_s.end());
     j["point_time"] = {{"field", config.time_field.empty() ? "t/time" : config.time_field},

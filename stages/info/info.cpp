@@ -54,15 +54,6 @@ std::vector<double> stamps_of(const std::vector<io::WheelSample>& s) {
   return t;
 }
 
-std::string fields_of(const PointCloud& c) {
-  std::string f = "x y z";
-  if (c.has_time()) f += " t";
-  if (!c.intensity.empty()) f += " intensity";
-  if (!c.ring.empty()) f += " ring";
-  for (const auto& e : c.extra) f += " " + e.first;
-  return f;
-}
-
 }  // namespace
 
 nlohmann::json describe(const io::Session& session, const InfoConfig& config) {
@@ -86,7 +77,7 @@ nlohmann::json describe(const io::Session& session, const InfoConfig& config) {
       const PointCloud cloud = io::read_scan(session, size_t(i), &stats);
       points[i] = long(cloud.size());
       dropped[i] = long(stats.nonfinite_dropped);
-      if (i == 0) fields[0] = fields_of(cloud);
+      if (i == 0) fields[0] = field_names(cloud);
     } catch (const std::exception& e) {
       errors[i] = e.what();
     }
