@@ -70,7 +70,7 @@ deskew:
   init_window_s: 1.0  # static alignment uses the IMU samples of the first this many seconds, halved to a quarter while not still [s]
   still_gyro_rad_s: 0.05  # still: every gyro sample of the window within this of the mean [rad/s]
   still_accel_m_s2: 0.5  # still: every accel sample of the window within this of the mean [m/s²]
-  still_speed_m_s: 0.05  # still: the mean wheel speed |v| of the window below this [m/s]
+  still_speed_m_s: 0.05  # still: every wheel speed |v| of the window below this [m/s]
   gyro_noise_rad_s_sqrt_hz: 0.001  # gyro white noise density [rad/s/√Hz]
   accel_noise_m_s2_sqrt_hz: 0.01  # accelerometer white noise density [m/s²/√Hz]
   gyro_bias_walk_rad_s2_sqrt_hz: 0.0001  # gyro bias random walk [rad/s²/√Hz]
@@ -198,6 +198,10 @@ optimize:
   landmark_frame: "world"  # landmark CP parameter: world (the paper's eq. 19) or the first observer's frame
   min_world_cp_norm_m: 0.5  # world frame: a landmark with |CP| below this (near CP's singularity) is anchored instead [m]
   plane_covariance_updates: 0  # the plane residual covariance is recomputed at the current estimate and re-solved this many times
+  tilt_prior: true  # roll and pitch of every key-frame referenced to gravity by the deskew EKF (WORK/deskew/motion.tum, mode imu); beyond the paper
+  tilt_sigma_deg: 0.1  # added in quadrature to the EKF's own 1 sigma tilt (deskew/tilt_sigma.txt), whose errors are correlated in time [deg]
+  plane_residual: "auto"  # ground factor: cp (eq. 19, 3 dof), distance (the key-frame's height above the plane, 1 dof), auto: distance when tilt priors are in the graph, else cp
+  parallel_floors_sigma_deg: 0.2  # > 0: every floor landmark held parallel to the first floor with this 1 sigma; 0: off; beyond the paper [deg]
 
 loop-close:
   enabled: true  # loop closure on; false: the trajectory is optimize's (Ground-Odom)

@@ -193,6 +193,73 @@ struct RelativePoseFactor {
 };
 
 // ---------------------------------------------------------------------------
+// Tilt prior (beyond the paper): r = (R_w_kᵀ up_w − up_k) / σ. For small
+// errors r ≈ (up_k × δθ) / σ, perpendicular to up_k: roll and pitch only.
+struct TiltFactor {
+  TiltFactor(const TiltObservation& o) : up_world(o.up_world), up_kf(o.up_kf), inv_sigma(1.0 / o.sigma_rad) {}
+
+  template <class T>
+  bool operator()(const T* x, T* residual) const {
+    const Eigen::Quaternion<T> q(x[6], x[3], x[4], x[5]);
+    const Eigen::Matrix<T, 3, 1> up = q.conjugate() * up_world.template cast<T>();
+    for (int i = 0; i < 3; ++i) residual[i] = (up[i] - T(up_kf[i])) * T(inv_sigma);
+    return true;
+  }
+  static ceres::CostFunction* create(const TiltObservation& o) {
+    return new ceres::AutoDiffCostFunction<TiltFactor, 3, 7>(new TiltFactor(o));
+  }
+  Eigen::Vector3d up_world, up_kf;
+  double inv_sigma;
+};
+
+// Height factor (beyond the paper; SolverOptions::plane_residual "distance"):
+// only the distance of the key-frame's LiDAR origin from the landmark plane,
+// r = (s (d − n·t_w_j) − ‖Π^j‖) / σ_d, with Π^w = d n, s = ±1 the side of the
+// plane the key-frame is on at the initial estimate, σ_d² = n_jᵀ Σ_Π^j n_j.
+// It depends neither on the key-frame's rotation nor on the observed normal,
+// so a biased normal cannot tilt or turn the key-frame through the lever arm
+// ‖t_w_j‖ of eq. (19)'s world form; the tilt then comes from the tilt priors.
+struct HeightFactor {
+  HeightFactor(double distance_m, double side, double sigma_m)
+      : distance_m(distance_m), side(side), inv_sigma(1.0 / sigma_m) {}
+
+  template <class T>
+  bool operator()(const T* cp, const T* x, T* residual) const {
+    using Vec3 = Eigen::Matrix<T, 3, 1>;
+    const Vec3 pi = Eigen::Map<const Vec3>(cp);
+    const T d = pi.norm();
+    const Vec3 n = pi / d;
+    const Vec3 t(x[0], x[1], x[2]);
+    residual[0] = (T(side) * (d - n.dot(t)) - T(distance_m)) * T(inv_sigma);
+    return true;
+  }
+  static ceres::CostFunction* create(double distance_m, double side, double sigma_m) {
+    return new ceres::AutoDiffCostFunction<HeightFactor, 1, 3, 7>(new HeightFactor(distance_m, side, sigma_m));
+  }
+  double distance_m, side, inv_sigma;
+};
+
+// Parallel floors (beyond the paper): the unit normals of two floor
+// landmarks in the world form, r = (Π_a/‖Π_a‖ − s Π_b/‖Π_b‖) / σ, s = ±1 so
+// that a floor above the world origin (CP pointing up) compares with one
+// below it (CP pointing down).
+struct ParallelFactor {
+  ParallelFactor(double sign, double sigma_rad) : sign(sign), inv_sigma(1.0 / sigma_rad) {}
+
+  template <class T>
+  bool operator()(const T* a, const T* b, T* residual) const {
+    using Vec3 = Eigen::Matrix<T, 3, 1>;
+    const Vec3 na = Eigen::Map<const Vec3>(a).normalized(), nb = Eigen::Map<const Vec3>(b).normalized();
+    for (int i = 0; i < 3; ++i) residual[i] = (na[i] - T(sign) * nb[i]) * T(inv_sigma);
+    return true;
+  }
+  static ceres::CostFunction* create(double sign, double sigma_rad) {
+    return new ceres::AutoDiffCostFunction<ParallelFactor, 3, 3, 3>(new ParallelFactor(sign, sigma_rad));
+  }
+  double sign, inv_sigma;
+};
+
+// ---------------------------------------------------------------------------
 // SE3-plane factor: eq. (19) with the landmark anchored in key-frame a.
 //
 // Key-frame j (pose T_wj) observes the plane as Π^j, HF [n^j, d^j] (eq. 4).
@@ -428,6 +495,22 @@ FactorStats edge_stats(const Graph& graph, const std::vector<RelativeEdge>& edge
   return s;
 }
 
+// The landmark pairs of the parallel-floor factors: every floor landmark in
+// the world form with the first one (the floor of the earliest anchor).
+std::vector<std::pair<size_t, size_t>> parallel_pairs(const Graph& graph, const std::vector<char>& world) {
+  std::vector<size_t> floors;
+  for (size_t l = 0; l < graph.landmarks.size(); ++l)
+    if (graph.landmarks[l].floor >= 0 && world[l]) floors.push_back(l);
+  std::vector<std::pair<size_t, size_t>> pairs;
+  if (floors.empty()) return pairs;
+  const size_t first = *std::min_element(floors.begin(), floors.end(), [&](size_t a, size_t b) {
+    return graph.landmarks[a].anchor < graph.landmarks[b].anchor;
+  });
+  for (size_t l : floors)
+    if (l != first) pairs.emplace_back(first, l);
+  return pairs;
+}
+
 GraphStats graph_stats(const Graph& graph, const SolverOptions& options,
                        const std::vector<std::vector<Eigen::Matrix3d>>& plane_cov, const std::vector<char>& world) {
   GraphStats st;
@@ -450,7 +533,31 @@ GraphStats graph_stats(const Graph& graph, const SolverOptions& options,
     if (st.planes.count > 0) st.planes.rms_m = std::sqrt(sum2 / st.planes.count);
     st.planes.max_m = max_m;
   }
-  st.total_chi2 = st.odometry.chi2_sum + st.loops.chi2_sum + st.planes.chi2_sum;
+  if (options.use_tilts) {
+    std::vector<double> chi2;
+    double sum_r2 = 0.0;
+    for (const TiltObservation& o : graph.tilts) {
+      const Eigen::Vector3d r = tilt_residual(graph.T_world_kf[size_t(o.keyframe)], o);
+      chi2.push_back(r.squaredNorm() / (o.sigma_rad * o.sigma_rad));
+      sum_r2 += r.squaredNorm();
+    }
+    finish(&st.tilts, std::move(chi2), 0.0, sum_r2);
+  }
+  if (options.use_planes && options.parallel_floors_sigma_deg > 0) {
+    std::vector<double> chi2;
+    double sum_r2 = 0.0;
+    const double sigma = options.parallel_floors_sigma_deg / kRadToDeg;
+    for (const auto& [a, b] : parallel_pairs(graph, world)) {
+      const Eigen::Vector3d na = landmark_parameter(graph, a, true).normalized();
+      const Eigen::Vector3d nb = landmark_parameter(graph, b, true).normalized();
+      const Eigen::Vector3d r = na - (na.dot(nb) < 0 ? -nb : nb);
+      chi2.push_back(r.squaredNorm() / (sigma * sigma));
+      sum_r2 += r.squaredNorm();
+    }
+    finish(&st.parallel, std::move(chi2), 0.0, sum_r2);
+  }
+  st.total_chi2 = st.odometry.chi2_sum + st.loops.chi2_sum + st.planes.chi2_sum + st.tilts.chi2_sum +
+                  st.parallel.chi2_sum;
   return st;
 }
 
@@ -478,6 +585,10 @@ Eigen::Matrix3d world_plane_residual_covariance(const Eigen::Vector3d& cp_world,
   const PlaneResidualJacobians J = plane_residual_jacobians(cp_world, T_world_kf, observation.cp_kf);
   const Eigen::Matrix3d cov = J.J_observation * observation.cov * J.J_observation.transpose();
   return 0.5 * (cov + cov.transpose());
+}
+
+Eigen::Vector3d tilt_residual(const Eigen::Isometry3d& T_world_kf, const TiltObservation& o) {
+  return T_world_kf.linear().transpose() * o.up_world - o.up_kf;
 }
 
 Matrix6d compose_covariance(const Matrix6d& cov_ab, const Eigen::Isometry3d& T_b_c, const Matrix6d& cov_bc) {
@@ -515,6 +626,12 @@ void validate(const Graph& graph) {
                                     " has a covariance that is not positive definite");
     }
   }
+  for (const TiltObservation& o : graph.tilts) {
+    check_kf(o.keyframe, "tilt prior");
+    if (!(o.sigma_rad > 0) || std::abs(o.up_kf.norm() - 1) > 1e-6 || std::abs(o.up_world.norm() - 1) > 1e-6)
+      throw std::invalid_argument("tilt prior of key-frame " + std::to_string(o.keyframe) +
+                                  ": sigma must be > 0 and the up vectors unit");
+  }
 }
 
 GraphStats evaluate(const Graph& graph, const SolverOptions& options) {
@@ -528,6 +645,8 @@ SolveResult optimize(const Graph& graph, const SolverOptions& options) {
   SolveResult result;
   result.graph = graph;
   result.fixed_keyframe = options.fixed_keyframe;
+  result.plane_residual = options.plane_residual;
+  result.parallel_floors_sigma_deg = options.parallel_floors_sigma_deg;
   const std::vector<char> world = world_form(graph, options);
   auto plane_cov = plane_covariances(graph, world);  // at the initial estimate (updated between solves)
   result.before = graph_stats(graph, options, plane_cov, world);
@@ -569,7 +688,13 @@ SolveResult optimize(const Graph& graph, const SolverOptions& options) {
       for (size_t k = 0; k < lm.observations.size(); ++k) {
         const PlaneObservation& o = lm.observations[k];
         ceres::LossFunction* loss = make_loss(options.plane_loss, options.plane_loss_scale);
-        if (world[l]) {
+        if (world[l] && options.plane_residual == "distance") {
+          const Eigen::Vector3d n_j = o.cp_kf.normalized();
+          const double d = cps[l].norm();
+          const double side = d - cps[l].dot(graph.T_world_kf[size_t(o.keyframe)].translation()) / d >= 0 ? 1.0 : -1.0;
+          problem.AddResidualBlock(HeightFactor::create(o.cp_kf.norm(), side, std::sqrt(n_j.dot(o.cov * n_j))), loss,
+                                   cps[l].data(), pose(o.keyframe));
+        } else if (world[l]) {
           auto* f = new WorldPlaneFactor(o.cp_kf, plane_cov[l][k]);
           problem.AddResidualBlock(f, loss, cps[l].data(), pose(o.keyframe));
           plane_factors[l].push_back(f);
@@ -586,6 +711,18 @@ SolveResult optimize(const Graph& graph, const SolverOptions& options) {
       }
     }
   }
+  if (options.use_tilts)
+    for (const TiltObservation& o : graph.tilts) {
+      problem.AddResidualBlock(TiltFactor::create(o), nullptr, pose(o.keyframe));
+      ++result.tilt_factors;
+    }
+  if (options.use_planes && options.parallel_floors_sigma_deg > 0)
+    for (const auto& [a, b] : parallel_pairs(graph, world)) {
+      const double sign = cps[a].dot(cps[b]) < 0 ? -1.0 : 1.0;
+      problem.AddResidualBlock(ParallelFactor::create(sign, options.parallel_floors_sigma_deg / kRadToDeg), nullptr,
+                               cps[a].data(), cps[b].data());
+      ++result.parallel_factors;
+    }
   // The graph at the current values of the parameter blocks (Π^a stored).
   auto current_graph = [&]() {
     Graph g = graph;
@@ -730,6 +867,24 @@ JacobianCheck check_relative_pose_factor(const Eigen::Isometry3d& T_world_from, 
   return out;
 }
 
+JacobianCheck check_tilt_factor(const Eigen::Isometry3d& T_world_kf, const TiltObservation& observation) {
+  std::unique_ptr<ceres::CostFunction> f(TiltFactor::create(observation));
+  Se3Manifold manifold;
+  const PoseBlock x = to_block(T_world_kf);
+  JacobianCheck out = run_checker(*f, {&manifold}, {x.data()});
+  const double* params[1] = {x.data()};
+  Eigen::Vector3d r;
+  f->Evaluate(params, r.data(), nullptr);
+  const Eigen::Vector3d expected = tilt_residual(T_world_kf, observation) / observation.sigma_rad;
+  const double residual_error = (r - expected).cwiseAbs().maxCoeff();
+  out.max_abs_error = std::max(out.max_abs_error, residual_error);
+  if (residual_error > 1e-9 * std::max(1.0, expected.cwiseAbs().maxCoeff())) {
+    out.ok = false;
+    out.message += "residual differs from tilt_residual / sigma by " + std::to_string(residual_error);
+  }
+  return out;
+}
+
 double check_se3_manifold(const Eigen::Isometry3d& T, const Vector6d& delta) {
   Se3Manifold m;
   const PoseBlock x = to_block(T);
@@ -866,6 +1021,12 @@ nlohmann::json graph_to_json(const Graph& graph) {
                               {"cp_anchor", mat_json<3, 1>(lm.cp_anchor)},
                               {"observations", obs}});
   }
+  j["tilts"] = nlohmann::json::array();
+  for (const TiltObservation& o : graph.tilts)
+    j["tilts"].push_back({{"keyframe", o.keyframe},
+                          {"up_kf", mat_json<3, 1>(o.up_kf)},
+                          {"up_world", mat_json<3, 1>(o.up_world)},
+                          {"sigma_deg", o.sigma_rad * kRadToDeg}});
   return j;
 }
 
@@ -892,6 +1053,15 @@ Graph graph_from_json(const nlohmann::json& j, const std::filesystem::path& file
       }
       g.landmarks.push_back(lm);
     }
+    if (j.contains("tilts"))
+      for (const auto& t : j.at("tilts")) {
+        TiltObservation o;
+        o.keyframe = t.at("keyframe").get<int>();
+        o.up_kf = mat_from<3, 1>(t.at("up_kf"), file, "tilt prior up_kf");
+        o.up_world = mat_from<3, 1>(t.at("up_world"), file, "tilt prior up_world");
+        o.sigma_rad = t.at("sigma_deg").get<double>() / kRadToDeg;
+        g.tilts.push_back(o);
+      }
   } catch (const nlohmann::json::exception& e) {
     throw InputError(file, std::string("malformed pose graph: ") + e.what());
   }
@@ -919,6 +1089,8 @@ nlohmann::json stats_to_json(const GraphStats& stats) {
   return {{"odometry", one(stats.odometry, true)},
           {"loops", one(stats.loops, true)},
           {"planes", one(stats.planes, false)},
+          {"tilts", one(stats.tilts, true)},
+          {"parallel_floors", one(stats.parallel, true)},
           {"total_chi2", stats.total_chi2}};
 }
 

@@ -77,11 +77,24 @@ struct PlaneLandmark {
   std::vector<PlaneObservation> observations;
 };
 
+// A tilt measurement of a key-frame (beyond the paper): the direction of
+// gravity's up seen in its LiDAR frame, from an orientation that is
+// referenced to gravity (the deskew EKF's). It constrains roll and pitch,
+// never yaw or position: the residual is r = R_w_kᵀ up_world − up_kf, two
+// effective dof, σ per tangent axis.
+struct TiltObservation {
+  int keyframe = 0;
+  Eigen::Vector3d up_kf = Eigen::Vector3d::UnitZ();     // unit, LiDAR frame of the key-frame
+  Eigen::Vector3d up_world = Eigen::Vector3d::UnitZ();  // unit, world frame
+  double sigma_rad = 0.0;                               // 1σ of the tilt per axis [rad]
+};
+
 struct Graph {
   std::vector<Eigen::Isometry3d> T_world_kf;  // one per key-frame, index = key-frame id
   std::vector<RelativeEdge> odometry;         // consecutive key-frames
   std::vector<RelativeEdge> loops;            // loop closures (robust loss)
   std::vector<PlaneLandmark> landmarks;
+  std::vector<TiltObservation> tilts;         // gravity-referenced tilt priors (may be empty)
 };
 
 struct SolverOptions {
@@ -111,6 +124,18 @@ struct SolverOptions {
   // either way): re-linearizing at an estimate the planes have already bent
   // does not help while the observations disagree with each other.
   int plane_covariance_updates = 0;
+  // Floors of a structured building are parallel: a factor between the
+  // normal of every floor landmark (PlaneLandmark::floor >= 0, world form)
+  // and the normal of the first floor's, σ per axis [deg]; 0: off. Beyond
+  // the paper: it keeps a level reached over a ramp from inheriting the
+  // odometry's tilt there when nothing else references it to gravity.
+  double parallel_floors_sigma_deg = 0.0;
+  // The ground factor of a world-form landmark: "cp", eq. (19) (the whole
+  // CP, 3 dof), or "distance", the key-frame's height above the plane only
+  // (1 dof, pose_graph.cpp HeightFactor), for graphs whose tilt comes from
+  // tilt priors. Beyond the paper.
+  std::string plane_residual = "cp";
+  bool use_tilts = true;               // the graph's tilt priors (Graph::tilts) in the solve
   int threads = 1;
 };
 
@@ -129,6 +154,8 @@ struct FactorStats {
 
 struct GraphStats {
   FactorStats odometry, loops, planes;
+  FactorStats tilts;     // rms_rotation_deg: RMS tilt disagreement with the priors [deg]
+  FactorStats parallel;  // rms_rotation_deg: RMS angle of the floors to the first floor [deg]
   double total_chi2 = 0.0;  // F(x) of eq. (18), without the robust losses
 };
 
@@ -145,6 +172,10 @@ struct SolveResult {
   std::vector<double> loop_chi2;  // per loop edge, after
   std::vector<double> loop_weight;  // per loop edge, the robust loss's weight ρ'(χ²) after (1: fully trusted)
   int plane_factors = 0;          // SE3-plane residual blocks in the problem
+  int tilt_factors = 0;           // tilt priors in the problem
+  int parallel_factors = 0;       // parallel-floor factors in the problem
+  std::string plane_residual;     // the options' ground factor (cp | distance), for a later re-solve
+  double parallel_floors_sigma_deg = 0.0;  // the options' parallel-floor σ, likewise
   int world_landmarks = 0;        // landmarks solved as Π^w (landmark_frame world)
   int anchored_landmarks = 0;     // ... as Π^a (landmark_frame anchor, or the ‖Π^w‖ fallback)
   int fixed_keyframe = 0;
@@ -180,6 +211,9 @@ Eigen::Matrix3d plane_residual_covariance(const Eigen::Vector3d& cp_anchor,
                                           const Eigen::Isometry3d& T_world_kf,
                                           const PlaneObservation& observation);
 
+// Tilt prior residual (unwhitened): R_w_kᵀ up_world − up_kf.
+Eigen::Vector3d tilt_residual(const Eigen::Isometry3d& T_world_kf, const TiltObservation& observation);
+
 // Covariance of T_a_c = T_a_b · T_b_c from the covariances of the two factors
 // (right perturbations, independent): Ad(T_b_c⁻¹) Σ_ab Ad(T_b_c⁻¹)ᵀ + Σ_bc.
 Matrix6d compose_covariance(const Matrix6d& cov_ab, const Eigen::Isometry3d& T_b_c,
@@ -211,6 +245,8 @@ JacobianCheck check_plane_factor(const Eigen::Vector3d& cp_anchor, const Eigen::
 // The relative-pose factor (autodiff) with the manifold.
 JacobianCheck check_relative_pose_factor(const Eigen::Isometry3d& T_world_from,
                                          const Eigen::Isometry3d& T_world_to, const RelativeEdge& edge);
+// The tilt prior (autodiff) with the manifold; also its residual against tilt_residual / σ.
+JacobianCheck check_tilt_factor(const Eigen::Isometry3d& T_world_kf, const TiltObservation& observation);
 // Plus/Minus/PlusJacobian/MinusJacobian of the SE(3) manifold at T against
 // finite differences and against gs::se3_exp; returns the largest error.
 double check_se3_manifold(const Eigen::Isometry3d& T, const Vector6d& delta);

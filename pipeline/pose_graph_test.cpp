@@ -375,6 +375,139 @@ TEST(PoseGraph, RobustLossKeepsTheMapIntactWithAWrongLoop) {
   EXPECT_GT(rms_translation_error(bent.graph.T_world_kf, s.truth), err_robust + 0.3);
 }
 
+// Tilt priors (beyond the paper): the factor's Jacobian, and a graph whose
+// odometry pitches up 0.11 deg per edge levelled by priors alone.
+TEST(PoseGraph, TiltFactorJacobianAndResidual) {
+  TiltObservation o;
+  o.keyframe = 0;
+  o.up_world = Eigen::Vector3d(0.01, -0.02, 1.0).normalized();
+  o.up_kf = Eigen::Vector3d(-0.03, 0.02, 1.0).normalized();
+  o.sigma_rad = 0.25 * M_PI / 180;
+  const JacobianCheck c = check_tilt_factor(pose(3, -2, 1, 0.02, -0.03, 1.2), o);
+  EXPECT_TRUE(c.ok) << c.message << " max abs error " << c.max_abs_error;
+}
+
+std::vector<TiltObservation> true_tilts(const std::vector<Eigen::Isometry3d>& truth, double sigma_deg) {
+  std::vector<TiltObservation> out;
+  for (size_t k = 0; k < truth.size(); ++k) {
+    TiltObservation o;
+    o.keyframe = int(k);
+    o.up_kf = truth[k].linear().transpose() * Eigen::Vector3d::UnitZ();
+    o.sigma_rad = sigma_deg * M_PI / 180;
+    out.push_back(o);
+  }
+  return out;
+}
+
+TEST(PoseGraph, TiltPriorsLevelAPitchingOdometry) {
+  DriftScene s = drift_scene(40, 0.002);
+  s.graph.tilts = true_tilts(s.truth, 0.1);
+  SolverOptions opt;
+  opt.use_planes = false;  // the priors alone
+  const SolveResult r = optimize(s.graph, opt);
+  ASSERT_TRUE(r.usable) << r.termination;
+  EXPECT_EQ(r.tilt_factors, 40);
+  double worst_tilt_deg = 0;
+  for (size_t k = 0; k < s.truth.size(); ++k) {
+    const Eigen::Vector3d up_est = r.graph.T_world_kf[k].linear().col(2), up_true = s.truth[k].linear().col(2);
+    worst_tilt_deg = std::max(worst_tilt_deg, std::acos(std::min(1.0, up_est.dot(up_true))) * 180 / M_PI);
+  }
+  EXPECT_LT(worst_tilt_deg, 0.1);  // from 4.5 deg at the end of the odometry (prior σ 0.1 deg)
+  const double before = max_z_error(s.graph.T_world_kf, s.truth), after = max_z_error(r.graph.T_world_kf, s.truth);
+  EXPECT_LT(after, 0.05 * before) << "before " << before;  // the climb came from the pitch
+  EXPECT_LT(r.after.tilts.rms_rotation_deg, 0.05);
+  SolverOptions no_tilts = opt;
+  no_tilts.use_tilts = false;
+  EXPECT_EQ(optimize(s.graph, no_tilts).tilt_factors, 0);
+}
+
+// Two floors 3 m apart joined by a ramp the odometry pitches on: without a
+// reference to gravity the lower floor inherits the ramp's tilt; the
+// parallel-floor factor (or the tilt priors) keeps it parallel to the first.
+struct TwoFloorScene {
+  std::vector<Eigen::Isometry3d> truth;
+  Graph graph;
+};
+
+TwoFloorScene two_floor_scene() {
+  TwoFloorScene s;
+  const double slope = std::atan(3.0 / 20.0);
+  for (int k = 0; k < 20; ++k) s.truth.push_back(pose(2.0 * k, 0.5 * std::sin(0.3 * k), 0, 0, 0, 0));
+  for (int k = 1; k < 10; ++k) s.truth.push_back(pose(38 + 2.0 * k, 0, -0.3 * k, 0, slope, 0));
+  for (int k = 0; k < 20; ++k) s.truth.push_back(pose(58 + 2.0 * k, 0.5 * std::sin(0.3 * k), -3.0, 0, 0, 0.02 * k));
+  Eigen::Isometry3d T = s.truth[0];
+  s.graph.T_world_kf.push_back(T);
+  for (size_t k = 0; k + 1 < s.truth.size(); ++k) {
+    RelativeEdge e;
+    e.from = int(k);
+    e.to = int(k + 1);
+    const bool on_ramp = k >= 19 && k < 29;
+    // The odometry pitches 0.1 deg per edge on the ramp (1 deg in all), then holds.
+    e.T_from_to = s.truth[k].inverse() * s.truth[k + 1] *
+                  se3_exp((Vector6d() << 0, on_ramp ? 0.1 * M_PI / 180 : 0.0, 0, 0, 0, 0).finished());
+    e.cov = edge_cov(0.002, 0.01);
+    s.graph.odometry.push_back(e);
+    T = T * e.T_from_to;
+    s.graph.T_world_kf.push_back(T);
+  }
+  for (int floor = 0; floor < 2; ++floor) {
+    PlaneLandmark lm;
+    lm.id = floor;
+    lm.floor = floor;
+    const size_t first = floor == 0 ? 0 : 29, last = floor == 0 ? 20 : s.truth.size();
+    lm.anchor = int(first);
+    for (size_t k = first; k < last; ++k) {
+      const Eigen::Isometry3d& Tk = s.truth[k];
+      PlaneObservation o;
+      o.keyframe = int(k);
+      const double floor_z = floor == 0 ? -1.8 : -4.8;
+      o.cp_kf = -(Tk.translation().z() - floor_z) * (Tk.linear().transpose() * Eigen::Vector3d::UnitZ());
+      const Eigen::Vector3d u = o.cp_kf.normalized();
+      const double s_d = 0.01, s_t = o.cp_kf.norm() * 0.1 * M_PI / 180;
+      o.cov = s_d * s_d * u * u.transpose() + s_t * s_t * (Eigen::Matrix3d::Identity() - u * u.transpose());
+      lm.observations.push_back(o);
+    }
+    // Associate's initial CP: the anchor's observation.
+    lm.cp_anchor = lm.observations[0].cp_kf;
+    s.graph.landmarks.push_back(lm);
+  }
+  return s;
+}
+
+double floor_angle_deg(const Graph& g) {
+  const auto normal = [&](const PlaneLandmark& lm) {
+    return transform_cp(lm.cp_anchor, g.T_world_kf[size_t(lm.anchor)].inverse()).normalized();
+  };
+  return std::acos(std::min(1.0, normal(g.landmarks[0]).dot(normal(g.landmarks[1])))) * 180 / M_PI;
+}
+
+TEST(PoseGraph, ParallelFloorsAndHeightFactors) {
+  const TwoFloorScene s = two_floor_scene();
+  SolverOptions plain;
+  const SolveResult a = optimize(s.graph, plain);
+  ASSERT_TRUE(a.usable) << a.termination;
+  EXPECT_GT(floor_angle_deg(a.graph), 0.5);  // the lower floor keeps the ramp's 1 deg
+
+  SolverOptions parallel;
+  parallel.parallel_floors_sigma_deg = 0.05;
+  const SolveResult b = optimize(s.graph, parallel);
+  ASSERT_TRUE(b.usable) << b.termination;
+  EXPECT_EQ(b.parallel_factors, 1);
+  EXPECT_LT(floor_angle_deg(b.graph), 0.1);
+  EXPECT_LT(max_z_error(b.graph.T_world_kf, s.truth), 0.5 * max_z_error(a.graph.T_world_kf, s.truth));
+
+  // With tilt priors the height factor (1 dof per observation) suffices.
+  Graph with_tilts = s.graph;
+  with_tilts.tilts = true_tilts(s.truth, 0.1);
+  SolverOptions height;
+  height.plane_residual = "distance";
+  const SolveResult c = optimize(with_tilts, height);
+  ASSERT_TRUE(c.usable) << c.termination;
+  EXPECT_EQ(c.plane_factors, int(s.truth.size()) - 9);
+  EXPECT_LT(floor_angle_deg(c.graph), 0.1);
+  EXPECT_LT(max_z_error(c.graph.T_world_kf, s.truth), 0.05);
+}
+
 TEST(PoseGraph, CarryToScans) {
   std::vector<Eigen::Isometry3d> scans;
   for (int s = 0; s < 10; ++s) scans.push_back(pose(s, 0, 0, 0, 0, 0));

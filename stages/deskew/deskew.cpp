@@ -5,6 +5,7 @@
 
 #include "io/json_artifact.hpp"
 #include "pipeline/errors.hpp"
+#include "pipeline/files.hpp"
 #include "pipeline/geometry.hpp"
 #include "pipeline/log.hpp"
 
@@ -213,14 +214,11 @@ MotionResult estimate_motion(const std::vector<io::ImuSample>& imu,
     for (size_t i = 0; i < n && still; ++i)
       still = (imu[i].gyro - gyro_mean).norm() <= config.still_gyro_rad_s &&
               (imu[i].accel - accel_mean).norm() <= config.still_accel_m_s2;
-    double wheel_abs_sum = 0.0;
-    size_t wheel_n = 0;
+    // Every wheel sample at rest: a window that reaches the start of the
+    // motion would level gravity with the first acceleration in it (0.1 m/s²
+    // forward tilts the level by 0.6°).
     for (const auto& w : wheel)
-      if (w.t <= t0 + window_s) {
-        wheel_abs_sum += std::abs(w.v);
-        ++wheel_n;
-      }
-    if (wheel_n && wheel_abs_sum / double(wheel_n) > config.still_speed_m_s) still = false;
+      if (w.t <= t0 + window_s && std::abs(w.v) > config.still_speed_m_s) still = false;
     if (still) break;
   }
   rep.still_at_start = still;
@@ -279,6 +277,15 @@ MotionResult estimate_motion(const std::vector<io::ImuSample>& imu,
   out.T_odom_lidar.reserve(imu.size());
   Eigen::Isometry3d T_out_imu = ekf.state().T_odom_imu();
   out.T_odom_lidar.push_back({imu[0].t, T_out_imu * T_imu_lidar});
+  // The tilt's 1σ: δθ (IMU frame, right perturbation) across the IMU-frame up.
+  const auto tilt_sigma_deg = [&]() {
+    const Eigen::Vector3d up = ekf.state().R_odom_imu.transpose() * Eigen::Vector3d::UnitZ();
+    const Eigen::Matrix3d across = Eigen::Matrix3d::Identity() - up * up.transpose();
+    const Eigen::Matrix3d P = across * ekf.covariance().block<3, 3>(kTheta, kTheta) * across;
+    return std::sqrt(std::max(0.0, 0.5 * P.trace())) * kDeg;
+  };
+  out.tilt_sigma_deg.reserve(imu.size());
+  out.tilt_sigma_deg.push_back(tilt_sigma_deg());
   size_t next_wheel = 0;  // first wheel sample not yet used
   while (next_wheel < wheel.size() && wheel[next_wheel].t <= t0) ++next_wheel;
   for (size_t k = 1; k < imu.size(); ++k) {
@@ -315,6 +322,7 @@ MotionResult estimate_motion(const std::vector<io::ImuSample>& imu,
       T_out_imu = T_out_imu * se3_exp(std::min(1.0, interval.dt_s / config.output_blend_s) * to_filter);
     T_out_imu.linear() = Eigen::Quaterniond(T_out_imu.linear()).normalized().toRotationMatrix();
     out.T_odom_lidar.push_back({imu[k].t, T_out_imu * T_imu_lidar});
+    out.tilt_sigma_deg.push_back(tilt_sigma_deg());
   }
   rep.final_state = ekf.state();
   rep.final_sigma = ekf.covariance().diagonal().cwiseSqrt();
@@ -361,6 +369,7 @@ nlohmann::json run(const DeskewConfig& config, StageContext& ctx) {
                   {"last_stamp_s", session.stamps.back()}};
 
   const fs::path motion_file = ctx.out / "motion.tum";
+  const fs::path tilt_file = ctx.out / "tilt_sigma.txt";
   std::vector<io::ImuSample> imu;
   std::vector<io::WheelSample> wheel;
   if (mode.mode == "imu") {
@@ -388,6 +397,7 @@ nlohmann::json run(const DeskewConfig& config, StageContext& ctx) {
   if (mode.mode != "imu") {
     // A motion.tum of an earlier imu run must not outlive it.
     fs::remove(motion_file);
+    fs::remove(tilt_file);
     doc["compensation"] =
         mode.mode == "cv"
             ? "the odometry compensates each scan with a constant-velocity model from the previous "
@@ -428,6 +438,19 @@ nlohmann::json run(const DeskewConfig& config, StageContext& ctx) {
                        uncovered, session.size(), m0, m1));
     io::write_tum(motion_file, motion.T_odom_lidar);
     ctx.qa.output(motion_file);
+    if (!motion.tilt_sigma_deg.empty()) {
+      // The tilt's uncertainty beside the motion, for optimize's tilt priors.
+      std::string text = "# stamp tilt_sigma_deg: the EKF's 1 sigma of roll/pitch against gravity at each motion.tum pose\n";
+      for (size_t i = 0; i < motion.tilt_sigma_deg.size(); ++i)
+        text += strf("%.9f %.6f\n", motion.T_odom_lidar[i].stamp, motion.tilt_sigma_deg[i]);
+      write_file_atomic(tilt_file, text);
+      ctx.qa.output(tilt_file);
+      double worst = 0;
+      for (double v : motion.tilt_sigma_deg) worst = std::max(worst, v);
+      ctx.qa.quality()["tilt_sigma_deg"] = {{"first", motion.tilt_sigma_deg.front()},
+                                            {"last", motion.tilt_sigma_deg.back()},
+                                            {"max", worst}};
+    }
 
     doc["compensation"] =
         "later stages compensate each scan on read from motion.tum: p_stamp = T(stamp)^-1 "

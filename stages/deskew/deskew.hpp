@@ -28,7 +28,7 @@ struct DeskewConfig {
   double init_window_s = 1.0;                // static alignment uses the IMU samples of the first this many seconds, halved to a quarter while not still [s]
   double still_gyro_rad_s = 0.05;            // still: every gyro sample of the window within this of the mean [rad/s]
   double still_accel_m_s2 = 0.5;             // still: every accel sample of the window within this of the mean [m/s²]
-  double still_speed_m_s = 0.05;             // still: the mean wheel speed |v| of the window below this [m/s]
+  double still_speed_m_s = 0.05;             // still: every wheel speed |v| of the window below this [m/s]
   double gyro_noise_rad_s_sqrt_hz = 1e-3;    // gyro white noise density [rad/s/√Hz]
   double accel_noise_m_s2_sqrt_hz = 1e-2;    // accelerometer white noise density [m/s²/√Hz]
   double gyro_bias_walk_rad_s2_sqrt_hz = 1e-4;  // gyro bias random walk [rad/s²/√Hz]
@@ -48,7 +48,7 @@ struct DeskewConfig {
     v("init_window_s", init_window_s, "static alignment uses the IMU samples of the first this many seconds, halved to a quarter while not still [s]");
     v("still_gyro_rad_s", still_gyro_rad_s, "still: every gyro sample of the window within this of the mean [rad/s]");
     v("still_accel_m_s2", still_accel_m_s2, "still: every accel sample of the window within this of the mean [m/s²]");
-    v("still_speed_m_s", still_speed_m_s, "still: the mean wheel speed |v| of the window below this [m/s]");
+    v("still_speed_m_s", still_speed_m_s, "still: every wheel speed |v| of the window below this [m/s]");
     v("gyro_noise_rad_s_sqrt_hz", gyro_noise_rad_s_sqrt_hz, "gyro white noise density [rad/s/√Hz]");
     v("accel_noise_m_s2_sqrt_hz", accel_noise_m_s2_sqrt_hz, "accelerometer white noise density [m/s²/√Hz]");
     v("gyro_bias_walk_rad_s2_sqrt_hz", gyro_bias_walk_rad_s2_sqrt_hz, "gyro bias random walk [rad/s²/√Hz]");
@@ -115,6 +115,10 @@ struct FilterReport {
 
 struct MotionResult {
   io::Trajectory T_odom_lidar;  // at every IMU stamp (wheel stamps without IMU)
+  // With an IMU: the filter's 1σ tilt (roll/pitch against gravity) at each of
+  // those stamps, sqrt(tr(P⊥ P_θθ P⊥)/2), P⊥ the projection across up [deg].
+  // Empty without an IMU (the motion is then not referenced to gravity).
+  std::vector<double> tilt_sigma_deg;
   FilterReport report;
 };
 

@@ -228,6 +228,7 @@ Result run(const LoopCloseConfig& config, StageContext& ctx) {
 
   const json opt = io::read_artifact(opt_file, "groundslam.keyframes_optimized", 1);
   ctx.qa.input(opt_file, "Ground-Odom graph");
+  const json opt_solver = opt.value("solver", json::object());
   pose_graph::Graph graph;
   bool ground = true;
   try {
@@ -300,6 +301,9 @@ Result run(const LoopCloseConfig& config, StageContext& ctx) {
     so.plane_covariance_updates = config.plane_covariance_updates;
     so.plane_loss = config.plane_loss;
     so.plane_loss_scale = config.plane_loss_scale;
+    // The ground factors as optimize solved them (its tilt priors are in the graph).
+    so.plane_residual = opt_solver.value("plane_residual", std::string("cp"));
+    so.parallel_floors_sigma_deg = opt_solver.value("parallel_floors_sigma_deg", 0.0);
     so.threads = ctx.threads;
     result.solve = pose_graph::optimize(graph, so);
     if (!result.solve.usable) throw std::runtime_error("Ceres returned no usable solution: " + result.solve.termination);
@@ -324,6 +328,7 @@ Result run(const LoopCloseConfig& config, StageContext& ctx) {
     so.use_planes = ground;
     so.landmark_frame = config.landmark_frame;
     so.min_world_cp_norm_m = config.min_world_cp_norm_m;
+    so.parallel_floors_sigma_deg = opt_solver.value("parallel_floors_sigma_deg", 0.0);
     result.solve.before = result.solve.after = pose_graph::evaluate(graph, so);
   }
 

@@ -1,6 +1,8 @@
 #include "stages/optimize/optimize.hpp"
 
 #include <algorithm>
+#include <fstream>
+#include <sstream>
 #include <cmath>
 #include <map>
 #include <set>
@@ -23,6 +25,64 @@ void OptimizeConfig::validate() const {
   if (!(plane_loss_scale > 0)) throw ConfigError("optimize.plane_loss_scale must be > 0");
   if (!(min_world_cp_norm_m > 0)) throw ConfigError("optimize.min_world_cp_norm_m must be > 0");
   if (plane_covariance_updates < 0) throw ConfigError("optimize.plane_covariance_updates must be >= 0");
+  if (!(tilt_sigma_deg > 0)) throw ConfigError("optimize.tilt_sigma_deg must be > 0");
+  if (!(parallel_floors_sigma_deg >= 0)) throw ConfigError("optimize.parallel_floors_sigma_deg must be >= 0");
+}
+
+namespace {
+// The motion's orientation at time t (slerp between its samples); false
+// outside its time span.
+bool orientation_at(const io::Trajectory& motion, double t, Eigen::Matrix3d* R) {
+  if (motion.empty() || t < motion.front().stamp || t > motion.back().stamp) return false;
+  const auto it = std::lower_bound(motion.begin(), motion.end(), t,
+                                   [](const io::StampedPose& p, double x) { return p.stamp < x; });
+  if (it == motion.begin()) return *R = it->T.linear(), true;
+  const io::StampedPose& a = *(it - 1);
+  const double span = it->stamp - a.stamp;
+  *R = interpolate(a.T, it->T, span > 0 ? (t - a.stamp) / span : 0.0).linear();
+  return true;
+}
+}  // namespace
+
+std::vector<std::pair<double, double>> read_tilt_sigma(const fs::path& file) {
+  std::ifstream in(file);
+  if (!in) throw InputError(file, "cannot read");
+  std::vector<std::pair<double, double>> out;
+  std::string line;
+  int n = 0;
+  while (std::getline(in, line)) {
+    ++n;
+    if (line.empty() || line[0] == '#') continue;
+    std::istringstream ss(line);
+    double t, s;
+    if (!(ss >> t >> s) || !(s >= 0) || (!out.empty() && t < out.back().first))
+      throw InputError(file, strf("line %d: expected 'stamp sigma_deg' with increasing stamps and sigma >= 0", n));
+    out.emplace_back(t, s);
+  }
+  return out;
+}
+
+std::vector<pose_graph::TiltObservation> tilt_priors(const io::Keyframes& keyframes, const io::Trajectory& motion,
+                                                     const std::vector<std::pair<double, double>>& ekf_sigma,
+                                                     const io::StampedPose& odometry_first, double sigma_deg) {
+  std::vector<pose_graph::TiltObservation> out;
+  Eigen::Matrix3d R_odom_lidar0;
+  if (!orientation_at(motion, odometry_first.stamp, &R_odom_lidar0)) return out;
+  const Eigen::Vector3d up_world =
+      (odometry_first.T.linear() * R_odom_lidar0.transpose() * Eigen::Vector3d::UnitZ()).normalized();
+  for (const io::Keyframe& k : keyframes.keyframes) {
+    Eigen::Matrix3d R;
+    if (!orientation_at(motion, k.stamp, &R)) continue;
+    pose_graph::TiltObservation o;
+    o.keyframe = k.id;
+    o.up_kf = (R.transpose() * Eigen::Vector3d::UnitZ()).normalized();
+    o.up_world = up_world;
+    const auto it = std::lower_bound(ekf_sigma.begin(), ekf_sigma.end(), std::make_pair(k.stamp, -1.0));
+    const double ekf = it == ekf_sigma.end() ? (ekf_sigma.empty() ? 0.0 : ekf_sigma.back().second) : it->second;
+    o.sigma_rad = std::hypot(ekf, sigma_deg) * M_PI / 180.0;
+    out.push_back(o);
+  }
+  return out;
 }
 
 std::vector<GroundObservation> read_planes(const fs::path& file) {
@@ -145,6 +205,9 @@ pose_graph::SolverOptions solver_options(const OptimizeConfig& config, int threa
   o.landmark_frame = config.landmark_frame;
   o.min_world_cp_norm_m = config.min_world_cp_norm_m;
   o.plane_covariance_updates = config.plane_covariance_updates;
+  o.parallel_floors_sigma_deg = config.parallel_floors_sigma_deg;
+  o.use_tilts = config.tilt_prior;
+  o.plane_residual = config.plane_residual == "distance" ? "distance" : "cp";
   o.threads = threads;
   return o;
 }
@@ -202,6 +265,10 @@ json keyframes_optimized_json(const io::Keyframes& keyframes, const pose_graph::
                    {"iterations", r.iterations},
                    {"solves", r.solves},
                    {"plane_factors", r.plane_factors},
+                   {"plane_residual", r.plane_residual},
+                   {"parallel_floors_sigma_deg", r.parallel_floors_sigma_deg},
+                   {"tilt_factors", r.tilt_factors},
+                   {"parallel_floor_factors", r.parallel_factors},
                    {"cost_initial", r.cost_initial},
                    {"cost_final", r.cost_final},
                    {"F_initial", r.before.total_chi2},
@@ -259,9 +326,27 @@ Result run(const OptimizeConfig& config, StageContext& ctx) {
                 ": odometry edges only (the result equals the odometry)");
   if (!config.ground) log::info("ground factors off (ICP-Odom): the result equals the odometry");
 
+  // Tilt priors: only from an EKF that saw gravity (deskew mode imu).
+  const fs::path motion_file = ctx.work / "deskew" / "motion.tum";
+  const fs::path tilt_file = ctx.work / "deskew" / "tilt_sigma.txt";
+  if (config.tilt_prior && fs::exists(motion_file) && fs::exists(tilt_file) && !odom.empty()) {
+    const io::Trajectory motion = io::read_tum(motion_file);
+    ctx.qa.input(motion_file, "deskew motion (gravity-referenced tilt)");
+    const auto ekf_sigma = read_tilt_sigma(tilt_file);
+    ctx.qa.input(tilt_file, "deskew tilt sigma");
+    graph.tilts = tilt_priors(kfs, motion, ekf_sigma, odom.front(), config.tilt_sigma_deg);
+    if (graph.tilts.size() < kfs.keyframes.size())
+      ctx.qa.warn(strf("tilt priors for %zu of %zu key-frames: the others are outside %s", graph.tilts.size(),
+                       kfs.keyframes.size(), motion_file.c_str()));
+  } else if (config.tilt_prior) {
+    log::info("no " + tilt_file.string() + " (deskew did not run in mode imu): no tilt priors");
+  }
+
+  pose_graph::SolverOptions options = solver_options(config, ctx.threads);
+  if (config.plane_residual == "auto") options.plane_residual = graph.tilts.empty() ? "cp" : "distance";
   pose_graph::SolveResult r;
   try {
-    r = pose_graph::optimize(graph, solver_options(config, ctx.threads));
+    r = pose_graph::optimize(graph, options);
   } catch (const std::invalid_argument& e) {
     throw InputError(kf_file, std::string("the pose graph is inconsistent: ") + e.what());
   }
@@ -295,12 +380,15 @@ Result run(const OptimizeConfig& config, StageContext& ctx) {
   ctx.qa.count("odometry_edges", double(graph.odometry.size()));
   ctx.qa.count("landmarks", double(config.ground ? graph.landmarks.size() : 0));
   ctx.qa.count("plane_factors", double(r.plane_factors));
+  ctx.qa.count("tilt_factors", double(r.tilt_factors));
+  ctx.qa.count("parallel_floor_factors", double(r.parallel_factors));
   ctx.qa.count("world_landmarks", double(r.world_landmarks));
   ctx.qa.count("anchored_landmarks", double(r.anchored_landmarks));
   ctx.qa.count("iterations", double(r.iterations));
   json& q = ctx.qa.quality();
   q["ground"] = config.ground;
   q["landmark_frame"] = config.landmark_frame;
+  q["plane_residual"] = options.plane_residual;
   q["converged"] = r.converged;
   q["termination"] = r.termination;
   q["cost_initial"] = r.cost_initial;

@@ -26,6 +26,7 @@
 #include <vector>
 
 #include "io/keyframes.hpp"
+#include "io/trajectory.hpp"
 #include "pipeline/pose_graph.hpp"
 #include "pipeline/runtime.hpp"
 
@@ -44,6 +45,13 @@ struct OptimizeConfig {
   std::string landmark_frame = "world"; // landmark CP parameter: world (Π^w, eq. 19 as written) | anchor (Π^a)
   double min_world_cp_norm_m = 0.5;     // world: a landmark with |Π^w| below this is anchored instead [m]
   int plane_covariance_updates = 0;     // Σ_r recomputed at the current estimate and re-solved this many times
+  // Beyond the paper (README "Beyond the paper"): the ground constraints fix
+  // each key-frame's tilt relative to its floor, not the floor's tilt in the
+  // world; that comes from the odometry chain, which tilts on ramps.
+  bool tilt_prior = true;               // roll/pitch of each key-frame from the deskew EKF (gravity), when it ran in mode imu
+  double tilt_sigma_deg = 0.1;          // added in quadrature to the EKF's own tilt σ (deskew/tilt_sigma.txt): its errors are correlated in time [deg]
+  double parallel_floors_sigma_deg = 0.2;  // > 0: floor landmarks held parallel to the first floor with this 1σ (issue 6: floors parallel within 0.2°) [deg]
+  std::string plane_residual = "auto";  // cp (eq. 19) | distance (height above the plane only) | auto: distance with tilt priors, else cp
   template <class V>
   void visit(V& v) {
     v("ground", ground, "SE3-plane factors of eq. (19); false: odometry edges only (ICP-Odom)");
@@ -59,6 +67,14 @@ struct OptimizeConfig {
       "world frame: a landmark with |CP| below this (near CP's singularity) is anchored instead [m]");
     v("plane_covariance_updates", plane_covariance_updates,
       "the plane residual covariance is recomputed at the current estimate and re-solved this many times");
+    v("tilt_prior", tilt_prior,
+      "roll and pitch of every key-frame referenced to gravity by the deskew EKF (WORK/deskew/motion.tum, mode imu); beyond the paper");
+    v("tilt_sigma_deg", tilt_sigma_deg,
+      "added in quadrature to the EKF's own 1 sigma tilt (deskew/tilt_sigma.txt), whose errors are correlated in time [deg]");
+    v.choice("plane_residual", plane_residual, {"auto", "cp", "distance"},
+             "ground factor: cp (eq. 19, 3 dof), distance (the key-frame's height above the plane, 1 dof), auto: distance when tilt priors are in the graph, else cp");
+    v("parallel_floors_sigma_deg", parallel_floors_sigma_deg,
+      "> 0: every floor landmark held parallel to the first floor with this 1 sigma; 0: off; beyond the paper [deg]");
   }
   void validate() const;  // ConfigError when a value is out of range
 };
@@ -94,6 +110,19 @@ pose_graph::Graph build_graph(const io::Keyframes& keyframes, const std::vector<
                               bool one_landmark_per_floor, const std::filesystem::path& landmarks_file);
 
 pose_graph::SolverOptions solver_options(const OptimizeConfig& config, int threads);
+
+// Tilt priors for the key-frames from the deskew motion (T_odom_lidar at
+// high rate, odom gravity-aligned): up_kf = R_odom_lidar(t_k)ᵀ e_z, and the
+// world's up through the odometry's first pose (world = its frame):
+// up_world = R_world_lidar(t_0) R_odom_lidar(t_0)ᵀ e_z. Key-frames outside the
+// motion's time span get none.
+// σ_k = sqrt(σ_ekf(t_k)² + sigma_deg²), σ_ekf from `ekf_sigma` (stamp, σ [deg],
+// the stamps of `motion`).
+std::vector<pose_graph::TiltObservation> tilt_priors(const io::Keyframes& keyframes, const io::Trajectory& motion,
+                                                     const std::vector<std::pair<double, double>>& ekf_sigma,
+                                                     const io::StampedPose& odometry_first, double sigma_deg);
+// deskew/tilt_sigma.txt: "stamp sigma_deg" lines; InputError naming the file.
+std::vector<std::pair<double, double>> read_tilt_sigma(const std::filesystem::path& file);
 
 // keyframes_optimized.json (without schema and version).
 nlohmann::json keyframes_optimized_json(const io::Keyframes& keyframes, const pose_graph::SolveResult& result,
