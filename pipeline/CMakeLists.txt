@@ -3,6 +3,7 @@ add_library(groundslam_pipeline STATIC
   config.cpp
   files.cpp
   geometry.cpp
+  gicp.cpp
   log.cpp
   motion.cpp
   plane.cpp
@@ -28,6 +29,8 @@ groundslam_test(pipeline_test
   LIBS groundslam_pipeline)
 
 groundslam_test(registration_test SOURCES registration_test.cpp sliding_map_test.cpp motion_test.cpp LIBS groundslam_pipeline groundslam_io)
+
+groundslam_test(gicp_test SOURCES gicp_test.cpp LIBS groundslam_pipeline groundslam_io)
 
 groundslam_test(plane_test SOURCES plane_test.cpp LIBS groundslam_pipeline)
 

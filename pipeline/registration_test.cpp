@@ -34,12 +34,6 @@ std::pair<double, double> pose_error(const Eigen::Isometry3d& a, const Eigen::Is
   return {d.translation().norm(), rotation_angle(d.linear()) / kDeg};
 }
 
-std::vector<Eigen::Vector3d> to_double(const PointCloud& c) {
-  std::vector<Eigen::Vector3d> out(c.size());
-  for (size_t i = 0; i < c.size(); ++i) out[i] = c.xyz[i].cast<double>();
-  return out;
-}
-
 TEST(SensorPointCovariance, RangeAlongTheRayAngleAcross) {
   const PointNoise noise{0.02, 0.001};
   const Eigen::Vector3d p(0.0, 30.0, 0.0);
@@ -225,56 +219,7 @@ TEST(CalibrateCovariance, ScalesAndFloors) {
   EXPECT_NEAR(out(0, 0), std::pow(c.min_sigma_rotation_deg * kDeg, 2), 1e-15);
 }
 
-// Real data (issue 8): two consecutive KITTI scans, from identity.
-struct KittiPairResult {
-  double translation_m = 0.0, rotation_deg = 0.0;
-  bool converged = false;
-};
-
-KittiPairResult register_kitti_pair() {
-  const auto dir = testing::shared_data() / "kitti-pair";
-  const std::vector<Eigen::Vector3d> source_raw = to_double(io::read_ply(dir / "source.ply"));
-  const std::vector<Eigen::Vector3d> target_raw = to_double(io::read_ply(dir / "target.ply"));
-  Eigen::Matrix4d M;
-  std::ifstream in(dir / "T_target_source.txt");
-  for (int i = 0; i < 16; ++i) in >> M(i / 4, i % 4);
-  EXPECT_TRUE(in) << "cannot read T_target_source.txt";
-  const Eigen::Isometry3d T_true(M);
-  const std::vector<Eigen::Vector3d> target = voxel_downsample(target_raw, 0.1);
-  const std::vector<Eigen::Vector3d> source = voxel_downsample(source_raw, 0.25);
-  VoxelHashMap map;
-  map.build(target, 1.0);
-  const IcpResult r =
-      register_point_to_plane(source, map, Eigen::Isometry3d::Identity(), IcpConfig{}, PointNoise{});
-  const auto [dt, dr] = pose_error(T_true, r.T_target_source);
-  std::cout << "kitti-pair: " << source.size() << " source points, " << target.size()
-            << " target points, " << r.iterations << " iterations, error " << dt * 1000 << " mm, "
-            << dr << " deg, rms " << r.rms_m << " m\n";
-  return {dt, dr, r.converged};
-}
-
-// What the point-to-plane ICP achieves with the defaults today: about 8.5 mm
-// and 0.26° from the fixture's transform (which came from small_gicp's GICP;
-// small_gicp's own test accepts 0.2 m and 2.5°). Self-registration of one
-// scan under a known transform is exact to 0.2 mm, so the gap is between
-// estimators on real data, not a bug.
-TEST(IcpRealData, KittiPairFromIdentity) {
-  GS_REQUIRE_SHARED_DATA();
-  const KittiPairResult r = register_kitti_pair();
-  EXPECT_TRUE(r.converged);
-  EXPECT_LT(r.translation_m, 0.02);
-  EXPECT_LT(r.rotation_deg, 0.3);
-}
-
-// Issue 8's target (1 cm and 0.05°): not met yet — the translation is, the
-// rotation is not (0.26°). Disabled until it is; run with
-// --gtest_also_run_disabled_tests.
-TEST(IcpRealData, DISABLED_KittiPairMeetsIssue8Target) {
-  GS_REQUIRE_SHARED_DATA();
-  const KittiPairResult r = register_kitti_pair();
-  EXPECT_LT(r.translation_m, 0.01);
-  EXPECT_LT(r.rotation_deg, 0.05);
-}
+// The real-data registration tests (kitti-pair, issue 8) are in gicp_test.cpp.
 
 }  // namespace
 }  // namespace gs
