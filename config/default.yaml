@@ -71,6 +71,7 @@ deskew:
   still_gyro_rad_s: 0.05  # still: every gyro sample of the window within this of the mean [rad/s]
   still_accel_m_s2: 0.5  # still: every accel sample of the window within this of the mean [m/s²]
   still_speed_m_s: 0.05  # still: every wheel speed |v| of the window below this [m/s]
+  still_margin_s: 0.2  # ... and this long after it: the speed crosses the threshold only after the acceleration began [s]
   gyro_noise_rad_s_sqrt_hz: 0.001  # gyro white noise density [rad/s/√Hz]
   accel_noise_m_s2_sqrt_hz: 0.01  # accelerometer white noise density [m/s²/√Hz]
   gyro_bias_walk_rad_s2_sqrt_hz: 0.0001  # gyro bias random walk [rad/s²/√Hz]
@@ -187,6 +188,8 @@ associate:
   floor_merge_min_m: 0.15  # height tolerance of a merge at least this [m]
   floor_merge_max_m: 1.0  # height tolerance of a merge at most this [m]
   floor_merge_max_angle_deg: 2.0  # merged landmarks' normals within this [deg]
+  level_with_tilt: true  # world heights and normals under the odometry levelled by the deskew EKF's gravity-referenced tilt (odometry edges + tilt priors solved, deskew mode imu); beyond the paper
+  tilt_sigma_deg: 0.1  # added in quadrature to the EKF's own 1 sigma tilt, as optimize's [deg]
 
 optimize:
   ground: true  # SE3-plane factors of eq. (19); false: odometry edges only (ICP-Odom)

@@ -6,7 +6,8 @@ add_library(groundslam_io STATIC
   trajectory.cpp
   session.cpp
   json_artifact.cpp
-  scan_reader.cpp)
+  scan_reader.cpp
+  deskew_tilt.cpp)
 target_include_directories(groundslam_io PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(groundslam_io PUBLIC groundslam_pipeline)
 groundslam_warnings(groundslam_io)

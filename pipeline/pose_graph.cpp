@@ -239,6 +239,24 @@ struct HeightFactor {
   double distance_m, side, inv_sigma;
 };
 
+// The weak normal prior of a height-factor landmark: r = (Π/‖Π‖ − n0) / σ.
+struct NormalPriorFactor {
+  NormalPriorFactor(const Eigen::Vector3d& n0, double sigma_rad) : n0(n0), inv_sigma(1.0 / sigma_rad) {}
+
+  template <class T>
+  bool operator()(const T* cp, T* residual) const {
+    using Vec3 = Eigen::Matrix<T, 3, 1>;
+    const Vec3 n = Eigen::Map<const Vec3>(cp).normalized();
+    for (int i = 0; i < 3; ++i) residual[i] = (n[i] - T(n0[i])) * T(inv_sigma);
+    return true;
+  }
+  static ceres::CostFunction* create(const Eigen::Vector3d& n0, double sigma_rad) {
+    return new ceres::AutoDiffCostFunction<NormalPriorFactor, 3, 3>(new NormalPriorFactor(n0, sigma_rad));
+  }
+  Eigen::Vector3d n0;
+  double inv_sigma;
+};
+
 // Parallel floors (beyond the paper): the unit normals of two floor
 // landmarks in the world form, r = (Π_a/‖Π_a‖ − s Π_b/‖Π_b‖) / σ, s = ±1 so
 // that a floor above the world origin (CP pointing up) compares with one
@@ -711,6 +729,17 @@ SolveResult optimize(const Graph& graph, const SolverOptions& options) {
       }
     }
   }
+  // Height factors leave a landmark's normal free about the line of its
+  // key-frames (a ramp driven straight, a single observation): a weak prior
+  // holds it at the initial estimate (a landmark's own observations, under
+  // the levelled poses) there.
+  if (options.use_planes && options.plane_residual == "distance")
+    for (size_t l = 0; l < graph.landmarks.size(); ++l)
+      if (world[l]) {
+        const Eigen::Vector3d n0 = cps[l].normalized();
+        problem.AddResidualBlock(NormalPriorFactor::create(n0, options.distance_normal_sigma_deg / kRadToDeg), nullptr,
+                                 cps[l].data());
+      }
   if (options.use_tilts)
     for (const TiltObservation& o : graph.tilts) {
       problem.AddResidualBlock(TiltFactor::create(o), nullptr, pose(o.keyframe));

@@ -135,6 +135,9 @@ struct SolverOptions {
   // (1 dof, pose_graph.cpp HeightFactor), for graphs whose tilt comes from
   // tilt priors. Beyond the paper.
   std::string plane_residual = "cp";
+  // "distance": each landmark's normal held at its initial estimate with this
+  // 1σ, so that a landmark whose key-frames lie on a line is determined [deg].
+  double distance_normal_sigma_deg = 1.0;
   bool use_tilts = true;               // the graph's tilt priors (Graph::tilts) in the solve
   int threads = 1;
 };

@@ -4,6 +4,7 @@
 #include <cmath>
 #include <limits>
 
+#include "io/deskew_tilt.hpp"
 #include "io/json_artifact.hpp"
 #include "io/session.hpp"
 #include "pipeline/errors.hpp"
@@ -333,12 +334,38 @@ std::vector<Observation> read_planes(const fs::path& file) {
   return out;
 }
 
+io::Keyframes level_keyframes(const io::Keyframes& keyframes, const std::vector<pose_graph::TiltObservation>& tilts) {
+  pose_graph::Graph g;
+  for (const io::Keyframe& k : keyframes.keyframes) g.T_world_kf.push_back(k.T_world_kf);
+  for (const io::KeyframeEdge& e : keyframes.edges) g.odometry.push_back({e.from, e.to, e.T_from_to, e.cov});
+  g.tilts = tilts;
+  pose_graph::SolverOptions so;
+  so.use_planes = false;
+  const pose_graph::SolveResult r = pose_graph::optimize(g, so);
+  io::Keyframes out = keyframes;
+  if (!r.usable) return out;
+  for (size_t k = 0; k < out.keyframes.size(); ++k) out.keyframes[k].T_world_kf = r.graph.T_world_kf[k];
+  return out;
+}
+
 Association run(const AssociateConfig& config, StageContext& ctx) {
   config.validate();
   const fs::path kf_file = ctx.work / "keyframe-export" / "keyframes.json";
   const fs::path planes_file = ctx.work / "ground-fit" / "planes.json";
-  const io::Keyframes kfs = io::read_keyframes(kf_file);
+  io::Keyframes kfs = io::read_keyframes(kf_file);
   ctx.qa.input(kf_file, "keyframes");
+  const fs::path motion_file = ctx.work / "deskew" / "motion.tum", tilt_file = ctx.work / "deskew" / "tilt_sigma.txt";
+  bool levelled = false;
+  if (config.level_with_tilt && !kfs.keyframes.empty() && fs::exists(motion_file) && fs::exists(tilt_file)) {
+    const io::Keyframe& k0 = kfs.keyframes.front();
+    const auto tilts = io::read_tilt_priors(motion_file, tilt_file, kfs, {k0.stamp, k0.T_world_kf}, config.tilt_sigma_deg);
+    ctx.qa.input(motion_file, "deskew motion (gravity-referenced tilt)");
+    ctx.qa.input(tilt_file, "deskew tilt sigma");
+    if (!tilts.empty()) kfs = level_keyframes(kfs, tilts), levelled = true;
+  }
+  ctx.qa.quality()["levelled_with_tilt"] = levelled;
+  log::info(levelled ? "heights under the odometry levelled by the deskew EKF's tilt"
+                     : "heights under the odometry as it is (no deskew tilt)");
   const std::vector<Observation> obs = read_planes(planes_file);
   ctx.qa.input(planes_file, "planes");
   Eigen::Vector3d up_lidar = Eigen::Vector3d::UnitZ();

@@ -32,6 +32,7 @@
 #include <vector>
 
 #include "io/keyframes.hpp"
+#include "pipeline/pose_graph.hpp"
 #include "pipeline/runtime.hpp"
 
 namespace gs::associate {
@@ -47,6 +48,10 @@ struct AssociateConfig {
   double floor_merge_min_m = 0.15;       // height tolerance at least this [m]
   double floor_merge_max_m = 1.0;        // height tolerance at most this [m]
   double floor_merge_max_angle_deg = 2.0;  // merged landmarks' normals within this [deg]
+  // Beyond the paper: the odometry tilts on ramps, so a level's landmarks sit
+  // at heights that differ by the tilt times their distance and are not merged.
+  bool level_with_tilt = true;           // heights and normals under the odometry levelled by the deskew EKF's tilt (mode imu)
+  double tilt_sigma_deg = 0.1;           // added in quadrature to the EKF's tilt σ, as optimize's [deg]
   template <class V>
   void visit(V& v) {
     v("probability", probability, "chi-square test probability (3 dof) for the same plane");
@@ -63,6 +68,9 @@ struct AssociateConfig {
     v("floor_merge_min_m", floor_merge_min_m, "height tolerance of a merge at least this [m]");
     v("floor_merge_max_m", floor_merge_max_m, "height tolerance of a merge at most this [m]");
     v("floor_merge_max_angle_deg", floor_merge_max_angle_deg, "merged landmarks' normals within this [deg]");
+    v("level_with_tilt", level_with_tilt,
+      "world heights and normals under the odometry levelled by the deskew EKF's gravity-referenced tilt (odometry edges + tilt priors solved, deskew mode imu); beyond the paper");
+    v("tilt_sigma_deg", tilt_sigma_deg, "added in quadrature to the EKF's own 1 sigma tilt, as optimize's [deg]");
   }
   void validate() const;  // ConfigError when a value is out of range
 };
@@ -149,6 +157,11 @@ nlohmann::json floors_json(const Association& a);
 
 // Accepted observations of WORK/ground-fit/planes.json.
 std::vector<Observation> read_planes(const std::filesystem::path& file);
+
+// The key-frame poses of the odometry levelled by tilt priors: the graph of
+// the odometry edges and the priors, solved (pipeline/pose_graph.hpp). The
+// relative poses change only by the tilt corrections.
+io::Keyframes level_keyframes(const io::Keyframes& keyframes, const std::vector<pose_graph::TiltObservation>& tilts);
 
 // The stage: reads keyframe-export/keyframes.json, ground-fit/planes.json and
 // the session's mounting; writes associate/landmarks.json and floors.json.

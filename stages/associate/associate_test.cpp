@@ -187,6 +187,38 @@ TEST(Associate, SplitsASlowlyChangingSlope) {
   EXPECT_GT(a.landmarks.size(), 2 * b.landmarks.size());
 }
 
+// Levelling (beyond the paper): an odometry that pitches 0.05 deg per edge
+// over a flat 100 m drive puts its end 4 m low; with gravity-referenced tilt
+// priors the heights agree again, so a level's landmarks merge.
+TEST(Associate, LevelKeyframesWithTiltPriors) {
+  io::Keyframes kfs;
+  std::vector<pose_graph::TiltObservation> tilts;
+  Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+  for (int k = 0; k < 50; ++k) {
+    if (k > 0) {
+      io::KeyframeEdge e;
+      e.from = k - 1, e.to = k;
+      e.T_from_to = Eigen::Isometry3d::Identity();
+      e.T_from_to.translation().x() = 2.0;
+      e.T_from_to.linear() = Eigen::AngleAxisd(0.05 * kDeg, Eigen::Vector3d::UnitY()).toRotationMatrix();
+      e.cov = Matrix6d::Identity() * 1e-6;
+      kfs.edges.push_back(e);
+      T = T * e.T_from_to;
+    }
+    kfs.keyframes.push_back({k, k, 0.1 * k, T});
+    pose_graph::TiltObservation o;
+    o.keyframe = k;
+    o.sigma_rad = 0.1 * kDeg;  // the truth is level: up_kf = up_world = z
+    tilts.push_back(o);
+  }
+  ASSERT_GT(std::abs(kfs.keyframes.back().T_world_kf.translation().z()), 2.0);
+  const io::Keyframes level = level_keyframes(kfs, tilts);
+  for (const io::Keyframe& k : level.keyframes) {
+    EXPECT_LT(std::abs(k.T_world_kf.translation().z()), 0.05) << "key-frame " << k.id;
+    EXPECT_LT(std::acos(std::min(1.0, k.T_world_kf.linear()(2, 2))), 0.1 * kDeg) << "key-frame " << k.id;  // from 2.5 deg
+  }
+}
+
 TEST(Associate, StageWritesValidArtifacts) {
   gs::testing::TempDir dir;
   const auto work = dir.path() / "work";

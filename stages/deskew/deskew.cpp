@@ -194,10 +194,18 @@ MotionResult estimate_motion(const std::vector<io::ImuSample>& imu,
   Eigen::Vector3d gyro_mean, accel_mean;
   size_t n = 0;
   bool still = false;
-  // The window halves (down to a quarter) until it is still: a recording
-  // may start moving before init_window_s.
-  for (double window_s = config.init_window_s;; window_s *= 0.5) {
-    const bool last_try = window_s < 0.2 * config.init_window_s;
+  // The window ends still_margin_s before the wheels first turn (the speed
+  // crosses still_speed_m_s only after the acceleration began), and halves
+  // (down to a quarter) until the IMU is still too: a recording may start
+  // moving before init_window_s.
+  double first_window_s = config.init_window_s;
+  for (const auto& w : wheel)
+    if (std::abs(w.v) > config.still_speed_m_s) {
+      first_window_s = std::min(first_window_s, std::max(0.1, w.t - t0 - config.still_margin_s));
+      break;
+    }
+  for (double window_s = first_window_s;; window_s *= 0.5) {
+    const bool last_try = window_s < 0.2 * first_window_s;
     if (last_try) window_s = config.init_window_s;  // not still: level from the whole window
     gyro_mean.setZero();
     accel_mean.setZero();
@@ -251,7 +259,9 @@ MotionResult estimate_motion(const std::vector<io::ImuSample>& imu,
   const double window_s = std::max(imu[n - 1].t - t0, 1e-3);
   const double bg_sigma = still ? std::max(1e-4, 3.0 * config.gyro_noise_rad_s_sqrt_hz / std::sqrt(window_s))
                                 : config.init_gyro_bias_sigma_rad_s;
-  const double tilt_sigma = still ? 0.2 / kDeg : 2.0 / kDeg;
+  // Levelled at rest, the tilt is known to the accelerometer bias over g
+  // (the two are indistinguishable until the vehicle turns).
+  const double tilt_sigma = still ? std::max(0.2 / kDeg, config.init_accel_bias_sigma_m_s2 / kGravity_m_s2) : 2.0 / kDeg;
   sigma0 << tilt_sigma, tilt_sigma, 1e-4,     // roll, pitch from gravity; yaw 0 by definition
       1e-4, 1e-4, 1e-4,                       // the odom origin is the IMU at t0
       Eigen::Vector3d::Constant(still ? 0.02 : (wheel.empty() ? 1.0 : 0.2)),

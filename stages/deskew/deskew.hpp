@@ -29,6 +29,7 @@ struct DeskewConfig {
   double still_gyro_rad_s = 0.05;            // still: every gyro sample of the window within this of the mean [rad/s]
   double still_accel_m_s2 = 0.5;             // still: every accel sample of the window within this of the mean [m/s²]
   double still_speed_m_s = 0.05;             // still: every wheel speed |v| of the window below this [m/s]
+  double still_margin_s = 0.2;               // ... and this long after it (the speed crosses the threshold after the acceleration began) [s]
   double gyro_noise_rad_s_sqrt_hz = 1e-3;    // gyro white noise density [rad/s/√Hz]
   double accel_noise_m_s2_sqrt_hz = 1e-2;    // accelerometer white noise density [m/s²/√Hz]
   double gyro_bias_walk_rad_s2_sqrt_hz = 1e-4;  // gyro bias random walk [rad/s²/√Hz]
@@ -49,6 +50,8 @@ struct DeskewConfig {
     v("still_gyro_rad_s", still_gyro_rad_s, "still: every gyro sample of the window within this of the mean [rad/s]");
     v("still_accel_m_s2", still_accel_m_s2, "still: every accel sample of the window within this of the mean [m/s²]");
     v("still_speed_m_s", still_speed_m_s, "still: every wheel speed |v| of the window below this [m/s]");
+    v("still_margin_s", still_margin_s,
+      "... and this long after it: the speed crosses the threshold only after the acceleration began [s]");
     v("gyro_noise_rad_s_sqrt_hz", gyro_noise_rad_s_sqrt_hz, "gyro white noise density [rad/s/√Hz]");
     v("accel_noise_m_s2_sqrt_hz", accel_noise_m_s2_sqrt_hz, "accelerometer white noise density [m/s²/√Hz]");
     v("gyro_bias_walk_rad_s2_sqrt_hz", gyro_bias_walk_rad_s2_sqrt_hz, "gyro bias random walk [rad/s²/√Hz]");

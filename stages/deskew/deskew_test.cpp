@@ -394,6 +394,24 @@ TEST(DeskewEkf, StaticAlignmentLevelsTheOdomFrame) {
   EXPECT_TRUE(m.report.still_at_start);
 }
 
+// A recording that starts 0.5 s before the vehicle moves: the wheel speed
+// crosses still_speed_m_s only 0.3 s after the acceleration began, so a window
+// judged by the speed alone would level gravity with the start's acceleration
+// in it (0.8 deg here); ending it still_margin_s before keeps it level. The
+// filter's tilt σ at rest is at least the accelerometer-bias prior over g.
+TEST(DeskewEkf, StaticAlignmentStopsBeforeTheMotion) {
+  const Vehicle car;
+  const Rig rig;
+  const Recording rec = record(car, rig, 1.5, 6.0, false);
+  const DeskewConfig config;
+  const MotionResult m = estimate_motion(rec.imu, rec.wheel, rig.T_base_imu, rig.T_base_lidar, config);
+  EXPECT_TRUE(m.report.still_at_start);
+  const Eigen::Isometry3d T_odom_base = m.T_odom_lidar.front().T * rig.T_base_lidar.inverse();
+  EXPECT_LT(std::acos(std::min(1.0, T_odom_base.linear().col(2).z())) * kDeg, 0.1);
+  ASSERT_EQ(m.tilt_sigma_deg.size(), m.T_odom_lidar.size());
+  EXPECT_NEAR(m.tilt_sigma_deg.front(), config.init_accel_bias_sigma_m_s2 / kGravity_m_s2 * kDeg, 0.01);
+}
+
 // ---------------------------------------------------------------------------
 // Deskewing a simulated scan (issue 4): the RMS point error left after
 // compensation is at most a fifth of the uncompensated one and at most 1 cm,

@@ -1,13 +1,12 @@
 #include "stages/optimize/optimize.hpp"
 
 #include <algorithm>
-#include <fstream>
-#include <sstream>
 #include <cmath>
 #include <map>
 #include <set>
 #include <stdexcept>
 
+#include "io/deskew_tilt.hpp"
 #include "io/json_artifact.hpp"
 #include "io/trajectory.hpp"
 #include "pipeline/errors.hpp"
@@ -29,61 +28,6 @@ void OptimizeConfig::validate() const {
   if (!(parallel_floors_sigma_deg >= 0)) throw ConfigError("optimize.parallel_floors_sigma_deg must be >= 0");
 }
 
-namespace {
-// The motion's orientation at time t (slerp between its samples); false
-// outside its time span.
-bool orientation_at(const io::Trajectory& motion, double t, Eigen::Matrix3d* R) {
-  if (motion.empty() || t < motion.front().stamp || t > motion.back().stamp) return false;
-  const auto it = std::lower_bound(motion.begin(), motion.end(), t,
-                                   [](const io::StampedPose& p, double x) { return p.stamp < x; });
-  if (it == motion.begin()) return *R = it->T.linear(), true;
-  const io::StampedPose& a = *(it - 1);
-  const double span = it->stamp - a.stamp;
-  *R = interpolate(a.T, it->T, span > 0 ? (t - a.stamp) / span : 0.0).linear();
-  return true;
-}
-}  // namespace
-
-std::vector<std::pair<double, double>> read_tilt_sigma(const fs::path& file) {
-  std::ifstream in(file);
-  if (!in) throw InputError(file, "cannot read");
-  std::vector<std::pair<double, double>> out;
-  std::string line;
-  int n = 0;
-  while (std::getline(in, line)) {
-    ++n;
-    if (line.empty() || line[0] == '#') continue;
-    std::istringstream ss(line);
-    double t, s;
-    if (!(ss >> t >> s) || !(s >= 0) || (!out.empty() && t < out.back().first))
-      throw InputError(file, strf("line %d: expected 'stamp sigma_deg' with increasing stamps and sigma >= 0", n));
-    out.emplace_back(t, s);
-  }
-  return out;
-}
-
-std::vector<pose_graph::TiltObservation> tilt_priors(const io::Keyframes& keyframes, const io::Trajectory& motion,
-                                                     const std::vector<std::pair<double, double>>& ekf_sigma,
-                                                     const io::StampedPose& odometry_first, double sigma_deg) {
-  std::vector<pose_graph::TiltObservation> out;
-  Eigen::Matrix3d R_odom_lidar0;
-  if (!orientation_at(motion, odometry_first.stamp, &R_odom_lidar0)) return out;
-  const Eigen::Vector3d up_world =
-      (odometry_first.T.linear() * R_odom_lidar0.transpose() * Eigen::Vector3d::UnitZ()).normalized();
-  for (const io::Keyframe& k : keyframes.keyframes) {
-    Eigen::Matrix3d R;
-    if (!orientation_at(motion, k.stamp, &R)) continue;
-    pose_graph::TiltObservation o;
-    o.keyframe = k.id;
-    o.up_kf = (R.transpose() * Eigen::Vector3d::UnitZ()).normalized();
-    o.up_world = up_world;
-    const auto it = std::lower_bound(ekf_sigma.begin(), ekf_sigma.end(), std::make_pair(k.stamp, -1.0));
-    const double ekf = it == ekf_sigma.end() ? (ekf_sigma.empty() ? 0.0 : ekf_sigma.back().second) : it->second;
-    o.sigma_rad = std::hypot(ekf, sigma_deg) * M_PI / 180.0;
-    out.push_back(o);
-  }
-  return out;
-}
 
 std::vector<GroundObservation> read_planes(const fs::path& file) {
   const json doc = io::read_artifact(file, "groundslam.planes", 1);
@@ -330,11 +274,9 @@ Result run(const OptimizeConfig& config, StageContext& ctx) {
   const fs::path motion_file = ctx.work / "deskew" / "motion.tum";
   const fs::path tilt_file = ctx.work / "deskew" / "tilt_sigma.txt";
   if (config.tilt_prior && fs::exists(motion_file) && fs::exists(tilt_file) && !odom.empty()) {
-    const io::Trajectory motion = io::read_tum(motion_file);
+    graph.tilts = io::read_tilt_priors(motion_file, tilt_file, kfs, odom.front(), config.tilt_sigma_deg);
     ctx.qa.input(motion_file, "deskew motion (gravity-referenced tilt)");
-    const auto ekf_sigma = read_tilt_sigma(tilt_file);
     ctx.qa.input(tilt_file, "deskew tilt sigma");
-    graph.tilts = tilt_priors(kfs, motion, ekf_sigma, odom.front(), config.tilt_sigma_deg);
     if (graph.tilts.size() < kfs.keyframes.size())
       ctx.qa.warn(strf("tilt priors for %zu of %zu key-frames: the others are outside %s", graph.tilts.size(),
                        kfs.keyframes.size(), motion_file.c_str()));

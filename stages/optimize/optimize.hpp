@@ -111,18 +111,7 @@ pose_graph::Graph build_graph(const io::Keyframes& keyframes, const std::vector<
 
 pose_graph::SolverOptions solver_options(const OptimizeConfig& config, int threads);
 
-// Tilt priors for the key-frames from the deskew motion (T_odom_lidar at
-// high rate, odom gravity-aligned): up_kf = R_odom_lidar(t_k)ᵀ e_z, and the
-// world's up through the odometry's first pose (world = its frame):
-// up_world = R_world_lidar(t_0) R_odom_lidar(t_0)ᵀ e_z. Key-frames outside the
-// motion's time span get none.
-// σ_k = sqrt(σ_ekf(t_k)² + sigma_deg²), σ_ekf from `ekf_sigma` (stamp, σ [deg],
-// the stamps of `motion`).
-std::vector<pose_graph::TiltObservation> tilt_priors(const io::Keyframes& keyframes, const io::Trajectory& motion,
-                                                     const std::vector<std::pair<double, double>>& ekf_sigma,
-                                                     const io::StampedPose& odometry_first, double sigma_deg);
-// deskew/tilt_sigma.txt: "stamp sigma_deg" lines; InputError naming the file.
-std::vector<std::pair<double, double>> read_tilt_sigma(const std::filesystem::path& file);
+
 
 // keyframes_optimized.json (without schema and version).
 nlohmann::json keyframes_optimized_json(const io::Keyframes& keyframes, const pose_graph::SolveResult& result,
