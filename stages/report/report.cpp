@@ -32,8 +32,12 @@ const std::vector<std::string> kChain = {"deskew",     "odometry",   "keyframe-e
                                          "ground-fit", "associate",  "optimize",
                                          "loop-close", "assemble-map", "evaluate"};
 
+// make ablation's range-based variant: WORK/ablation/range/<stage>.
+const std::string kRangeOdometry = "ablation/range/odometry";
+
 // The paper's names of the trajectory variants (Table III).
 std::string variant_name(const std::string& folder) {
+  if (folder == kRangeOdometry) return "ICP-Odom* (range-based map)";
   if (folder == "odometry") return "ICP-Odom (odometry)";
   if (folder == "optimize") return "Ground-Odom (optimize)";
   if (folder == "loop-close") return "Ground-SLAM (loop-close)";
@@ -211,6 +215,7 @@ class Builder {
   void load_qa();
   void load_trajectories();
   std::string trajectories_section();
+  std::string z_error_plot(double t0);
   std::string odometry_section();
   std::string accuracy_section();
   std::string rasters_sections(std::string& side_view);
@@ -252,6 +257,8 @@ class Builder {
   std::vector<Variant> variants_;  // ground truth first when present
   std::vector<std::string> trajectory_errors_;
   std::string gt_note_;
+  std::optional<Raster> map_top_;  // assemble-map's top view, under the loops
+  std::string map_top_unit_;
   int plots_ = 0;
   std::map<std::string, std::string> sections_;  // section → "shown" or why it is skipped
 };
@@ -307,7 +314,9 @@ void Builder::load_trajectories() {
     }
   }
   size_t colour = 0;
-  for (const auto& folder : stage_folders(work_)) {
+  std::vector<std::string> folders = stage_folders(work_);
+  folders.insert(folders.begin(), kRangeOdometry);  // ICP-Odom*, when make ablation ran
+  for (const auto& folder : folders) {
     const fs::path file = work_ / folder / "trajectory.tum";
     if (folder == "evaluate" || !fs::exists(file)) continue;
     try {
@@ -317,7 +326,11 @@ void Builder::load_trajectories() {
         trajectory_errors_.push_back(rel(file.string()) + ": no poses");
         continue;
       }
-      variants_.push_back({folder, variant_name(folder), series_colour(colour++), std::move(t), false});
+      // The paper's variants keep their colours on every plot; others take the rest.
+      const std::map<std::string, size_t> fixed = {
+          {"odometry", 0}, {"loop-close", 1}, {"optimize", 2}, {kRangeOdometry, 3}};
+      const size_t c = fixed.count(folder) ? fixed.at(folder) : 4 + colour++;
+      variants_.push_back({folder, variant_name(folder), series_colour(c), std::move(t), false});
     } catch (const std::exception& e) {
       trajectory_errors_.push_back(e.what());
       qa_.warn(std::string("unreadable trajectory: ") + e.what());
@@ -372,84 +385,169 @@ std::string Builder::trajectories_section() {
   o += figure_html(height.svg(),
                    "Height over time: the vertical drift the paper is about (the world frame is the "
                    "first scan's LiDAR frame).");
-  o += "</div>\n";
   plots_ += 2;
+  if (const std::string z = z_error_plot(t0); !z.empty()) {
+    o += z;
+    ++plots_;
+  }
+  o += "</div>\n";
   sections_["trajectories"] = "shown";
   return section("trajectories", "Trajectories", o);
 }
 
-std::string Builder::odometry_section() {
-  const fs::path file = work_ / "odometry" / "scans.csv";
-  if (!fs::exists(file)) {
-    sections_["odometry"] = "skipped: no scans.csv";
-    return section("odometry", "Odometry per scan",
-                   note("The odometry hasn't run: WORK/odometry/scans.csv is absent."));
+// Each variant's height error against the ground truth over time, after
+// evaluate's alignment T_ref_est (ate.json): the residual behind the ATE's
+// trans-z column, so the drift the table sums up shows where it happens.
+std::string Builder::z_error_plot(double t0) {
+  if (variants_.empty() || !variants_.front().folder.empty()) return "";  // no ground truth
+  const io::Trajectory& gt = variants_.front().poses;
+  std::map<std::string, Eigen::Isometry3d> align;  // variant folder → T_ref_est
+  auto read_alignments = [&](const fs::path& file, const std::string& prefix) {
+    if (!fs::exists(file)) return;
+    try {
+      const json doc = io::read_artifact(file, "groundslam.ate", 1);
+      for (const auto& t : doc.value("trajectories", json::array())) {
+        const json a = t.value("alignment", json::object());
+        const json tr = a.value("T_ref_est_translation_m", json()), q = a.value("T_ref_est_quaternion_xyzw", json());
+        if (!tr.is_array() || tr.size() != 3 || !q.is_array() || q.size() != 4) continue;
+        Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+        T.linear() = Eigen::Quaterniond(q[3].get<double>(), q[0].get<double>(), q[1].get<double>(),
+                                        q[2].get<double>()).normalized().toRotationMatrix();
+        T.translation() = Eigen::Vector3d(tr[0].get<double>(), tr[1].get<double>(), tr[2].get<double>());
+        align[prefix + t.value("folder", std::string())] = T;
+      }
+    } catch (const std::exception&) {
+      // the accuracy section shows why the file is unreadable
+    }
+  };
+  read_alignments(work_ / "evaluate" / "ate.json", "");
+  read_alignments(work_ / "ablation" / "range" / "evaluate" / "ate.json", "ablation/range/");
+  Plot p("time since start [s]", "z − ground-truth z [m]", 600, 480);
+  for (const auto& v : variants_) {
+    if (v.folder.empty() || !align.count(v.folder)) continue;
+    const Eigen::Isometry3d& T = align.at(v.folder);
+    std::vector<double> t, dz;
+    size_t j = 0;
+    for (const auto& pose : v.poses) {  // the nearest ground-truth stamp, both sorted
+      while (j + 1 < gt.size() && std::abs(gt[j + 1].stamp - pose.stamp) <= std::abs(gt[j].stamp - pose.stamp)) ++j;
+      if (std::abs(gt[j].stamp - pose.stamp) > 0.05) continue;
+      t.push_back(pose.stamp - t0);
+      dz.push_back((T * pose.T.translation()).z() - gt[j].T.translation().z());
+    }
+    if (!t.empty()) p.line(t, dz, v.colour, v.name, false, 1.4);
   }
-  Csv csv;
-  try {
-    csv = read_csv(file);
-    input(file, "odometry scans");
-  } catch (const std::exception& e) {
-    sections_["odometry"] = "skipped: unreadable scans.csv";
-    qa_.warn(std::string("unreadable scans.csv: ") + e.what());
-    return section("odometry", "Odometry per scan", "<p class=\"flag\">" + escape(e.what()) + "</p>");
-  }
-  std::string o;
-  const int c_scan = find_column(csv, {"scan", "index", "scan_index", "i"});
-  const int c_map = find_column(csv, {"map_points", "map_size", "sliding_map_points", "map"}, {"map"});
-  const int c_ms = find_column(csv, {"ms", "time_ms", "total_ms", "odometry_ms"}, {"_ms", "ms_"});
-  const int c_res = find_column(csv, {"residual", "residual_m", "rms", "rms_m", "icp_residual"},
-                                {"resid", "rms"});
-  const int c_used = find_column(csv, {"points_used", "used", "inliers"}, {"used", "inlier"});
-  const int c_in = find_column(csv, {"points_in", "points", "input_points"}, {"points_in"});
-  const int c_iter = find_column(csv, {"iterations", "icp_iterations", "iters"}, {"iter"});
-  std::vector<double> scan(csv.rows());
-  for (size_t i = 0; i < scan.size(); ++i) scan[i] = c_scan >= 0 ? csv.columns[c_scan][i] : double(i);
-  const std::string x_label = "scan";
+  if (p.empty()) return "";
+  return figure_html(p.svg(), "Height error over time: each variant's z minus the ground truth's, "
+                              "after the SE(3) alignment of the ATE (its RMSE is the trans-z column).");
+}
 
-  std::vector<std::string> missing;
-  auto name = [&](int c) { return csv.header[size_t(c)]; };
-  o += "<p>" + escape(std::to_string(csv.rows()) + " scans in WORK/odometry/scans.csv.") + "</p>\n";
+std::string Builder::odometry_section() {
+  const std::string title = "Odometry per scan";
+  // ICP-Odom's scans.csv, and ICP-Odom*'s when make ablation ran: the
+  // paper's Tables I–II and Fig. 6 compare the two sliding-map maintenances.
+  struct Run {
+    std::string name, colour, rel;
+    Csv csv;
+    int scan = -1, map = -1, ms = -1, res = -1, used = -1, in = -1, iter = -1;
+    double col(int c, size_t i) const { return csv.columns[size_t(c)][i]; }
+  };
+  std::vector<Run> runs;
+  std::string o;
+  for (const auto& [folder, name, colour] :
+       std::vector<std::array<std::string, 3>>{{"odometry", "ICP-Odom", series_colour(0)},
+                                               {kRangeOdometry, "ICP-Odom*", series_colour(3)}}) {
+    const fs::path file = work_ / folder / "scans.csv";
+    if (!fs::exists(file)) continue;
+    Run r{name, colour, "WORK/" + folder + "/scans.csv", {}};
+    try {
+      r.csv = read_csv(file);
+      input(file, "odometry scans");
+    } catch (const std::exception& e) {
+      qa_.warn(std::string("unreadable scans.csv: ") + e.what());
+      o += "<p class=\"flag\">" + escape(e.what()) + "</p>\n";
+      continue;
+    }
+    const Csv& csv = r.csv;
+    r.scan = find_column(csv, {"scan", "index", "scan_index", "i"});
+    r.map = find_column(csv, {"map_points", "map_size", "sliding_map_points", "map"}, {"map"});
+    r.ms = find_column(csv, {"ms", "time_ms", "total_ms", "odometry_ms"}, {"_ms", "ms_"});
+    r.res = find_column(csv, {"residual", "residual_m", "rms", "rms_m", "icp_residual"}, {"resid", "rms"});
+    r.used = find_column(csv, {"points_used", "used", "inliers"}, {"used", "inlier"});
+    r.in = find_column(csv, {"points_in", "points", "input_points"}, {"points_in"});
+    r.iter = find_column(csv, {"iterations", "icp_iterations", "iters"}, {"iter"});
+    runs.push_back(std::move(r));
+  }
+  if (runs.empty() || runs.front().name != "ICP-Odom") {
+    const bool absent = !fs::exists(work_ / "odometry" / "scans.csv");
+    sections_["odometry"] = absent ? "skipped: no scans.csv" : "skipped: unreadable scans.csv";
+    if (absent) o += note("The odometry hasn't run: WORK/odometry/scans.csv is absent.");
+    return section("odometry", title, o);
+  }
+  auto scans = [](const Run& r) {
+    std::vector<double> scan(r.csv.rows());
+    for (size_t i = 0; i < scan.size(); ++i) scan[i] = r.scan >= 0 ? r.col(r.scan, i) : double(i);
+    return scan;
+  };
+  const Run& odo = runs.front();
+  const std::string x_label = "scan index";
+  const bool both = runs.size() > 1;
+  auto label = [&](const Run& r, int c) { return both ? r.name : r.csv.header[size_t(c)]; };
+
+  for (const auto& r : runs)
+    o += "<p>" + escape(r.name + ": " + std::to_string(r.csv.rows()) + " scans in " + r.rel + ".") + "</p>\n";
 
   // Tables I–II of the paper: sliding-map size and time per scan.
   std::vector<std::vector<Cell>> rows;
-  auto stat_row = [&](int c, const std::string& what, int decimals) {
-    if (c < 0) return;
-    const Stats s = stats(csv.columns[size_t(c)]);
-    rows.push_back({Cell(what, "name"), Cell(name(c), "mono"), num(s.mean, decimals), num(s.std, decimals), num(s.max, decimals)});
-  };
-  stat_row(c_map, "sliding-map points", 0);
-  stat_row(c_ms, "odometry time [ms]", 1);
-  stat_row(c_in, "points in", 0);
-  stat_row(c_used, "points used", 0);
-  stat_row(c_iter, "ICP iterations", 1);
-  stat_row(c_res, "ICP residual", 4);
-  if (!rows.empty()) o += table({"per scan", "column", "mean", "std", "max"}, rows, "numeric");
+  for (const auto& r : runs) {
+    auto stat_row = [&](int c, const std::string& what, int decimals) {
+      if (c < 0) return;
+      const Stats s = stats(r.csv.columns[size_t(c)]);
+      rows.push_back({Cell(r.name, "name"), Cell(what, "name"), Cell(r.csv.header[size_t(c)], "mono"),
+                      num(s.mean, decimals), num(s.std, decimals), num(s.max, decimals)});
+    };
+    stat_row(r.map, "sliding-map points", 0);
+    stat_row(r.ms, "odometry time [ms]", 1);
+    stat_row(r.in, "points in", 0);
+    stat_row(r.used, "points used", 0);
+    stat_row(r.iter, "ICP iterations", 1);
+    stat_row(r.res, "ICP residual [m]", 4);
+  }
+  if (!rows.empty()) o += table({"variant", "per scan", "column", "mean", "std", "max"}, rows, "numeric");
 
+  std::vector<std::string> missing;
   o += "<div class=\"figs\">";
-  if (c_map >= 0) {
+  if (odo.map >= 0) {
     Plot p(x_label, "sliding-map points");
-    p.line(scan, csv.columns[size_t(c_map)], series_colour(0), name(c_map));
-    if (c_used >= 0) p.line(scan, csv.columns[size_t(c_used)], series_colour(2), name(c_used));
-    o += figure_html(p.svg(), "Size of the sliding map over the run (and the points ICP used).");
+    for (auto it = runs.rbegin(); it != runs.rend(); ++it)
+      if (it->map >= 0) p.line(scans(*it), it->csv.columns[size_t(it->map)], it->colour, label(*it, it->map), false, 1.2);
+    if (!both && odo.used >= 0)
+      p.line(scans(odo), odo.csv.columns[size_t(odo.used)], series_colour(2), odo.csv.header[size_t(odo.used)], false, 1.2);
+    o += figure_html(p.svg(), both ? "Size of the sliding map over the run: range-based (ICP-Odom*) "
+                                     "and observation-based (ICP-Odom) maintenance, as in the "
+                                     "paper's Fig. 6 and Tables I–II."
+                                   : "Size of the sliding map over the run (and the points ICP used).");
     ++plots_;
   } else {
     missing.push_back("sliding-map size");
   }
-  if (c_ms >= 0) {
-    Plot p(x_label, "time per scan [ms]");
-    p.line(scan, csv.columns[size_t(c_ms)], series_colour(3), name(c_ms));
-    o += figure_html(p.svg(), "Odometry time per scan.");
+  if (odo.ms >= 0) {
+    Plot p(x_label, "odometry time per scan [ms]");
+    for (auto it = runs.rbegin(); it != runs.rend(); ++it)
+      if (it->ms >= 0) p.line(scans(*it), it->csv.columns[size_t(it->ms)], it->colour, label(*it, it->ms), false, 1.0);
+    o += figure_html(p.svg(), std::string("Odometry time per scan") +
+                                  (both ? " of both maintenance methods (wall clock)." : "."));
     ++plots_;
   } else {
     missing.push_back("time per scan");
   }
-  if (c_res >= 0) {
-    const auto& r = csv.columns[size_t(c_res)];
+  if (odo.res >= 0) {
+    const auto& r = odo.csv.columns[size_t(odo.res)];
+    const std::vector<double> scan = scans(odo);
     double median = kNaN;
     const std::vector<size_t> spike = spikes(r, config_.icp_residual_spike_factor, &median);
-    Plot p(x_label, "ICP residual (" + name(c_res) + ")");
-    p.line(scan, r, series_colour(4), name(c_res));
+    const std::string res_name = odo.csv.header[size_t(odo.res)];
+    Plot p(x_label, "ICP residual" + std::string(res_name.size() > 2 && res_name.substr(res_name.size() - 2) == "_m" ? " [m]" : ""));
+    p.line(scan, r, series_colour(4), res_name, false, 1.0);
     if (std::isfinite(median) && !scan.empty()) {
       const double limit = median * config_.icp_residual_spike_factor;
       p.line({scan.front(), scan.back()}, {limit, limit}, "#9ca3af",
@@ -468,7 +566,7 @@ std::string Builder::odometry_section() {
                            num(config_.icp_residual_spike_factor, 1) + " × the median " +
                            num(median, 4) + " (scan " + list + ")");
     }
-    o += figure_html(p.svg(), "ICP residual per scan; spikes (above " +
+    o += figure_html(p.svg(), "ICP residual per scan (ICP-Odom); spikes (above " +
                                   num(config_.icp_residual_spike_factor, 1) +
                                   " × the median) marked in red.");
     ++plots_;
@@ -479,11 +577,11 @@ std::string Builder::odometry_section() {
   if (!missing.empty()) {
     std::string m, have;
     for (const auto& s : missing) m += (m.empty() ? "" : ", ") + s;
-    for (const auto& h : csv.header) have += (have.empty() ? "" : ", ") + h;
+    for (const auto& h : odo.csv.header) have += (have.empty() ? "" : ", ") + h;
     o += note("Not in scans.csv: " + m + " (its columns: " + have + ").");
   }
   sections_["odometry"] = "shown";
-  return section("odometry", "Odometry per scan", o);
+  return section("odometry", title, o);
 }
 
 std::string Builder::accuracy_section() {
@@ -514,11 +612,31 @@ std::string Builder::accuracy_section() {
                                "roll_deg",  "pitch_deg", "yaw_deg",   "rot_deg"};
   std::vector<std::string> head = {"method"};
   const json& columns = doc.value("columns", json::array());
-  for (size_t i = 0; i < 8; ++i)
-    head.push_back(i < columns.size() && columns[i].is_string() ? columns[i].get<std::string>() : keys[i]);
+  for (size_t i = 0; i < 8; ++i) {
+    std::string h = i < columns.size() && columns[i].is_string() ? columns[i].get<std::string>() : keys[i];
+    if (h.find('[') == std::string::npos) h += i < 4 ? " [m]" : " [deg]";
+    head.push_back(h);
+  }
   head.insert(head.end(), {"matched frames", "RPE [%]", "RPE [deg/m]"});
+  // ICP-Odom* (make ablation's range-based odometry) first, as in Table III.
+  json all = json::array();
+  const fs::path range_file = work_ / "ablation" / "range" / "evaluate" / "ate.json";
+  if (fs::exists(range_file)) {
+    try {
+      const json range = io::read_artifact(range_file, "groundslam.ate", 1);
+      for (json t : range.value("trajectories", json::array()))
+        if (t.value("folder", std::string()) == "odometry") {
+          t["name"] = "ICP-Odom*";
+          all.push_back(t);
+        }
+      input(range_file, "ate (ICP-Odom*)");
+    } catch (const std::exception& e) {
+      qa_.warn(std::string("unreadable ate.json: ") + e.what());
+    }
+  }
+  for (const auto& t : trajectories) all.push_back(t);
   std::vector<std::vector<Cell>> rows;
-  for (const auto& t : trajectories) {
+  for (const auto& t : all) {
     std::vector<Cell> row = {Cell(t.value("name", std::string("?")), "name")};
     for (const char* k : keys) row.push_back(num(number_or(t, k, kNaN)));
     row.push_back(figure(number_or(t, "matched_frames", kNaN)));
@@ -588,16 +706,24 @@ std::string Builder::rasters_sections(std::string& side_view) {
       n.origin = rel(s.file.string());
       n.raw = r;
       for (const auto& e : rasters)
-        if (e.name == n.name) return;  // the site QA may repeat a floor's raster
+        if (e.name == n.name && e.floor == n.floor) return;  // the site QA may repeat a floor's raster
+      // The site's top view (heights) is the map the loops are drawn on.
+      if (n.kind == "top_view" && (!n.floor || !map_top_)) {
+        Raster top;
+        if (parse_raster(r, top).empty()) map_top_ = std::move(top), map_top_unit_ = n.unit;
+      }
       rasters.push_back(std::move(n));
     };
     if (list.is_array())
       for (size_t i = 0; i < list.size(); ++i) add("raster " + std::to_string(i), list[i]);
     else if (list.is_object())
       for (auto it = list.begin(); it != list.end(); ++it) add(it.key(), it.value());
-    for (const auto& f : q.value("floors", json::array()))
-      if (f.is_object() && f.contains("thickness_m") && f["thickness_m"].is_number())
-        thickness[f.value("floor", s.floor.value_or(0))] = f["thickness_m"].get<double>();
+    const json floors = q.value("floors", json::array());
+    if (floors.is_array())
+      for (const auto& f : floors)
+        if (const auto t = first_number(f, {"thickness_m", "ground_thickness_m"}))
+          thickness[f.contains("floor") && f["floor"].is_number_integer() ? f["floor"].get<int>()
+                                                                          : s.floor.value_or(0)] = *t;
   }
 
   auto render = [&](const std::string& kind, bool top_view, std::string& body) {
@@ -627,7 +753,11 @@ std::string Builder::rasters_sections(std::string& side_view) {
       Plot p(xl, yl, 600, 480);
       p.equal_aspect();
       p.fit_height();
-      p.raster(r, top_view ? ColourMap::diverging : ColourMap::viridis, lo, hi, n.unit);
+      // A bare unit names its quantity on the colour bar.
+      const std::string bar = n.unit == "m" && top_view ? "distance to the floor plane [m]"
+                              : n.unit == "points"      ? "points per cell"
+                                                        : n.unit;
+      p.raster(r, top_view ? ColourMap::diverging : ColourMap::viridis, lo, hi, bar);
       const bool named_floor = lower(n.name).find("floor") != std::string::npos;
       body += figure_html(p.svg(), n.name +
                                        (n.floor && !named_floor ? " (floor " + std::to_string(*n.floor) + ")" : "") +
@@ -687,7 +817,9 @@ std::string Builder::rasters_sections(std::string& side_view) {
 std::string Builder::loops_section() {
   const std::string title = "Loops";
   const fs::path loops_file = work_ / "loop-close" / "loops.json";
-  const fs::path kf_file = work_ / "keyframe-export" / "keyframes.json";
+  // The key-frames where the map puts them: loop-close's result, else the odometry's.
+  fs::path kf_file = work_ / "loop-close" / "keyframes_optimized.json";
+  if (!fs::exists(kf_file)) kf_file = work_ / "keyframe-export" / "keyframes.json";
   if (!fs::exists(loops_file)) {
     sections_["loops"] = "skipped: no loops.json";
     return section("loops", title,
@@ -712,7 +844,8 @@ std::string Builder::loops_section() {
   std::vector<Eigen::Vector3d> path;
   std::string o;
   if (!fs::exists(kf_file)) {
-    o += note("WORK/keyframe-export/keyframes.json is absent: the loops are listed, not drawn.");
+    o += note("No key-frames (WORK/loop-close/keyframes_optimized.json, "
+              "WORK/keyframe-export/keyframes.json): the loops are listed, not drawn.");
   } else {
     try {
       kfs = json::parse(read_file(kf_file));
@@ -760,18 +893,37 @@ std::string Builder::loops_section() {
                              num(100 * config_.max_rejected_loop_share, 0) + " %)");
   }
   if (!path.empty()) {
-    Plot p("x [m]", "y [m]", 600, 480);
+    Plot p("x [m]", "y [m]", 900, 640);
     p.equal_aspect();
+    p.fit_height();
+    if (map_top_) {
+      std::vector<double> v;
+      for (const auto& c : map_top_->values)
+        if (c) v.push_back(*c);
+      p.raster(*map_top_, ColourMap::grey, percentile(v, 0.02), percentile(v, 0.98),
+               "map top view: " + (map_top_unit_ == "m" ? std::string("height [m]") : map_top_unit_));
+    }
     std::vector<double> x, y;
     for (const auto& q : path) x.push_back(q.x()), y.push_back(q.y());
-    p.line(x, y, "#9ca3af", "key-frame path", false, 1.2);
-    p.scatter(x, y, "#6b7280", "", 1.6);
-    if (!rejected.empty()) p.segments(rejected, "#dc2626", "rejected", true, 1.6);
-    if (!accepted.empty()) p.segments(accepted, "#16a34a", "accepted", false, 2.0);
+    p.line(x, y, "#60a5fa", "key-frame path", false, 1.0);
+    // A loop joins nearby places: its ends are marked, so a short one still shows on a big map.
+    auto ends = [&](const std::vector<std::array<double, 4>>& segs, const std::string& colour, double radius) {
+      std::vector<double> ex, ey;
+      for (const auto& e : segs) ex.insert(ex.end(), {e[0], e[2]}), ey.insert(ey.end(), {e[1], e[3]});
+      p.scatter(ex, ey, colour, "", radius);
+    };
+    if (!rejected.empty()) {
+      p.segments(rejected, "#dc2626", "rejected (" + std::to_string(rejected.size()) + ")", true, 1.8);
+      ends(rejected, "#dc2626", 2.5);
+    }
+    if (!accepted.empty()) {
+      p.segments(accepted, "#15803d", "accepted (" + std::to_string(accepted.size()) + ")", false, 2.6);
+      ends(accepted, "#15803d", 3.5);
+    }
     o += "<div class=\"figs\">" +
-         figure_html(p.svg(), "Loop candidates on the key-frame map (key-frame positions from "
-                              "WORK/keyframe-export/keyframes.json): accepted in green, rejected "
-                              "dashed red.") +
+         figure_html(p.svg(), "Loop candidates between key-frames (positions from " + rel(kf_file.string()) +
+                                  (map_top_ ? ") over the assembled map seen from above" : ")") +
+                                  ": accepted in green, rejected dashed red.") +
          "</div>\n";
     ++plots_;
   }
@@ -794,7 +946,7 @@ std::string Builder::ground_fit_flags() {
     const json c = s.doc.value("counts", json::object());
     std::optional<double> share = first_number(q, {"failed_share"});
     if (!share) {
-      const auto failed = first_number(c, {"failed", "fits_failed", "failed_fits", "keyframes_failed"});
+      const auto failed = first_number(c, {"failed", "fits_failed", "failed_fits", "keyframes_failed", "rejected"});
       const auto total = first_number(c, {"keyframes", "key_frames", "fits", "attempted"});
       if (failed && total && *total > 0) share = *failed / *total;
     }
@@ -849,8 +1001,20 @@ std::string Builder::details_section() {
                                  (in.contains("files") ? " in " + figure(number_or(in, "files", 0)) + " files" : ""),
                              "num"),
                         Cell(in.value("hash", std::string()), "mono")});
-    o += "<div><h4>inputs</h4>" +
-         (inputs.empty() ? note("none") : table({"role", "path", "size", "hash"}, inputs)) + "</div>";
+    // Long input lists (a file per key-frame) fold away: the first few stay in sight.
+    constexpr size_t kShownInputs = 8;
+    std::string in_html;
+    if (inputs.empty()) {
+      in_html = note("none");
+    } else if (inputs.size() <= kShownInputs + 2) {
+      in_html = table({"role", "path", "size", "hash"}, inputs);
+    } else {
+      const std::vector<std::vector<Cell>> first(inputs.begin(), inputs.begin() + kShownInputs);
+      in_html = table({"role", "path", "size", "hash"}, first) + "<details><summary>" +
+                escape("all " + std::to_string(inputs.size()) + " inputs") + "</summary>" +
+                table({"role", "path", "size", "hash"}, inputs) + "</details>";
+    }
+    o += "<div><h4>inputs</h4>" + in_html + "</div>";
     o += "</div>\n";
     std::vector<std::vector<Cell>> outputs;
     for (const auto& out : d.value("outputs", json::array()))
@@ -947,6 +1111,7 @@ td.warn { color: #b45309; font-weight: 600; }
 td.bad { color: #b91c1c; font-weight: 700; background: #fef2f2; }
 td.muted { color: #9ca3af; }
 td.name { font-weight: 600; }
+table.paper { color: #6b7280; font-style: italic; }
 .note { color: var(--muted); font-style: italic; }
 .warning { background: #fffbeb; border-left: 4px solid #f59e0b; padding: 4px 10px; margin: 4px 0; }
 .flag { background: #fef2f2; border-left: 4px solid #dc2626; padding: 4px 10px; margin: 4px 0; color: #7f1d1d; }
@@ -986,18 +1151,20 @@ std::string Builder::ablation_section() {
     return section("ablation", title, "<p class=\"flag\">" + escape(e.what()) + "</p>");
   }
   std::string o;
-  bool in_table = false, header = false;
+  bool in_table = false, header = false, paper = false;
   std::istringstream lines(text);
   for (std::string line; std::getline(lines, line);) {
     if (line.rfind("|", 0) == 0) {
       if (line.find("---") != std::string::npos) continue;  // the header rule
-      if (!in_table) o += "<table>", in_table = header = true;
+      // The paper's own tables (after a "## ... paper ..." heading) look quoted.
+      if (!in_table) o += paper ? "<table class=\"paper numeric\">" : "<table class=\"numeric\">", in_table = header = true;
       o += "<tr>";
       std::istringstream cells(line.substr(1));
-      for (std::string cell; std::getline(cells, cell, '|');) {
+      bool first = true;
+      for (std::string cell; std::getline(cells, cell, '|'); first = false) {
         const auto b = cell.find_first_not_of(' '), e = cell.find_last_not_of(' ');
         const std::string v = b == std::string::npos ? "" : cell.substr(b, e - b + 1);
-        o += (header ? "<th>" : "<td>") + escape(v) + (header ? "</th>" : "</td>");
+        o += (header ? "<th>" : first ? "<td class=\"name\">" : "<td>") + escape(v) + (header ? "</th>" : "</td>");
       }
       o += "</tr>";
       header = false;
@@ -1005,6 +1172,11 @@ std::string Builder::ablation_section() {
     }
     if (in_table) o += "</table>", in_table = false;
     if (line.rfind("# ", 0) == 0) continue;  // the page has its own title
+    if (line.rfind("## ", 0) == 0) {
+      paper = lower(line).find("paper") != std::string::npos;
+      o += "<h3>" + escape(line.substr(3)) + "</h3>";
+      continue;
+    }
     if (!line.empty()) o += "<p>" + escape(line) + "</p>";
   }
   if (in_table) o += "</table>";

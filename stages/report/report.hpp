@@ -12,20 +12,27 @@
 //   WORK/evaluate/ate.json                    the ATE table (ate.schema.json)
 //   WORK/assemble-map/qa.json (and floor_K.qa.json) quality.rasters, quality.floors
 //   WORK/loop-close/loops.json                loops drawn on the key-frame map
-//   WORK/keyframe-export/keyframes.json       key-frame positions for the loops
+//   WORK/loop-close/keyframes_optimized.json  key-frame positions for the loops, else
+//   WORK/keyframe-export/keyframes.json       the odometry's
+//   WORK/ablation.md                          make ablation's Tables I–IV
+//   WORK/ablation/range/odometry/             make ablation's ICP-Odom* (range-based
+//     trajectory.tum, scans.csv               sliding map): drawn beside ICP-Odom
+//   WORK/ablation/range/evaluate/ate.json     its ATE row
 //
 // Planned artifact formats the report expects (for the stages not written yet):
 //
 // quality.rasters in assemble-map's qa.json (or floor_K.qa.json): an array
 // (or an object keyed by name) of rasters
 //   {"name": "ground_residual_floor_0",      unique, shown as the plot title
-//    "kind": "ground_residual" | "side_view",
+//    "kind": "ground_residual" | "side_view" | "top_view",
 //                                            ground_residual: signed distance of ground
 //                                            points to their floor plane, top view
 //                                            (x, y) — the paper's Fig. 1;
 //                                            side_view: the floors seen from the side
 //                                            (horizontal x, vertical z), e.g. point
-//                                            counts or heights — the paper's Fig. 10
+//                                            counts or heights — the paper's Fig. 10;
+//                                            top_view: the map from above (the site's,
+//                                            floor null, is drawn under the loops)
 //    "floor": 0,                             optional
 //    "unit": "m",                            optional, the colour bar's label
 //    "axes": ["x [m]", "z [m]"],             optional axis labels
@@ -37,7 +44,8 @@
 //                                            cell (col, row) is values[row·W + col] and
 //                                            covers x0 + col·cell_m .. +cell_m; null: empty
 // quality.floors in assemble-map's qa.json (optional): [{"floor": K,
-//   "thickness_m": spread of the ground points about the floor plane}]; without
+//   "thickness_m" or "ground_thickness_m": spread of the ground points about the
+//   floor plane}]; without
 //   it a floor's thickness is the 5–95 % span of its ground_residual raster.
 //
 // WORK/loop-close/loops.json: {"loops": [{"from_kf": i, "to_kf": j,

@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <cmath>
 #include <fstream>
+#include <map>
 #include <nlohmann/json.hpp>
 #include <set>
 
@@ -71,7 +72,43 @@ TEST(Plot, DrawsSeriesLegendAndRaster) {
   EXPECT_NE(svg.find("a &amp; b"), std::string::npos);
   EXPECT_NE(svg.find("y &lt;m&gt;"), std::string::npos);
   EXPECT_EQ(svg.find("y <m>"), std::string::npos);
-  EXPECT_NE(svg.find(diverging(1.0)), std::string::npos);  // the +0.1 cell
+  EXPECT_NE(svg.find("href=\"data:image/png;base64,iVBORw0KGgo"), std::string::npos);  // the raster, inline
+  EXPECT_EQ(svg.find("http://www.w3.org/1999/xlink"), std::string::npos);
+}
+
+TEST(RasterPng, OnePaletteIndexACellTopRowFirstEmptyTransparent) {
+  // 3 × 2 cells; row 0 (the bottom) holds lo, empty, hi.
+  const Raster r{3, 2, 0.0, 0.0, 1.0, {-1.0, std::nullopt, 1.0, 0.0, 0.0, 0.0}};
+  const std::string png = raster_png(r, ColourMap::diverging, -1.0, 1.0);
+  ASSERT_EQ(png.substr(0, 8), std::string("\x89PNG\r\n\x1a\n", 8));
+  auto u32 = [&](size_t at) {
+    return uint32_t(uint8_t(png[at])) << 24 | uint32_t(uint8_t(png[at + 1])) << 16 |
+           uint32_t(uint8_t(png[at + 2])) << 8 | uint32_t(uint8_t(png[at + 3]));
+  };
+  std::map<std::string, std::string> chunks;
+  for (size_t at = 8; at + 12 <= png.size(); at += 12 + u32(at)) chunks[png.substr(at + 4, 4)] = png.substr(at + 8, u32(at));
+  ASSERT_TRUE(chunks.count("IHDR") && chunks.count("PLTE") && chunks.count("tRNS") && chunks.count("IDAT") &&
+              chunks.count("IEND"));
+  EXPECT_EQ(chunks["IHDR"].substr(0, 8), std::string("\0\0\0\x03\0\0\0\x02", 8));  // width 3, height 2
+  EXPECT_EQ(chunks["PLTE"].size(), 256u * 3);
+  EXPECT_EQ(chunks["tRNS"], std::string(1, '\0'));  // index 0 transparent, the rest opaque
+  // One stored deflate block after the 2-byte zlib header: the filtered rows as they are.
+  const std::string& z = chunks["IDAT"];
+  ASSERT_EQ(z.size(), 2u + 5u + 8u + 4u);
+  const std::string rows = z.substr(7, 8);
+  EXPECT_EQ(rows[0], '\0');  // filter none
+  EXPECT_EQ(uint8_t(rows[1]), uint8_t(rows[2]));  // the top row: three cells at 0.0
+  EXPECT_EQ(rows[4], '\0');
+  EXPECT_EQ(uint8_t(rows[5]), 1);    // lo: the first colour
+  EXPECT_EQ(uint8_t(rows[6]), 0);    // empty: transparent
+  EXPECT_EQ(uint8_t(rows[7]), 255);  // hi: the last colour
+  auto hex = [](const std::string& c, size_t i) {
+    char buf[8];
+    std::snprintf(buf, sizeof buf, "#%02x%02x%02x", uint8_t(c[3 * i]), uint8_t(c[3 * i + 1]), uint8_t(c[3 * i + 2]));
+    return std::string(buf);
+  };
+  EXPECT_EQ(hex(chunks["PLTE"], 255), diverging((254 + 0.5) / 255));
+  EXPECT_EQ(hex(chunks["PLTE"], 1), diverging(0.5 / 255));
 }
 
 // ---- A fake work dir, written here: what the stages will write. ----
@@ -225,8 +262,19 @@ void write_work(const fs::path& work) {
       const double d = std::min({std::abs(z), std::abs(z - 3.0), std::abs(z - ramp)});
       side["values"].push_back(d < 0.4 ? json(std::round(900.0 * std::exp(-d * d * 20))) : json(nullptr));
     }
+  // The site seen from above: the height of the highest point in each cell.
+  json top = {{"name", "top"}, {"kind", "top_view"}, {"floor", nullptr}, {"unit", "m"}, {"width", 70},
+              {"height", 40}, {"x0", -2.5}, {"y0", -2.5}, {"cell_m", 0.5}};
+  top["values"] = json::array();
+  for (int row = 0; row < 40; ++row)
+    for (int col = 0; col < 70; ++col) {
+      const double x = -2.5 + 0.5 * (col + 0.5), y = -2.5 + 0.5 * (row + 0.5);
+      const bool wall = std::abs(x) < 1.5 || std::abs(x - 30) < 1.5 || std::abs(y) < 1.5 || std::abs(y - 15) < 1.5;
+      top["values"].push_back(x > 4 && x < 26 && y > 4 && y < 11 ? json(nullptr) : json(wall ? 2.6 : 0.2));
+    }
   qa(work / "assemble-map" / "qa.json",
-     qa_doc("assemble-map", 12.0, {{"floors", 2}}, {{"rasters", {ground, side}}}));
+     qa_doc("assemble-map", 12.0, {{"floors", 2}},
+            {{"rasters", {top, side}}, {"floors", {{{"floor", 0}, {"ground_thickness_m", 0.14}}, {{"floor", 1}, {"ground_thickness_m", 0.03}}}}}));
 
   // A per-floor run repeating the site's raster (shown once).
   json floor0 = qa_doc("assemble-map", 4.0, {{"points", 1.2e6}}, {{"rasters", {ground}}});
@@ -245,6 +293,14 @@ void write_work(const fs::path& work) {
            std::to_string(30.0 + 8.0 * std::sin(0.1 * i) + (i % 7)) + "\n";
   }
   write(work / "odometry" / "scans.csv", csv);
+  // make ablation's ICP-Odom*: a bigger sliding map, slower, drifting more.
+  io::write_tum(work / "ablation" / "range" / "odometry" / "trajectory.tum", lap(0.006, 0.0008));
+  std::string range_csv = "scan,stamp,points_in,points_used,map_points,icp_iterations,residual_m,ms\n";
+  for (int i = 0; i < 300; ++i)
+    range_csv += std::to_string(i) + "," + std::to_string(100.0 + 0.1 * i) + ",28000,9000," +
+                 std::to_string(int(60000 + 50000 * (1 - std::exp(-i / 40.0)))) + ",6,0.021," +
+                 std::to_string(45.0 + 10.0 * std::sin(0.13 * i) + (i % 5)) + "\n";
+  write(work / "ablation" / "range" / "odometry" / "scans.csv", range_csv);
 
   json ate = {{"schema", "groundslam.ate"},
               {"version", 1},
@@ -255,6 +311,9 @@ void write_work(const fs::path& work) {
               {"trajectories", {ate_row("ICP-Odom", "odometry", 0.62), ate_row("Ground-Odom", "optimize", 0.11)}}};
   ASSERT_EQ(testing::schema_errors(ate, "ate.schema.json"), "");
   write(work / "evaluate" / "ate.json", ate.dump(2));
+  json range_ate = ate;
+  range_ate["trajectories"] = {ate_row("ICP-Odom", "odometry", 0.93)};
+  write(work / "ablation" / "range" / "evaluate" / "ate.json", range_ate.dump(2));
   write(work / "ablation.md",
         "# Ablation\n\nSliding-map point number:\n\n| Approach | Mean-num |\n|---|---|\n| ICP-Odom* | 28348.6 |\n"
         "| ICP-Odom | 14507.1 |\n");
@@ -269,6 +328,15 @@ void write_work(const fs::path& work) {
   }
   write(work / "keyframe-export" / "keyframes.json",
         json({{"schema", "groundslam.keyframes"}, {"version", 1}, {"keyframes", kfs}}).dump());
+  // loop-close's key-frames, corrected onto the true lap: the loops are drawn there.
+  const io::Trajectory truth = lap(0.0, 0.0);
+  json corrected = json::array();
+  for (int i = 0; i < 30; ++i) {
+    const auto& p = truth[size_t(10 * i)].T.translation();
+    corrected.push_back({{"id", i}, {"scan", 10 * i}, {"T_world_kf", {p.x(), p.y(), p.z(), 0, 0, 0, 1}}});
+  }
+  write(work / "loop-close" / "keyframes_optimized.json",
+        json({{"schema", "groundslam.keyframes_optimized"}, {"version", 1}, {"keyframes", corrected}}).dump());
   json loops = {{{"from_kf", 29}, {"to_kf", 0}, {"accepted", true}, {"reason", "fitness 0.92"}},
                 {{"from_kf", 28}, {"to_kf", 1}, {"accepted", true}, {"reason", "fitness 0.88"}},
                 {{"from_kf", 18}, {"to_kf", 6}, {"accepted", false}, {"reason", "fitness 0.41 < 0.6 <b>"}}};
@@ -295,6 +363,12 @@ TEST(ReportStage, WritesThePageAndItsQa) {
     EXPECT_NE(html.find(std::string("<section id=\"") + id + "\">"), std::string::npos) << id;
   EXPECT_NE(html.find("ground truth"), std::string::npos);
   EXPECT_NE(html.find("Ground-Odom (optimize)"), std::string::npos);
+  EXPECT_NE(html.find("ICP-Odom* (range-based map)"), std::string::npos);  // make ablation's variant
+  EXPECT_NE(html.find("0.930"), std::string::npos);  // its ATE trans
+  EXPECT_NE(html.find("WORK/ablation/range/odometry/scans.csv"), std::string::npos);
+  EXPECT_NE(html.find("WORK/loop-close/keyframes_optimized.json) over the assembled map"), std::string::npos);
+  EXPECT_EQ(html.find("<script"), std::string::npos);  // a page without scripts
+  EXPECT_NE(html.find("floor 0: ground 0.140 m thick"), std::string::npos);  // quality.floors[].ground_thickness_m
   EXPECT_NE(html.find("ICP-Odom"), std::string::npos);
   EXPECT_NE(html.find("0.620"), std::string::npos);  // ATE trans of ICP-Odom
   // Text from the files is escaped: no markup gets through.
@@ -317,9 +391,9 @@ TEST(ReportStage, WritesThePageAndItsQa) {
   const json qa = json::parse(read(work / "report" / "qa.json"));
   EXPECT_EQ(testing::schema_errors(qa, "qa.schema.json"), "");
   EXPECT_EQ(qa["stage"], "report");
-  EXPECT_EQ(qa["counts"]["trajectories"], 3);  // ground truth and two estimates
+  EXPECT_EQ(qa["counts"]["trajectories"], 4);  // ground truth, ICP-Odom*, ICP-Odom, Ground-Odom
   EXPECT_GE(qa["counts"]["plots"].get<int>(), 8);
-  // The thresholds crossed: the residual spikes, 30 % failed ground fits, the bowl.
+  // The thresholds crossed: the residual spikes, 30 % failed ground fits, floor 0's 0.14 m thick ground.
   std::set<std::string> flagged;
   for (const auto& f : qa["quality"]["flags"]) flagged.insert(f["stage"].get<std::string>());
   EXPECT_EQ(flagged, (std::set<std::string>{"odometry", "ground-fit", "assemble-map"}));
@@ -440,6 +514,56 @@ long png_colours(const std::string& png, long* width = nullptr, long* height = n
 #endif
 }
 
+// Run in the page before anything else (a copy of it, probe.html): records
+// console errors, failed loads and every resource fetched, then on load the
+// page's size and, per <figure>, how many marks its plot area holds, into a
+// <pre id="gs-probe"> that --dump-dom shows. The report itself has no script.
+const char* kProbe = R"JS(<script>
+(function () {
+  var errors = [];
+  console.error = function () { errors.push('console.error: ' + Array.prototype.join.call(arguments, ' ')); };
+  window.addEventListener('error', function (e) {
+    errors.push('error: ' + (e.message || (e.target && (e.target.src || e.target.href || e.target.tagName)) || '?'));
+  }, true);
+  window.addEventListener('load', function () {
+    var out = {errors: errors, width: document.documentElement.scrollWidth,
+               height: document.documentElement.scrollHeight, figures: [],
+               resources: performance.getEntriesByType('resource').map(function (r) { return r.name; })};
+    document.querySelectorAll('figure').forEach(function (f) {
+      var plot = f.querySelector('svg svg');  // the plot area, clipped
+      var box = f.querySelector('svg') ? f.querySelector('svg').getBoundingClientRect() : {width: 0, height: 0};
+      var images = plot ? plot.querySelectorAll('image') : [];
+      var loaded = 0;
+      images.forEach(function (i) { if (i.getBBox().width > 0) loaded++; });
+      out.figures.push({caption: (f.querySelector('figcaption') || {}).textContent || '',
+                        marks: plot ? plot.querySelectorAll('polyline, circle, line, rect, image').length : 0,
+                        images: images.length, loaded: loaded, width: box.width, height: box.height});
+    });
+    var pre = document.createElement('pre');
+    pre.id = 'gs-probe';
+    pre.textContent = JSON.stringify(out);
+    document.body.appendChild(pre);
+  });
+})();
+</script>)JS";
+
+// The text of <pre id="gs-probe"> in a dumped DOM, unescaped; "" when absent.
+std::string probe_text(const std::string& dom) {
+  const std::string open = "<pre id=\"gs-probe\">";
+  const size_t a = dom.find(open);
+  if (a == std::string::npos) return "";
+  const size_t b = dom.find("</pre>", a);
+  std::string t = dom.substr(a + open.size(), b - a - open.size()), out;
+  for (size_t i = 0; i < t.size(); ++i) {
+    if (t.compare(i, 5, "&amp;") == 0) out += '&', i += 4;
+    else if (t.compare(i, 4, "&lt;") == 0) out += '<', i += 3;
+    else if (t.compare(i, 4, "&gt;") == 0) out += '>', i += 3;
+    else if (t.compare(i, 6, "&nbsp;") == 0) out += ' ', i += 5;
+    else out += t[i];
+  }
+  return out;
+}
+
 TEST(ReportBrowser, RendersInHeadlessChromiumWithoutErrors) {
   if (!fs::exists("/usr/bin/chromium"))
     GTEST_SKIP() << "/usr/bin/chromium is not installed (scripts/install-deps installs it)";
@@ -451,36 +575,68 @@ TEST(ReportBrowser, RendersInHeadlessChromiumWithoutErrors) {
                               " --session " + session.string() + " --log-level warn");
   ASSERT_EQ(r.exit_code, 0) << r.out;
   const fs::path page = work / "report" / "index.html";
-
-  // The screenshot beside the test binary (build/tests/), for a person to look at.
-  const fs::path shot = fs::read_symlink("/proc/self/exe").parent_path() / "report_screenshot.png";
-  fs::remove(shot);
+  const std::string html = read(page);
   const std::string chromium =
       "timeout 120 /usr/bin/chromium --headless --no-sandbox --disable-gpu --disable-quic "
       "--no-first-run --disable-background-networking --disable-component-update --disable-sync "
-      "--user-data-dir=" + (dir / "profile").string() + " ";
-  const auto s = testing::run(chromium + "--hide-scrollbars --window-size=1400,3000 --screenshot=" +
-                              shot.string() + " file://" + page.string());
+      "--hide-scrollbars --user-data-dir=" + (dir / "profile").string() + " ";
+  const int width = 1400;
+
+  // The page as it is: Chromium logs every console message ("CONSOLE") and
+  // uncaught error on stderr; the page has no script, so there must be none.
+  const auto d = testing::run(chromium + "--window-size=1400,1000 --enable-logging=stderr --v=0 --dump-dom file://" +
+                              page.string());
+  EXPECT_EQ(d.out.find("CONSOLE"), std::string::npos) << d.out.substr(0, 4000);
+  EXPECT_EQ(d.out.find("Uncaught"), std::string::npos) << d.out.substr(0, 4000);
+  for (const char* id : {"overview", "trajectories", "odometry", "accuracy", "ablation", "ground", "floors",
+                         "loops", "stages"})
+    EXPECT_NE(d.out.find(std::string("<section id=\"") + id + "\">"), std::string::npos) << id;
+
+  // The probe: errors, fetches, the page's height, and a mark count per plot.
+  const size_t head = html.find("<head>");
+  ASSERT_NE(head, std::string::npos);
+  const fs::path probe_page = page.parent_path() / "probe.html";
+  write(probe_page, html.substr(0, head + 6) + kProbe + html.substr(head + 6));
+  const auto pr = testing::run(chromium + "--window-size=1400,1000 --dump-dom file://" + probe_page.string());
+  const std::string text = probe_text(pr.out);
+  ASSERT_FALSE(text.empty()) << "no probe output in the dumped DOM:\n" << pr.out.substr(0, 4000);
+  const json probe = json::parse(text);
+  EXPECT_TRUE(probe["errors"].empty()) << probe["errors"].dump(2);
+  EXPECT_TRUE(probe["resources"].empty()) << "the page fetches: " << probe["resources"].dump(2);
+  EXPECT_LE(probe["width"].get<int>(), width) << "the page scrolls sideways";
+  const int height = probe["height"].get<int>();
+  EXPECT_GT(height, 2000);
+  ASSERT_LT(height, 30000) << "taller than one screenshot can be";
+  const json& figures = probe["figures"];
+  EXPECT_GE(figures.size(), 9u) << figures.dump(2);
+  std::set<std::string> kinds;
+  for (const auto& f : figures) {
+    const std::string caption = f["caption"].get<std::string>();
+    EXPECT_GE(f["marks"].get<int>(), 1) << "an empty plot: " << caption;
+    EXPECT_EQ(f["loaded"], f["images"]) << "a raster image did not render: " << caption;
+    EXPECT_GT(f["width"].get<double>(), 100) << caption;
+    EXPECT_GT(f["height"].get<double>(), 100) << caption;
+    for (const char* k : {"Top view", "Height over", "Height error", "sliding map", "Odometry time",
+                          "ICP residual", "ground residual", "side view", "Loop candidates"})
+      if (caption.find(k) != std::string::npos) kinds.insert(k);
+  }
+  EXPECT_EQ(kinds.size(), 9u) << "plots present: " << json(kinds).dump();
+
+  // The whole page in one screenshot beside the test binary (build/tests/),
+  // for a person to look at, with the page it shows.
+  const fs::path shot = fs::read_symlink("/proc/self/exe").parent_path() / "report_screenshot.png";
+  fs::remove(shot);
+  const auto s = testing::run(chromium + "--window-size=" + std::to_string(width) + "," + std::to_string(height) +
+                              " --screenshot=" + shot.string() + " file://" + page.string());
   ASSERT_TRUE(fs::exists(shot)) << s.out;
   fs::copy_file(page, shot.parent_path() / "report_screenshot.html", fs::copy_options::overwrite_existing);
   long w = 0, h = 0;
   const long colours = png_colours(read(shot), &w, &h);
   if (colours >= 0) {
-    EXPECT_EQ(w, 1400);
-    EXPECT_GT(colours, 50) << "the screenshot looks blank: " << shot;
+    EXPECT_EQ(w, width);
+    EXPECT_EQ(h, height) << "the screenshot does not cover the page";
+    EXPECT_GT(colours, 200) << "the screenshot looks blank: " << shot;
   }
-
-  // The DOM as rendered, and the console: no script errors, every section, SVG drawn.
-  const auto d = testing::run(chromium + "--enable-logging=stderr --v=0 --dump-dom file://" + page.string());
-  EXPECT_EQ(d.out.find("Uncaught"), std::string::npos) << d.out.substr(0, 4000);
-  EXPECT_EQ(d.out.find("ERROR:CONSOLE"), std::string::npos) << d.out.substr(0, 4000);
-  for (const char* id : {"overview", "trajectories", "odometry", "accuracy", "ground", "floors",
-                         "loops", "stages"})
-    EXPECT_NE(d.out.find(std::string("<section id=\"") + id + "\">"), std::string::npos) << id;
-  size_t svgs = 0;
-  for (size_t at = d.out.find("<svg "); at != std::string::npos; at = d.out.find("<svg ", at + 1)) ++svgs;
-  EXPECT_GE(svgs, 8u) << "the rendered DOM holds " << svgs << " <svg> elements";
-  EXPECT_NE(d.out.find("<polyline"), std::string::npos);
 }
 
 }  // namespace

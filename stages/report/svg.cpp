@@ -88,7 +88,100 @@ Raster downsample(const Raster& r, int k) {
   return d;
 }
 
+uint32_t crc32(const std::string& bytes) {
+  static const std::array<uint32_t, 256> table = [] {
+    std::array<uint32_t, 256> t{};
+    for (uint32_t n = 0; n < 256; ++n) {
+      uint32_t c = n;
+      for (int k = 0; k < 8; ++k) c = c & 1 ? 0xedb88320u ^ (c >> 1) : c >> 1;
+      t[n] = c;
+    }
+    return t;
+  }();
+  uint32_t c = 0xffffffffu;
+  for (unsigned char b : bytes) c = table[(c ^ b) & 0xff] ^ (c >> 8);
+  return c ^ 0xffffffffu;
+}
+
+void put_u32(std::string& out, uint32_t v) {
+  for (int shift = 24; shift >= 0; shift -= 8) out += char((v >> shift) & 0xff);
+}
+
+// A PNG chunk: length, type, data, CRC of type and data (PNG spec, section 5.3).
+void png_chunk(std::string& out, const std::string& type, const std::string& data) {
+  put_u32(out, uint32_t(data.size()));
+  out += type + data;
+  put_u32(out, crc32(type + data));
+}
+
+// A zlib stream of stored (uncompressed) deflate blocks (RFC 1950, 1951):
+// no compression library needed; palette images stay small enough.
+std::string zlib_stored(const std::string& data) {
+  std::string out = "\x78\x01";
+  uint32_t a = 1, b = 0;  // Adler-32
+  for (unsigned char c : data) a = (a + c) % 65521, b = (b + a) % 65521;
+  size_t at = 0;
+  do {
+    const size_t n = std::min<size_t>(65535, data.size() - at);
+    out += char(at + n == data.size() ? 1 : 0);
+    out += char(n & 0xff), out += char(n >> 8), out += char(~n & 0xff), out += char((~n >> 8) & 0xff);
+    out.append(data, at, n);
+    at += n;
+  } while (at < data.size());
+  put_u32(out, (b << 16) | a);
+  return out;
+}
+
+std::string base64(const std::string& bytes) {
+  static const char* digits = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+  std::string out;
+  out.reserve((bytes.size() + 2) / 3 * 4);
+  for (size_t i = 0; i < bytes.size(); i += 3) {
+    const uint32_t v = uint32_t(uint8_t(bytes[i])) << 16 |
+                       (i + 1 < bytes.size() ? uint32_t(uint8_t(bytes[i + 1])) << 8 : 0) |
+                       (i + 2 < bytes.size() ? uint32_t(uint8_t(bytes[i + 2])) : 0);
+    out += digits[(v >> 18) & 63];
+    out += digits[(v >> 12) & 63];
+    out += i + 1 < bytes.size() ? digits[(v >> 6) & 63] : '=';
+    out += i + 2 < bytes.size() ? digits[v & 63] : '=';
+  }
+  return out;
+}
+
 }  // namespace
+
+std::string raster_png(const Raster& r, ColourMap map, double lo, double hi) {
+  // 8-bit palette: index 0 is transparent (empty cells), 1..255 the map over [lo, hi].
+  constexpr int kLevels = 255;
+  std::string palette, alpha(1, '\0');
+  palette += std::string(3, '\0');
+  for (int i = 0; i < kLevels; ++i) {
+    const std::string c = colour(map, (i + 0.5) / kLevels);  // "#rrggbb"
+    for (int k = 0; k < 3; ++k) palette += char(std::stoi(c.substr(1 + 2 * k, 2), nullptr, 16));
+  }
+  const double span = hi - lo > 0 ? hi - lo : 1.0;
+  std::string rows;
+  rows.reserve(size_t(r.width + 1) * r.height);
+  for (int row = r.height - 1; row >= 0; --row) {  // PNG rows run top down; raster row 0 is the bottom
+    rows += '\0';                                  // filter: none
+    for (int col = 0; col < r.width; ++col) {
+      const auto& v = r.values[size_t(row) * r.width + col];
+      const int level = std::clamp(int(std::floor((v.value_or(0.0) - lo) / span * kLevels)), 0, kLevels - 1);
+      rows += v ? char(1 + level) : '\0';
+    }
+  }
+  std::string ihdr;
+  put_u32(ihdr, uint32_t(r.width));
+  put_u32(ihdr, uint32_t(r.height));
+  ihdr += std::string("\x08\x03\x00\x00\x00", 5);  // 8 bits, palette, deflate, no filter set, no interlace
+  std::string png = "\x89PNG\r\n\x1a\n";
+  png_chunk(png, "IHDR", ihdr);
+  png_chunk(png, "PLTE", palette);
+  png_chunk(png, "tRNS", alpha);
+  png_chunk(png, "IDAT", zlib_stored(rows));
+  png_chunk(png, "IEND", "");
+  return png;
+}
 
 std::string escape(std::string_view text) {
   std::string out;
@@ -127,6 +220,15 @@ std::string diverging(double t) {
   return interpolate(stops, t);
 }
 
+std::string grey(double t) {
+  static const std::array<Rgb, 2> stops = {{{0.965, 0.969, 0.973}, {0.612, 0.639, 0.686}}};
+  return interpolate(stops, t);
+}
+
+std::string colour(ColourMap map, double t) {
+  return map == ColourMap::viridis ? viridis(t) : map == ColourMap::diverging ? diverging(t) : grey(t);
+}
+
 std::string series_colour(size_t i) {
   static const char* palette[] = {"#1f77b4", "#d62728", "#2ca02c", "#ff7f0e",
                                   "#9467bd", "#8c564b", "#e377c2", "#17becf"};
@@ -157,9 +259,9 @@ void Plot::segments(const std::vector<std::array<double, 4>>& s, const std::stri
 }
 
 void Plot::raster(const Raster& r, ColourMap map, double lo, double hi, const std::string& unit) {
-  // Rectangles per run of equal colour: cap the cell count so the page stays light.
+  // One byte a cell in the page's PNG: cap the cell count so the page stays light.
   const double cells = double(r.width) * r.height;
-  const int k = int(std::ceil(std::sqrt(cells / 160000.0)));
+  const int k = int(std::ceil(std::sqrt(cells / 400000.0)));
   raster_ = RasterLayer{downsample(r, k), map, lo, hi, unit};
 }
 
@@ -262,33 +364,11 @@ std::string Plot::svg() const {
   if (raster_) {
     const RasterLayer& L = *raster_;
     const Raster& r = L.r;
-    const double cw = X(r.x0 + r.cell) - X(r.x0), ch = Y(r.y0) - Y(r.y0 + r.cell);
-    o += "<g shape-rendering=\"crispEdges\">";
-    for (int row = 0; row < r.height; ++row) {
-      int col = 0;
-      while (col < r.width) {
-        const auto& v = r.values[size_t(row) * r.width + col];
-        if (!v) {
-          ++col;
-          continue;
-        }
-        const double t = (*v - L.lo) / (L.hi - L.lo > 0 ? L.hi - L.lo : 1.0);
-        const std::string c = L.map == ColourMap::viridis ? viridis(t) : diverging(t);
-        int end = col + 1;  // merge a run of cells of the same colour
-        while (end < r.width) {
-          const auto& w = r.values[size_t(row) * r.width + end];
-          if (!w) break;
-          const double u = (*w - L.lo) / (L.hi - L.lo > 0 ? L.hi - L.lo : 1.0);
-          if ((L.map == ColourMap::viridis ? viridis(u) : diverging(u)) != c) break;
-          ++end;
-        }
-        const double x = X(r.x0 + col * r.cell), y = Y(r.y0 + (row + 1) * r.cell);
-        o += "<rect x=\"" + px(x) + "\" y=\"" + px(y) + "\" width=\"" + px(cw * (end - col) + 0.4) +
-             "\" height=\"" + px(ch + 0.4) + "\" fill=\"" + c + "\"/>";
-        col = end;
-      }
-    }
-    o += "</g>\n";
+    // One palette PNG, drawn cell for cell (no smoothing between cells).
+    o += "<image x=\"" + px(X(r.x0)) + "\" y=\"" + px(Y(r.y0 + r.height * r.cell)) + "\" width=\"" +
+         px(X(r.x0 + r.width * r.cell) - X(r.x0)) + "\" height=\"" + px(Y(r.y0) - Y(r.y0 + r.height * r.cell)) +
+         "\" preserveAspectRatio=\"none\" style=\"image-rendering:pixelated\" href=\"data:image/png;base64," +
+         base64(raster_png(r, L.map, L.lo, L.hi)) + "\"/>\n";
   }
   for (const auto& s : series_) {
     const std::string dash = s.dashed ? " stroke-dasharray=\"6 4\"" : "";
@@ -349,7 +429,7 @@ std::string Plot::svg() const {
     o += "<g shape-rendering=\"crispEdges\">";
     for (int i = 0; i < steps; ++i) {
       const double t = (i + 0.5) / steps;
-      const std::string c = L.map == ColourMap::viridis ? viridis(t) : diverging(t);
+      const std::string c = colour(L.map, t);
       o += "<rect x=\"" + px(bx) + "\" y=\"" + px(mt + ph * (1.0 - double(i + 1) / steps)) +
            "\" width=\"" + px(bw) + "\" height=\"" + px(ph / steps + 0.5) + "\" fill=\"" + c + "\"/>";
     }

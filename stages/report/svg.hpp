@@ -1,7 +1,7 @@
 // A tiny SVG plotting helper for the report: axes with "nice" ticks,
 // polylines, scatter points, line segments, rasters with a colour bar, and a
-// legend. It writes inline SVG (no scripts, no external resources), so the
-// page stays self-contained.
+// legend. It writes inline SVG (no scripts, no external resources; a raster is
+// an inline data: PNG), so the page stays self-contained.
 #pragma once
 
 #include <array>
@@ -18,6 +18,7 @@ std::string escape(std::string_view text);
 // "#rrggbb" of a colour map at t in [0, 1] (clamped).
 std::string viridis(double t);    // sequential: dark blue → green → yellow
 std::string diverging(double t);  // blue → white (0.5) → red, for signed values
+std::string grey(double t);       // light → dark grey: a map under coloured marks
 // A categorical colour for series i (colour-blind friendly, repeats after 8).
 std::string series_colour(size_t i);
 
@@ -30,7 +31,13 @@ struct Raster {
   std::vector<std::optional<double>> values;  // row-major, width·height
 };
 
-enum class ColourMap { viridis, diverging };
+enum class ColourMap { viridis, diverging, grey };
+// "#rrggbb" of `map` at t in [0, 1].
+std::string colour(ColourMap map, double t);
+// The raster as an 8-bit palette PNG, one pixel a cell, row 0 at the bottom
+// of the image: palette index 0 is transparent (empty cells), 1..255 the map
+// over [lo, hi]. Uncompressed (stored deflate blocks): no zlib needed.
+std::string raster_png(const Raster& r, ColourMap map, double lo, double hi);
 
 class Plot {
  public:
