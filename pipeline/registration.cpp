@@ -50,20 +50,38 @@ std::vector<uint32_t> voxel_downsample_indices(const std::vector<Eigen::Vector3d
                                                double voxel_m) {
   assert(voxel_m > 0);
   const double inv = 1.0 / voxel_m;
-  const size_t cap = table_size_for(points.size());
-  const uint64_t mask = cap - 1;
-  const int shift = 64 - __builtin_ctzll(cap);
+  auto key_of = [&](size_t i) { return voxel_key((points[i] * inv).array().floor().cast<int>()); };
+  // The table holds the kept voxels only: it starts small (a scan has far
+  // fewer voxels than points, and a small table stays in cache) and doubles
+  // when half full.
+  size_t cap = table_size_for(points.size() / 16);
+  uint64_t mask = cap - 1;
+  int shift = 64 - __builtin_ctzll(cap);
   std::vector<uint64_t> table(cap, ~uint64_t(0));
+  // The slot of key: where it is, or the free slot where it goes.
+  auto slot_of = [&](uint64_t key) {
+    uint64_t s = (slot_hash(key) >> shift) & mask;
+    while (table[s] != ~uint64_t(0) && table[s] != key) s = (s + 1) & mask;
+    return s;
+  };
   std::vector<uint32_t> kept;
   kept.reserve(points.size() / 4 + 16);
   for (size_t i = 0; i < points.size(); ++i) {
-    const Eigen::Vector3i c = (points[i] * inv).array().floor().cast<int>();
-    const uint64_t key = voxel_key(c);
-    uint64_t s = (slot_hash(key) >> shift) & mask;
-    while (table[s] != ~uint64_t(0) && table[s] != key) s = (s + 1) & mask;
+    const uint64_t key = key_of(i);
+    const uint64_t s = slot_of(key);
     if (table[s] == key) continue;
     table[s] = key;
     kept.push_back(uint32_t(i));
+    if (2 * kept.size() > cap) {  // rehash the kept voxels into twice the slots
+      cap *= 2;
+      mask = cap - 1;
+      shift = 64 - __builtin_ctzll(cap);
+      table.assign(cap, ~uint64_t(0));
+      for (const uint32_t j : kept) {
+        const uint64_t kj = key_of(j);
+        table[slot_of(kj)] = kj;
+      }
+    }
   }
   return kept;
 }
@@ -95,28 +113,89 @@ void VoxelHashMap::build(const std::vector<Eigen::Vector3d>& points, double voxe
   points_ = &points;
   voxel_m_ = voxel_m;
   inv_voxel_ = 1.0 / voxel_m;
+  index_points();
   const size_t n = points.size();
-  const size_t cap = table_size_for(n);
-  mask_ = cap - 1;
-  const int shift = 64 - __builtin_ctzll(cap);
-  slot_key_.assign(cap, kEmpty);
-  slot_count_.assign(cap, 0);
-  slot_begin_.resize(cap);
-  point_slot_.resize(n);
-  voxels_ = 0;
-  // Pass 1: the slot of every point's voxel, and the voxels' counts.
-  for (size_t i = 0; i < n; ++i) {
-    const uint64_t key = voxel_key(voxel_of(points[i]));
-    uint64_t s = (slot_hash(key) >> shift) & mask_;
-    while (slot_key_[s] != kEmpty && slot_key_[s] != key) s = (s + 1) & mask_;
-    if (slot_key_[s] == kEmpty) {
-      slot_key_[s] = key;
-      ++voxels_;
+  normal_state_.assign(n, 0);
+  normals_.resize(n);
+  centroids_.resize(n);
+}
+
+void VoxelHashMap::rebuild_keeping_normals(const Eigen::Isometry3d& T_new_old, const std::vector<int>& from,
+                                           const std::vector<Eigen::Vector3d>& removed) {
+  assert(points_);
+  const std::vector<Eigen::Vector3d>& pts = *points_;
+  const size_t n = pts.size();
+  assert(points_->size() < std::numeric_limits<uint32_t>::max());
+  assert(n == from.size());
+  {  // the normals in the new order
+    state_scratch_.assign(n, 0);
+    normal_scratch_.resize(n);
+    centroid_scratch_.resize(n);
+    for (size_t j = 0; j < n; ++j) {
+      if (from[j] < 0) continue;
+      state_scratch_[j] = normal_state_[from[j]];
+      normal_scratch_[j] = normals_[from[j]];
+      centroid_scratch_[j] = centroids_[from[j]];
     }
-    ++slot_count_[s];
-    point_slot_[i] = uint32_t(s);
+    normal_state_.swap(state_scratch_);
+    normals_.swap(normal_scratch_);
+    centroids_.swap(centroid_scratch_);
+  }
+  if (!T_new_old.matrix().isIdentity(0.0)) {
+    const Eigen::Matrix3d R = T_new_old.linear();
+    for (size_t j = 0; j < n; ++j)
+      if (normal_state_[j] == 1) {
+        normals_[j] = R * normals_[j];
+        centroids_[j] = T_new_old * centroids_[j];
+      }
+  }
+  index_points();
+  if (normal_radius_m_ <= 0) return;
+  // Points within the normal radius of a removed or added point: their
+  // neighbourhood changed (a margin for rounding: rather one too many).
+  const double reach2 = normal_radius_m_ * normal_radius_m_ * (1.0 + 1e-9) + 1e-12;
+  auto invalidate_near = [&](const Eigen::Vector3d& q) {
+    for_each_near_point(q, normal_radius_m_, [&](int i, const Eigen::Vector3d& p) {
+      if ((p - q).squaredNorm() <= reach2) normal_state_[i] = 0;
+    });
+  };
+  for (const Eigen::Vector3d& q : removed) invalidate_near(q);
+  for (size_t j = 0; j < from.size(); ++j)
+    if (from[j] < 0) invalidate_near(pts[j]);
+}
+
+void VoxelHashMap::index_points() {
+  const std::vector<Eigen::Vector3d>& points = *points_;
+  const size_t n = points.size();
+  point_slot_.resize(n);
+  // The table holds the voxels, not the points: sized from the last build's
+  // voxel count (a sliding map changes little from one build to the next) or
+  // an eighth of the points, and doubled whenever half full — a small table
+  // stays in cache.
+  size_t cap = table_size_for(std::max(voxels_, n / 8));
+  for (;; cap *= 2) {
+    mask_ = cap - 1;
+    const int shift = 64 - __builtin_ctzll(cap);
+    slot_key_.assign(cap, kEmpty);
+    slot_count_.assign(cap, 0);
+    voxels_ = 0;
+    // Pass 1: the slot of every point's voxel, and the voxels' counts.
+    bool fits = true;
+    for (size_t i = 0; i < n && fits; ++i) {
+      const uint64_t key = voxel_key(voxel_of(points[i]));
+      uint64_t s = (slot_hash(key) >> shift) & mask_;
+      while (slot_key_[s] != kEmpty && slot_key_[s] != key) s = (s + 1) & mask_;
+      if (slot_key_[s] == kEmpty) {
+        slot_key_[s] = key;
+        fits = 2 * ++voxels_ <= cap;
+      }
+      ++slot_count_[s];
+      point_slot_[i] = uint32_t(s);
+    }
+    if (fits) break;
   }
   // Pass 2: counting sort of the points by slot.
+  slot_begin_.resize(cap);
   uint32_t running = 0;
   for (size_t s = 0; s < cap; ++s) {
     slot_begin_[s] = running;
@@ -125,9 +204,8 @@ void VoxelHashMap::build(const std::vector<Eigen::Vector3d>& points, double voxe
   order_.resize(n);
   for (size_t i = 0; i < n; ++i) order_[slot_begin_[point_slot_[i]]++] = uint32_t(i);
   for (size_t s = 0; s < cap; ++s) slot_begin_[s] -= slot_count_[s];
-  normal_state_.assign(n, 0);
-  normals_.resize(n);
-  centroids_.resize(n);
+  sorted_.resize(n);
+  for (size_t e = 0; e < n; ++e) sorted_[e] = points[order_[e]];
 }
 
 int VoxelHashMap::nearest(const Eigen::Vector3d& q, double max_dist_m, double* dist2_m2) const {
@@ -137,7 +215,6 @@ int VoxelHashMap::nearest(const Eigen::Vector3d& q, double max_dist_m, double* d
     if (dist2_m2) *dist2_m2 = best_d2;
     return best;
   }
-  const std::vector<Eigen::Vector3d>& pts = *points_;
   const Eigen::Vector3i c = voxel_of(q);
   const int r = std::max(1, int(std::ceil(max_dist_m * inv_voxel_)));
   // q's offset inside its voxel [m]: the distance from q to the voxel at
@@ -150,13 +227,12 @@ int VoxelHashMap::nearest(const Eigen::Vector3d& q, double max_dist_m, double* d
   auto scan_voxel = [&](const Eigen::Vector3i& v) {
     const int64_t s = find_slot(voxel_key(v));
     if (s < 0) return;
-    const uint32_t* it = order_.data() + slot_begin_[s];
-    const uint32_t* end = it + slot_count_[s];
-    for (; it != end; ++it) {
-      const double d2 = (pts[*it] - q).squaredNorm();
+    const uint32_t end = slot_begin_[s] + slot_count_[s];
+    for (uint32_t e = slot_begin_[s]; e != end; ++e) {
+      const double d2 = (sorted_[e] - q).squaredNorm();
       if (d2 < best_d2) {
         best_d2 = d2;
-        best = int(*it);
+        best = int(order_[e]);
       }
     }
   };
@@ -189,6 +265,14 @@ int VoxelHashMap::count_in_voxel(const Eigen::Vector3d& q) const {
 
 void VoxelHashMap::ensure_normals(const std::vector<int>& indices, double radius_m,
                                   int min_neighbours, int max_neighbours, double max_curvature) {
+  if (radius_m != normal_radius_m_ || min_neighbours != normal_min_neighbours_ ||
+      max_neighbours != normal_max_neighbours_ || max_curvature != normal_max_curvature_) {
+    std::fill(normal_state_.begin(), normal_state_.end(), uint8_t(0));  // computed otherwise
+    normal_radius_m_ = radius_m;
+    normal_min_neighbours_ = min_neighbours;
+    normal_max_neighbours_ = max_neighbours;
+    normal_max_curvature_ = max_curvature;
+  }
   // Collect the missing ones once (serially, so that no two threads write the
   // same normal), then compute them in parallel.
   todo_.clear();
@@ -207,8 +291,8 @@ void VoxelHashMap::ensure_normals(const std::vector<int>& indices, double radius
     // conditioned: the offsets are small).
     thread_local std::vector<std::pair<double, int>> near;
     near.clear();
-    for_each_near(c, radius_m, [&](int j) {
-      const double d2 = (pts[j] - c).squaredNorm();
+    for_each_near_point(c, radius_m, [&](int j, const Eigen::Vector3d& p) {
+      const double d2 = (p - c).squaredNorm();
       if (d2 <= r2) near.emplace_back(d2, j);
     });
     if (int(near.size()) > max_neighbours) {

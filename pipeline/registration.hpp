@@ -50,10 +50,19 @@ std::vector<Eigen::Vector3d> voxel_downsample(const std::vector<Eigen::Vector3d>
 // array; an open-addressing table voxel → range). Buffers are reused from one
 // build to the next, so the per-scan rebuild allocates nothing once sizes
 // settle. The point array is kept by pointer: it must stay alive and
-// unchanged until the next build().
+// unchanged until the next build() (or rebuild_keeping_normals()).
 class VoxelHashMap {
  public:
   void build(const std::vector<Eigen::Vector3d>& points, double voxel_m);
+  // Rebuilds over the same point array after its owner changed it, keeping
+  // the normals computed so far instead of dropping them: new point j was
+  // old point from[j] (-1: added), moved rigidly by
+  // T_new_old; `removed` holds the old points no longer in the array (in the
+  // new frame). A normal depends only on the points within the normal radius
+  // of its point, which a rigid motion does not change: it survives unless a
+  // point was added or removed within that radius.
+  void rebuild_keeping_normals(const Eigen::Isometry3d& T_new_old, const std::vector<int>& from,
+                               const std::vector<Eigen::Vector3d>& removed);
 
   double voxel_size() const { return voxel_m_; }
   size_t size() const { return points_ ? points_->size() : 0; }
@@ -65,8 +74,8 @@ class VoxelHashMap {
   int nearest(const Eigen::Vector3d& q, double max_dist_m, double* dist2_m2 = nullptr) const;
   // Number of points in the voxel holding q.
   int count_in_voxel(const Eigen::Vector3d& q) const;
-  // Calls f(index) for every point in the voxels within radius_m of q's voxel
-  // (a superset of the points within radius_m).
+  // Calls f(index) for every point in the voxels that reach within radius_m
+  // of q (a superset of the points within radius_m).
   template <class F>
   void for_each_near(const Eigen::Vector3d& q, double radius_m, F&& f) const;
 
@@ -76,8 +85,9 @@ class VoxelHashMap {
   // is valid when at least min_neighbours points are in reach, the surface
   // variation λ0 / (λ0 + λ1 + λ2) is at most max_curvature, and λ1 is at
   // least 5 % of the sum (a surface, not the line of one scan ring). Computed on demand and
-  // kept until the next build(): ensure_normals computes the missing ones
-  // among `indices` (in parallel); normal(i) is then ready.
+  // kept until the next build() (see rebuild_keeping_normals), or a call
+  // with other parameters: ensure_normals computes the missing ones among
+  // `indices` (in parallel); normal(i) is then ready.
   void ensure_normals(const std::vector<int>& indices, double radius_m, int min_neighbours,
                       int max_neighbours, double max_curvature);
   bool normal_valid(int i) const { return normal_state_[i] == 1; }
@@ -91,6 +101,10 @@ class VoxelHashMap {
     return (p * inv_voxel_).array().floor().cast<int>();
   }
   int64_t find_slot(uint64_t key) const;  // -1 when absent
+  void index_points();                    // the hash over *points_
+  // for_each_near, with f(index, point) (the point read from sorted_).
+  template <class F>
+  void for_each_near_point(const Eigen::Vector3d& q, double radius_m, F&& f) const;
 
   const std::vector<Eigen::Vector3d>* points_ = nullptr;
   double voxel_m_ = 1.0, inv_voxel_ = 1.0;
@@ -100,11 +114,17 @@ class VoxelHashMap {
   std::vector<uint32_t> slot_begin_;    // first entry in order_ of the slot's voxel
   std::vector<uint32_t> slot_count_;    // points in the slot's voxel
   std::vector<uint32_t> order_;         // point indices grouped by voxel
+  std::vector<Eigen::Vector3d> sorted_; // the points in order_'s order (a voxel's are contiguous)
   std::vector<uint32_t> point_slot_;    // build scratch: slot of each point
   std::vector<uint8_t> normal_state_;   // 0 not computed, 1 valid, 2 invalid
   std::vector<Eigen::Vector3d> normals_;
   std::vector<Eigen::Vector3d> centroids_;
+  // The parameters the normals were computed with (radius 0: none yet).
+  double normal_radius_m_ = 0.0, normal_max_curvature_ = 0.0;
+  int normal_min_neighbours_ = 0, normal_max_neighbours_ = 0;
   std::vector<int> todo_;               // ensure_normals scratch
+  std::vector<uint8_t> state_scratch_;  // rebuild_keeping_normals scratch
+  std::vector<Eigen::Vector3d> normal_scratch_, centroid_scratch_;
 };
 
 // Packs integer voxel coordinates (each within ±2^20) into one key.
@@ -116,19 +136,39 @@ inline uint64_t voxel_key(const Eigen::Vector3i& c) {
 }
 
 template <class F>
-void VoxelHashMap::for_each_near(const Eigen::Vector3d& q, double radius_m, F&& f) const {
+void VoxelHashMap::for_each_near_point(const Eigen::Vector3d& q, double radius_m, F&& f) const {
   if (!points_ || voxels_ == 0) return;
   const Eigen::Vector3i c = voxel_of(q);
   const int r = std::max(1, int(std::ceil(radius_m * inv_voxel_)));
-  for (int dx = -r; dx <= r; ++dx)
-    for (int dy = -r; dy <= r; ++dy)
+  // Voxels whose box lies beyond radius_m of q hold no point within it and
+  // are skipped (with a margin for rounding, so the points within radius_m
+  // and their order are those of the full (2r+1)³ block).
+  const Eigen::Vector3d off = q - c.cast<double>() * voxel_m_;  // q's offset inside its voxel [m]
+  auto gap = [&](int d, double fa) {
+    return d == 0 ? 0.0 : d > 0 ? (d - 1) * voxel_m_ + (voxel_m_ - fa) : (-d - 1) * voxel_m_ + fa;
+  };
+  const double reach2 = radius_m * radius_m * (1.0 + 1e-9) + 1e-12;
+  for (int dx = -r; dx <= r; ++dx) {
+    const double gx = gap(dx, off.x()), gx2 = gx * gx;
+    if (gx2 > reach2) continue;
+    for (int dy = -r; dy <= r; ++dy) {
+      const double gy = gap(dy, off.y()), gxy2 = gx2 + gy * gy;
+      if (gxy2 > reach2) continue;
       for (int dz = -r; dz <= r; ++dz) {
+        const double gz = gap(dz, off.z());
+        if (gxy2 + gz * gz > reach2) continue;
         const int64_t s = find_slot(voxel_key(c + Eigen::Vector3i(dx, dy, dz)));
         if (s < 0) continue;
-        const uint32_t* it = order_.data() + slot_begin_[s];
-        const uint32_t* end = it + slot_count_[s];
-        for (; it != end; ++it) f(int(*it));
+        const uint32_t end = slot_begin_[s] + slot_count_[s];
+        for (uint32_t e = slot_begin_[s]; e != end; ++e) f(int(order_[e]), sorted_[e]);
       }
+    }
+  }
+}
+
+template <class F>
+void VoxelHashMap::for_each_near(const Eigen::Vector3d& q, double radius_m, F&& f) const {
+  for_each_near_point(q, radius_m, [&](int i, const Eigen::Vector3d&) { f(i); });
 }
 
 // ---------------------------------------------------------------------------

@@ -5,7 +5,9 @@
 #include <Eigen/Dense>
 #include <omp.h>
 
+#include <algorithm>
 #include <fstream>
+#include <numeric>
 #include <iostream>
 #include <random>
 
@@ -91,6 +93,112 @@ TEST(VoxelHashMap, NormalsOfAPlane) {
     ASSERT_TRUE(map.normal_valid(i));
     EXPECT_NEAR(std::abs(map.normal(i).dot(n)), 1.0, 1e-9);
   }
+}
+
+TEST(VoxelDownsample, ManyVoxelsKeepTheFirstPointOfEach) {
+  // More voxels than the table starts with: it grows, the result does not change.
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<double> u(-20.0, 20.0);
+  std::vector<Eigen::Vector3d> pts(20000);
+  for (auto& p : pts) p = Eigen::Vector3d(u(rng), u(rng), u(rng));
+  std::vector<uint32_t> brute;
+  std::vector<Eigen::Vector3i> seen;
+  for (size_t i = 0; i < pts.size(); ++i) {
+    const Eigen::Vector3i c = (pts[i] / 2.0).array().floor().cast<int>();
+    if (std::find(seen.begin(), seen.end(), c) != seen.end()) continue;
+    seen.push_back(c);
+    brute.push_back(uint32_t(i));
+  }
+  ASSERT_GT(brute.size(), 20000u / 16);
+  EXPECT_EQ(voxel_downsample_indices(pts, 2.0), brute);
+}
+
+TEST(VoxelHashMap, ForEachNearVisitsEveryPointWithinTheRadius) {
+  std::mt19937 rng(4);
+  std::uniform_real_distribution<double> u(-5.0, 5.0);
+  std::vector<Eigen::Vector3d> pts(5000);
+  for (auto& p : pts) p = Eigen::Vector3d(u(rng), u(rng), u(rng));
+  VoxelHashMap map;
+  map.build(pts, 1.0);
+  for (int k = 0; k < 200; ++k) {
+    const Eigen::Vector3d q(u(rng), u(rng), u(rng));
+    std::vector<int> brute, visited;
+    for (size_t i = 0; i < pts.size(); ++i)
+      if ((pts[i] - q).squaredNorm() <= 1.5 * 1.5) brute.push_back(int(i));
+    map.for_each_near(q, 1.5, [&](int i) {
+      if ((pts[i] - q).squaredNorm() <= 1.5 * 1.5) visited.push_back(i);
+    });
+    std::sort(visited.begin(), visited.end());
+    EXPECT_EQ(visited, brute);
+  }
+}
+
+// Points on the faces of a box (planes, edges, corners: valid and invalid normals).
+std::vector<Eigen::Vector3d> box_surface(std::mt19937& rng, int n) {
+  std::uniform_real_distribution<double> u(-3.0, 3.0);
+  std::vector<Eigen::Vector3d> pts;
+  for (int i = 0; i < n; ++i) {
+    Eigen::Vector3d p(u(rng), u(rng), u(rng));
+    p(i % 3) = (i / 3) % 2 ? 3.0 : -3.0;
+    pts.push_back(p);
+  }
+  return pts;
+}
+
+// The normals of `a` (kept through rebuilds) equal those of a fresh index over the same points.
+void expect_same_normals(VoxelHashMap& a, const std::vector<Eigen::Vector3d>& pts) {
+  VoxelHashMap fresh;
+  fresh.build(pts, 1.0);
+  std::vector<int> all(pts.size());
+  std::iota(all.begin(), all.end(), 0);
+  fresh.ensure_normals(all, 1.5, 5, 30, 0.02);
+  a.ensure_normals(all, 1.5, 5, 30, 0.02);
+  int valid = 0;
+  for (int i : all) {
+    ASSERT_EQ(a.normal_valid(i), fresh.normal_valid(i)) << "point " << i;
+    if (!fresh.normal_valid(i)) continue;
+    ++valid;
+    EXPECT_NEAR(std::abs(a.normal(i).dot(fresh.normal(i))), 1.0, 1e-9);
+    EXPECT_LT((a.plane_point(i) - fresh.plane_point(i)).norm(), 1e-9);
+  }
+  EXPECT_GT(valid, int(pts.size()) / 2);
+  EXPECT_LT(valid, int(pts.size()));
+}
+
+TEST(VoxelHashMap, NormalsKeptThroughAMotionAndAnEditEqualFreshOnes) {
+  std::mt19937 rng(6);
+  std::vector<Eigen::Vector3d> pts = box_surface(rng, 6000);
+  VoxelHashMap map;
+  map.build(pts, 1.0);
+  std::vector<int> all(pts.size());
+  std::iota(all.begin(), all.end(), 0);
+  map.ensure_normals(all, 1.5, 5, 30, 0.02);
+
+  // A rigid motion: every normal moves with its point.
+  const Eigen::Isometry3d T = pose(10, -20, 35, {0.7, -1.3, 0.4});
+  for (auto& p : pts) p = T * p;
+  std::vector<int> from(all);
+  map.rebuild_keeping_normals(T, from, {});
+  expect_same_normals(map, pts);
+
+  // An edit: every third point removed, new points added on one face.
+  std::vector<Eigen::Vector3d> edited, removed;
+  from.clear();
+  for (size_t i = 0; i < pts.size(); ++i) {
+    if (i % 3 == 0 && pts[i].x() > 0) {
+      removed.push_back(pts[i]);
+      continue;
+    }
+    edited.push_back(pts[i]);
+    from.push_back(int(i));
+  }
+  for (const Eigen::Vector3d& p : box_surface(rng, 300)) {
+    edited.push_back(T * p);
+    from.push_back(-1);
+  }
+  pts = edited;  // the map's array, edited in place
+  map.rebuild_keeping_normals(Eigen::Isometry3d::Identity(), from, removed);
+  expect_same_normals(map, pts);
 }
 
 TEST(PointToPlane, AnalyticJacobianMatchesNumerical) {

@@ -5,6 +5,7 @@
 #include <Eigen/Dense>
 #include <cassert>
 #include <cmath>
+#include <numeric>
 #include <stdexcept>
 
 namespace gs {
@@ -75,18 +76,27 @@ void SlidingMap::move(const Eigen::Isometry3d& T_new_old, const Matrix6d& cov_xi
     // eq. (5): p' = R p + t
     points_[i] = R * p + t;
   }
-  rebuild_index();
+  // A rigid motion: the index's normals move with the points.
+  from_.resize(points_.size());
+  std::iota(from_.begin(), from_.end(), 0);
+  removed_.clear();
+  index_.rebuild_keeping_normals(T_new_old, from_, removed_);
+}
+
+void SlidingMap::prepare_scan(const std::vector<Eigen::Vector3d>& scan_sensor, const PointNoise& noise,
+                              std::vector<Eigen::Vector3d>& points, std::vector<Eigen::Matrix3d>& covariances) const {
+  const std::vector<uint32_t> keep = voxel_downsample_indices(scan_sensor, config_.scan_voxel_m);
+  points.resize(keep.size());
+  covariances.resize(keep.size());
+  for (size_t i = 0; i < keep.size(); ++i) {
+    points[i] = scan_sensor[keep[i]];
+    covariances[i] = sensor_point_covariance(points[i], noise);
+  }
 }
 
 MaintenanceStats SlidingMap::maintain(const std::vector<Eigen::Vector3d>& scan_sensor,
                                       const PointNoise& noise) {
-  const std::vector<uint32_t> keep = voxel_downsample_indices(scan_sensor, config_.scan_voxel_m);
-  scan_points_.resize(keep.size());
-  scan_cov_.resize(keep.size());
-  for (size_t i = 0; i < keep.size(); ++i) {
-    scan_points_[i] = scan_sensor[keep[i]];
-    scan_cov_[i] = sensor_point_covariance(scan_points_[i], noise);
-  }
+  prepare_scan(scan_sensor, noise, scan_points_, scan_cov_);
   return maintain(scan_points_, scan_cov_);
 }
 
@@ -124,47 +134,73 @@ MaintenanceStats SlidingMap::maintain(const std::vector<Eigen::Vector3d>& scan,
     }
 
   // Step 3: elimination — the trace test, or the range cut-off of ICP-Odom*.
+  // Step 4: unassociated scan points join the map, while their voxel has room.
+  // The index still holds the map before elimination: a voxel's room is
+  // max_points_per_voxel minus its count there, less its eliminated points,
+  // plus this step's additions — the net change per voxel is kept in a small
+  // open-addressing table, and the index is rebuilt once at the end.
   const bool by_range = config_.maintenance == "range";
   const double max_trace = config_.max_point_sigma_m * config_.max_point_sigma_m;
   const double max_r2 = config_.range_cutoff_m * config_.range_cutoff_m;
+  const double inv_voxel = 1.0 / config_.voxel_size_m;
+  drop_.assign(points_.size(), 0);
+  size_t dropped = 0;
+  for (size_t j = 0; j < points_.size(); ++j) {
+    drop_[j] = by_range ? points_[j].squaredNorm() > max_r2 : covariances_[j].trace() > max_trace;
+    dropped += drop_[j];
+  }
+  size_t cap = 64;
+  while (cap < 2 * (scan.size() + dropped)) cap <<= 1;
+  net_key_.assign(cap, ~uint64_t(0));
+  net_count_.assign(cap, 0);
+  const uint64_t mask = cap - 1;
+  auto net = [&](const Eigen::Vector3d& p) -> int& {  // the net change of p's voxel
+    const uint64_t key = voxel_key((p * inv_voxel).array().floor().cast<int>());
+    uint64_t s = (key * 0x9E3779B97F4A7C15ull >> 20) & mask;
+    while (net_key_[s] != ~uint64_t(0) && net_key_[s] != key) s = (s + 1) & mask;
+    net_key_[s] = key;
+    return net_count_[s];
+  };
+  for (size_t j = 0; j < points_.size(); ++j)
+    if (drop_[j]) --net(points_[j]);
+  add_.assign(scan.size(), 0);
+  for (long i = 0; i < n; ++i) {
+    if (match_[i] >= 0) continue;
+    if (by_range && scan[i].squaredNorm() > max_r2) continue;
+    int& change = net(scan[i]);
+    if (index_.count_in_voxel(scan[i]) + change >= config_.max_points_per_voxel) {
+      ++stats.voxel_full;
+      continue;
+    }
+    ++change;
+    add_[i] = 1;
+    ++stats.added;
+  }
+  // The edit, and where each point came from (the index keeps the normals
+  // of the points whose neighbourhood did not change).
+  from_.clear();
+  removed_.clear();
   size_t kept = 0;
   for (size_t j = 0; j < points_.size(); ++j) {
-    const bool drop = by_range ? points_[j].squaredNorm() > max_r2 : covariances_[j].trace() > max_trace;
-    if (drop) continue;
+    if (drop_[j]) {
+      removed_.push_back(points_[j]);
+      continue;
+    }
     points_[kept] = points_[j];
     covariances_[kept] = covariances_[j];
+    from_.push_back(int(j));
     ++kept;
   }
   stats.eliminated = int(points_.size() - kept);
   points_.resize(kept);
   covariances_.resize(kept);
-  rebuild_index();
-
-  // Step 4: unassociated scan points join the map, while their voxel has room.
-  // Counts of this step's additions per voxel: a small open-addressing table.
-  size_t cap = 64;
-  while (cap < 2 * scan.size()) cap <<= 1;
-  added_key_.assign(cap, ~uint64_t(0));
-  added_count_.assign(cap, 0);
-  const uint64_t mask = cap - 1;
-  const double inv_voxel = 1.0 / config_.voxel_size_m;
-  for (long i = 0; i < n; ++i) {
-    if (match_[i] >= 0) continue;
-    if (by_range && scan[i].squaredNorm() > max_r2) continue;
-    const uint64_t key = voxel_key((scan[i] * inv_voxel).array().floor().cast<int>());
-    uint64_t s = (key * 0x9E3779B97F4A7C15ull >> 20) & mask;
-    while (added_key_[s] != ~uint64_t(0) && added_key_[s] != key) s = (s + 1) & mask;
-    added_key_[s] = key;
-    if (index_.count_in_voxel(scan[i]) + added_count_[s] >= config_.max_points_per_voxel) {
-      ++stats.voxel_full;
-      continue;
+  for (long i = 0; i < n; ++i)
+    if (add_[i]) {
+      points_.push_back(scan[i]);
+      covariances_.push_back(scan_cov[i]);
+      from_.push_back(-1);
     }
-    ++added_count_[s];
-    points_.push_back(scan[i]);
-    covariances_.push_back(scan_cov[i]);
-    ++stats.added;
-  }
-  rebuild_index();
+  index_.rebuild_keeping_normals(Eigen::Isometry3d::Identity(), from_, removed_);
   stats.size = int(points_.size());
   return stats;
 }

@@ -33,7 +33,14 @@
 // lower: there the growth follows each scan's own Censi covariance, and a
 // point at 20 m can live up to ~4,000 scans on the floors alone, which is why
 // its observation-based map is barely smaller than the range-based one on
-// short, slow sessions (garage-small: 94 %; garage-demo: 43 %).
+// short, slow sessions (garage-small: 94 %; garage-demo: 43 %; the full
+// garage preset, 2610 scans over three levels: 25 %, 34k vs 137k points mean,
+// the 80 m cut-off keeping the other levels and the far end of each floor).
+//
+// The index's normals survive move() and maintain() (VoxelHashMap::
+// rebuild_keeping_normals): a rigid motion changes no neighbourhood, and a
+// maintenance only those within the normal radius of a point it removed or
+// added.
 #pragma once
 
 #include <Eigen/Core>
@@ -124,6 +131,11 @@ class SlidingMap {
   // The same with the downsampled points and their covariances given.
   MaintenanceStats maintain(const std::vector<Eigen::Vector3d>& scan_points,
                             const std::vector<Eigen::Matrix3d>& scan_covariances);
+  // The scan as the first maintain() makes it for the second: downsampled at
+  // scan_voxel_m, with the sensor covariance of each point (thread-safe: the
+  // odometry prepares the next scan while the map registers this one).
+  void prepare_scan(const std::vector<Eigen::Vector3d>& scan_sensor, const PointNoise& noise,
+                    std::vector<Eigen::Vector3d>& points, std::vector<Eigen::Matrix3d>& covariances) const;
 
   const SlidingMapConfig& config() const { return config_; }
   size_t size() const { return points_.size(); }
@@ -143,8 +155,11 @@ class SlidingMap {
   std::vector<int> match_;
   std::vector<Eigen::Vector3d> scan_points_;
   std::vector<Eigen::Matrix3d> scan_cov_;
-  std::vector<uint64_t> added_key_;
-  std::vector<uint16_t> added_count_;
+  std::vector<uint8_t> drop_, add_;
+  std::vector<int> from_;                 // maintain: old index of each point (-1: added)
+  std::vector<Eigen::Vector3d> removed_;  // maintain: the points eliminated
+  std::vector<uint64_t> net_key_;
+  std::vector<int> net_count_;
 };
 
 }  // namespace gs

@@ -1,7 +1,9 @@
 #include "stages/odometry/odometry.hpp"
 
 #include <algorithm>
+#include <array>
 #include <chrono>
+#include <future>
 #include <cmath>
 #include <map>
 #include <numeric>
@@ -143,6 +145,17 @@ nlohmann::json summary_json(const Summary& s, bool with_quantiles) {
   return j;
 }
 
+// One scan read and made ready for the registration and the maintenance.
+struct PreparedScan {
+  int points_in = 0;                       // finite points read
+  Vector6d twist = Vector6d::Zero();       // the constant-velocity twist it was compensated with
+  std::vector<Eigen::Vector3d> points;     // compensated, range-filtered (sensor frame at the stamp)
+  std::vector<Eigen::Vector3d> source;     // ... downsampled at icp_voxel_m: registered
+  std::vector<Eigen::Vector3d> map_points; // ... downsampled at scan_voxel_m: maintains the map
+  std::vector<Eigen::Matrix3d> map_covariances;
+  double ms = 0.0;                         // time taken [ms]
+};
+
 // Coarse-to-fine ICP: a wide kernel first (robust to a poor prediction, such
 // as the zero motion of the second scan), then the configured kernel from
 // there (precise: points matched across a corner no longer pull).
@@ -203,7 +216,6 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
   log::info("compensation: " + out.compensation);
 
   SlidingMap map(config.sliding_map);
-  std::vector<Eigen::Vector3d> points, source;
   Eigen::Isometry3d T_world_prev = Eigen::Isometry3d::Identity();
   Vector6d twist_prev = Vector6d::Zero();  // Log(T_{k-2,k-1}) / dt, [ω, v] [rad/s, m/s]
   Eigen::Vector3d velocity_prev = Eigen::Vector3d::Zero();  // world frame [m/s]
@@ -212,38 +224,65 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
   out.twists.reserve(n);
   out.scans.reserve(n);
 
+  // Step 1 for scan k, into `p`: read, compensate (twist: the constant
+  // velocity, when that is the compensation), range-filter, downsample for
+  // the registration and for the maintenance.
+  auto prepare = [&](size_t k, const Vector6d& twist, PreparedScan& p) {
+    const Clock::time_point t0 = Clock::now();
+    PointCloud raw = io::read_scan(session, k);
+    p.points_in = int(raw.size());
+    io::correct_vertical_angle(raw, config.vertical_angle_correction_deg);
+    p.twist = Vector6d::Zero();
+    PointCloud scan;
+    if (deskew.present() && raw.has_time()) {
+      const auto [lo, hi] = std::minmax_element(raw.time_s.begin(), raw.time_s.end());
+      scan = compensate(raw, deskew.sweep(session.stamps[k], *lo, *hi));
+    } else if (cv && raw.has_time()) {
+      p.twist = twist;
+      scan = compensate(raw, SweepMotion::constant_velocity(twist));
+    } else {
+      scan = std::move(raw);
+    }
+    range_filter(scan, config.min_range_m, config.max_range_m, p.points);
+    if (p.points.size() < 10)
+      throw InputError(session.scan_files[k], strf("scan %zu: only %zu points within %.1f .. %.1f m", k,
+                                                   p.points.size(), config.min_range_m, config.max_range_m));
+    p.source = voxel_downsample(p.points, config.icp_voxel_m);
+    map.prepare_scan(p.points, noise, p.map_points, p.map_covariances);
+    p.ms = ms_since(t0);
+  };
+  // Unless the compensation needs the previous scan's estimate (constant
+  // velocity), scan k+1 is prepared in a second thread while scan k is
+  // registered. `ahead` is declared after the buffers it fills: it is waited
+  // for first.
+  const bool read_ahead = !cv;
+  std::array<PreparedScan, 2> prepared;
+  std::future<void> ahead;
+  auto prepare_ahead = [&](size_t k) {
+    ahead = std::async(std::launch::async, [&, k] { prepare(k, Vector6d::Zero(), prepared[k % 2]); });
+  };
+  if (read_ahead) prepare_ahead(0);
+
   for (size_t k = 0; k < n; ++k) {
     const Clock::time_point t0 = Clock::now();
     ScanStats st;
     st.scan = k;
     st.stamp = session.stamps[k];
-    PointCloud raw = io::read_scan(session, k);
-    st.points_in = int(raw.size());
-    io::correct_vertical_angle(raw, config.vertical_angle_correction_deg);
-
-    // 1. Compensation to the stamp.
-    const double dt = k > 0 ? session.stamps[k] - session.stamps[k - 1] : 0.0;
-    Vector6d twist = Vector6d::Zero();
-    PointCloud scan;
-    if (deskew.present() && raw.has_time()) {
-      const auto [lo, hi] = std::minmax_element(raw.time_s.begin(), raw.time_s.end());
-      scan = compensate(raw, deskew.sweep(st.stamp, *lo, *hi));
-    } else if (cv && raw.has_time()) {
-      twist = twist_prev;
-      scan = compensate(raw, SweepMotion::constant_velocity(twist));
+    PreparedScan& scan = prepared[k % 2];
+    if (read_ahead) {
+      ahead.get();
+      if (k + 1 < n) prepare_ahead(k + 1);
     } else {
-      scan = std::move(raw);
+      prepare(k, twist_prev, scan);
     }
-    out.twists.push_back(twist);
-    range_filter(scan, config.min_range_m, config.max_range_m, points);
-    if (points.size() < 10)
-      throw InputError(session.scan_files[k], strf("scan %zu: only %zu points within %.1f .. %.1f m", k,
-                                                   points.size(), config.min_range_m, config.max_range_m));
-    source = voxel_downsample(points, config.icp_voxel_m);
-    st.points_used = int(source.size());
+    st.points_in = scan.points_in;
+    st.points_used = int(scan.source.size());
+    st.ms_read = scan.ms;
+    out.twists.push_back(scan.twist);
+    const std::vector<Eigen::Vector3d>& source = scan.source;
 
     if (k == 0) {
-      map.maintain(points, noise);
+      map.maintain(scan.map_points, scan.map_covariances);
       st.overlap = 1.0;
       st.map_points = int(map.size());
       out.trajectory.push_back({st.stamp, Eigen::Isometry3d::Identity()});
@@ -252,6 +291,7 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
       progress.tick();
       continue;
     }
+    const double dt = session.stamps[k] - session.stamps[k - 1];
 
     // 2. Prediction of T_{k-1,k}.
     const Eigen::Isometry3d T_prev_curr_guess =
@@ -259,7 +299,9 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
                          : se3_exp(twist_prev * dt);
 
     // 3. Scan-to-map registration: the map is in L_{k-1}, so T_map_scan = T_{k-1,k}.
+    const Clock::time_point t_icp = Clock::now();
     const IcpResult icp = register_coarse_to_fine(source, map.index(), T_prev_curr_guess, config, noise);
+    st.ms_icp = ms_since(t_icp);
     st.iterations = icp.iterations;
     st.residual_m = icp.rms_m;
     st.inliers = icp.inliers;
@@ -298,9 +340,11 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
 
     // 4. The map into L_k (eqs. 5–6: T_{k,k-1} = T_{k-1,k}⁻¹ with the
     // covariance of the inverse), then §IV-B maintenance with the scan.
+    const Clock::time_point t_map = Clock::now();
     map.move(T_prev_curr.inverse(), covariance_of_inverse(T_prev_curr, cov_map));
-    map.maintain(points, noise);
+    map.maintain(scan.map_points, scan.map_covariances);
     st.map_points = int(map.size());
+    st.ms_map = ms_since(t_map);
 
     out.edges.push_back({k - 1, k, T_prev_curr, cov});
     out.trajectory.push_back({st.stamp, T_world_curr});
@@ -381,11 +425,11 @@ void write_edges(const fs::path& file, const std::vector<Edge>& edges) {
 void write_scans_csv(const fs::path& file, const std::vector<ScanStats>& scans) {
   std::ostringstream out;
   out << "scan,stamp,points_in,points_used,map_points,iterations,residual_m,inliers,overlap,"
-         "sigma_pos_m,ms,converged,flag\n";
+         "sigma_pos_m,ms,converged,flag,ms_read,ms_icp,ms_map\n";
   for (const ScanStats& s : scans)
-    out << strf("%zu,%.9f,%d,%d,%d,%d,%.6f,%d,%.4f,%.6f,%.3f,%d,%s\n", s.scan, s.stamp, s.points_in,
-                s.points_used, s.map_points, s.iterations, s.residual_m, s.inliers, s.overlap,
-                s.sigma_pos_m, s.ms, s.converged ? 1 : 0, s.flag.c_str());
+    out << strf("%zu,%.9f,%d,%d,%d,%d,%.6f,%d,%.4f,%.6f,%.3f,%d,%s,%.3f,%.3f,%.3f\n", s.scan, s.stamp,
+                s.points_in, s.points_used, s.map_points, s.iterations, s.residual_m, s.inliers, s.overlap,
+                s.sigma_pos_m, s.ms, s.converged ? 1 : 0, s.flag.c_str(), s.ms_read, s.ms_icp, s.ms_map);
   write_file_atomic(file, out.str());
 }
 
@@ -428,13 +472,16 @@ void run(const OdometryConfig& config, StageContext& ctx) {
   ctx.qa.output(scans_file);
 
   // QA: counts, the paper's Table I–II columns, flags, NEES.
-  std::vector<double> map_sizes, ms, iterations, residuals;
+  std::vector<double> map_sizes, ms, ms_read, ms_icp, ms_map, iterations, residuals;
   size_t not_converged = 0, flagged = 0;
   nlohmann::json flagged_list = nlohmann::json::array();
   std::map<std::string, int> flag_counts;
   for (const ScanStats& s : r.scans) {
     map_sizes.push_back(s.map_points);
     ms.push_back(s.ms);
+    ms_read.push_back(s.ms_read);
+    ms_icp.push_back(s.ms_icp);
+    ms_map.push_back(s.ms_map);
     if (s.scan > 0) {
       iterations.push_back(s.iterations);
       residuals.push_back(s.residual_m);
@@ -461,6 +508,11 @@ void run(const OdometryConfig& config, StageContext& ctx) {
   q["map_points"] = summary_json(summarize(map_sizes), false);
   q["ms_per_scan"] = summary_json(summarize(ms), true);
   q["wall_ms_per_scan"] = n ? wall_ms / double(n) : 0.0;
+  q["ms_per_scan_parts"] = {{"read", summarize(ms_read).mean},
+                            {"icp", summarize(ms_icp).mean},
+                            {"map", summarize(ms_map).mean},
+                            {"note", "mean per scan: reading (decode, compensation, filter, downsampling), "
+                                     "registration, sliding-map move and maintenance [ms]"}};
   q["icp"] = {{"iterations_mean", summarize(iterations).mean},
               {"residual_m_mean", summarize(residuals).mean},
               {"not_converged", not_converged}};

@@ -157,6 +157,9 @@ struct ScanStats {
   double overlap = 0.0;    // inliers / points_used
   double sigma_pos_m = 0.0;  // sqrt(trace) of the calibrated translation covariance [m]
   double ms = 0.0;         // wall time of the scan, reading included [ms]
+  double ms_read = 0.0;    // ... of which reading, compensating, filtering, downsampling [ms]
+  double ms_icp = 0.0;     // ... registration [ms]
+  double ms_map = 0.0;     // ... sliding-map move and maintenance [ms]
   bool converged = true;
   std::string flag;        // "" or flags joined by '+'
 };

@@ -93,7 +93,8 @@ TEST(Odometry, BoxSessionFollowsTheGroundTruthWithValidOutputs) {
   ASSERT_EQ(scans.size(), 9u);
   EXPECT_EQ(scans[0],
             "scan,stamp,points_in,points_used,map_points,iterations,residual_m,inliers,overlap,"
-            "sigma_pos_m,ms,converged,flag");
+            "sigma_pos_m,ms,converged,flag,ms_read,ms_icp,ms_map");
+  EXPECT_TRUE(qa["quality"]["ms_per_scan_parts"].contains("icp"));
   // No compensation: the twists recorded for the later stages are zeros.
   const auto twists = gs::io::read_scan_twists(work / "odometry" / "scan_motion.csv");
   ASSERT_EQ(twists.size(), 8u);
