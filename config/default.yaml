@@ -233,7 +233,7 @@ loop-close:
   min_fitness: 0.4  # matched fraction of the source points at least
   min_overlap: 0.4  # symmetric overlap at least
   overlap_distance_m: 0.3  # a point overlaps when the other map has a point this close [m]
-  max_rms_m: 0.15  # point-to-plane RMS of the matches at most [m]
+  max_rms_m: 0.25  # point-to-plane RMS of the matches at most; the local maps keep points up to 0.2 m 1 sigma and the RMS is over every match within 1 m [m]
   max_correction_deg: 10.0  # ICP may turn the guess by at most this [deg]
   covariance:  # the accepted loop edge's covariance: Censi's, scaled and floored
     scale: 10.0  # factor on Censi's covariance (provisional, pending NEES calibration)

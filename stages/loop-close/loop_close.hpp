@@ -70,7 +70,7 @@ struct LoopCloseConfig {
   double min_fitness = 0.4;              // matched fraction of the source points at least
   double min_overlap = 0.4;              // symmetric overlap at least
   double overlap_distance_m = 0.3;       // a point overlaps when the other map has a point this close [m]
-  double max_rms_m = 0.15;               // point-to-plane RMS of the matches at most [m]
+  double max_rms_m = 0.25;               // point-to-plane RMS of the matches at most: the local maps keep points up to 0.2 m 1σ (sliding_map.max_point_sigma_m), and the RMS is over every match within 1 m; garage true loops 0.13-0.23 m [m]
   double max_correction_deg = 10.0;      // ICP may turn the guess by at most this [deg]
   CovarianceCalibration covariance;      // the accepted edge's covariance
   std::string loss = "cauchy";           // robust loss on the loop residuals: none | huber | cauchy
@@ -101,7 +101,7 @@ struct LoopCloseConfig {
     v("min_fitness", min_fitness, "matched fraction of the source points at least");
     v("min_overlap", min_overlap, "symmetric overlap at least");
     v("overlap_distance_m", overlap_distance_m, "a point overlaps when the other map has a point this close [m]");
-    v("max_rms_m", max_rms_m, "point-to-plane RMS of the matches at most [m]");
+    v("max_rms_m", max_rms_m, "point-to-plane RMS of the matches at most; the local maps keep points up to 0.2 m 1 sigma and the RMS is over every match within 1 m [m]");
     v("max_correction_deg", max_correction_deg, "ICP may turn the guess by at most this [deg]");
     v.section("covariance", covariance, "the accepted loop edge's covariance: Censi's, scaled and floored");
     v.choice("loss", loss, {"none", "huber", "cauchy"}, "robust loss on the loop residuals");
