@@ -5,3 +5,15 @@ target_link_libraries(groundslam_testing PUBLIC groundslam_io nlohmann_json::nlo
 groundslam_warnings(groundslam_testing)
 
 groundslam_test(e2e_test SOURCES e2e_test.cpp LIBS groundslam_io)
+
+# The maps read back with PCL and OctoMap (the receiving teams' libraries;
+# PCL only here, in one translation unit). PCL through pkg-config: Debian's
+# PCLConfig.cmake drags in VTK, whose targets fail to configure without MPI.
+pkg_check_modules(PCL_IO QUIET IMPORTED_TARGET pcl_io)
+find_package(octomap QUIET)
+if(PCL_IO_FOUND AND octomap_FOUND)
+  groundslam_test(maps_readback_test SOURCES maps_readback_test.cpp LIBS groundslam_io PkgConfig::PCL_IO ${OCTOMAP_LIBRARIES})
+  target_include_directories(maps_readback_test SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS})
+else()
+  message(WARNING "PCL (pkg-config pcl_io) or OctoMap not found: maps_readback_test is not built (scripts/install-deps installs them)")
+endif()
