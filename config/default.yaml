@@ -119,6 +119,7 @@ odometry:
     association_chi2: 11.34  # mahalanobis: gate on the squared distance (3 dof; 11.34 = 99 %)
     max_point_sigma_m: 0.2  # observation: drop a point once sqrt(trace cov) exceeds this [m]; 0.2 m: an unobserved point at 20 m lives ~22 s at 10 Hz standing still, at 80 m ~0.7 s
     range_cutoff_m: 80.0  # range: drop points farther from the sensor [m]
+    refresh_positions: false  # an associated point also takes its observation's position when that is tighter than the point was (beyond the paper's steps 1-4)
   covariance:  # Censi's covariance scale and floor (NEES-calibrated on garage-small)
     scale: 1.0  # factor on Censi's covariance (provisional, pending NEES calibration)
     min_sigma_translation_m: 0.001  # floor of the 1-sigma translation per axis, per scan [m]
@@ -144,6 +145,7 @@ keyframe-export:
     association_chi2: 11.34  # mahalanobis: gate on the squared distance (3 dof; 11.34 = 99 %)
     max_point_sigma_m: 0.2  # observation: drop a point once sqrt(trace cov) exceeds this [m]; 0.2 m: an unobserved point at 20 m lives ~22 s at 10 Hz standing still, at 80 m ~0.7 s
     range_cutoff_m: 80.0  # range: drop points farther from the sensor [m]
+    refresh_positions: true  # an associated point also takes its observation's position when that is tighter than the point was (beyond the paper's steps 1-4)
   vertical_angle_correction_deg: 0.0  # elevation-angle correction of the scans (as the odometry's) [deg]
   range_sigma_m: 0.0  # point noise along the ray; 0: session.yaml's, else 0.02 [m]
   angle_sigma_deg: 0.0  # point noise across the ray; 0: session.yaml's, else 0.086 [deg]

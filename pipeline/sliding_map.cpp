@@ -127,9 +127,17 @@ MaintenanceStats SlidingMap::maintain(const std::vector<Eigen::Vector3d>& scan,
 
   // Step 2: associated map points take their observation's covariance (in
   // scan order: the last observation of a map point wins, deterministically).
+  refreshed_.assign(points_.size(), 0);
+  refreshed_old_.clear();
   for (long i = 0; i < n; ++i)
     if (match_[i] >= 0) {
-      covariances_[match_[i]] = scan_cov[i];
+      const int j = match_[i];
+      if (config_.refresh_positions && scan_cov[i].trace() < covariances_[j].trace()) {
+        refreshed_old_.push_back(points_[j]);  // its old neighbourhood loses it: normals there are recomputed
+        refreshed_[j] = 1;
+        points_[j] = scan[i];
+      }
+      covariances_[j] = scan_cov[i];
       ++stats.associated;
     }
 
@@ -179,7 +187,7 @@ MaintenanceStats SlidingMap::maintain(const std::vector<Eigen::Vector3d>& scan,
   // The edit, and where each point came from (the index keeps the normals
   // of the points whose neighbourhood did not change).
   from_.clear();
-  removed_.clear();
+  removed_ = refreshed_old_;
   size_t kept = 0;
   for (size_t j = 0; j < points_.size(); ++j) {
     if (drop_[j]) {
@@ -188,7 +196,7 @@ MaintenanceStats SlidingMap::maintain(const std::vector<Eigen::Vector3d>& scan,
     }
     points_[kept] = points_[j];
     covariances_[kept] = covariances_[j];
-    from_.push_back(int(j));
+    from_.push_back(refreshed_[j] ? -1 : int(j));  // a moved point gets a new normal
     ++kept;
   }
   stats.eliminated = int(points_.size() - kept);

@@ -63,6 +63,12 @@ struct SlidingMapConfig {
   double association_chi2 = 11.34;          // mahalanobis: gate on d² (3 dof, 99 %)
   double max_point_sigma_m = 0.2;           // observation: drop when sqrt(trace Σ) exceeds this [m]
   double range_cutoff_m = 80.0;             // range: drop points farther from the sensor [m]
+  // Beyond the paper (steps 1–4 reset only the covariance): an associated
+  // point also takes its observation's position when that observation is
+  // tighter than the point was (seen nearer). Keeps the long-range first
+  // sighting of the ground (range bias, elevation error) from outliving a
+  // close look at it.
+  bool refresh_positions = false;
   template <class V>
   void visit(V& v) {
     v.choice("maintenance", maintenance, {"observation", "range"},
@@ -80,6 +86,8 @@ struct SlidingMapConfig {
       "observation: drop a point once sqrt(trace cov) exceeds this [m]; 0.2 m: an unobserved "
       "point at 20 m lives ~22 s at 10 Hz standing still, at 80 m ~0.7 s");
     v("range_cutoff_m", range_cutoff_m, "range: drop points farther from the sensor [m]");
+    v("refresh_positions", refresh_positions,
+      "an associated point also takes its observation's position when that is tighter than the point was (beyond the paper's steps 1-4)");
   }
 };
 
@@ -155,6 +163,8 @@ class SlidingMap {
   std::vector<int> match_;
   std::vector<Eigen::Vector3d> scan_points_;
   std::vector<Eigen::Matrix3d> scan_cov_;
+  std::vector<uint8_t> refreshed_;            // step 2 moved this map point (refresh_positions)
+  std::vector<Eigen::Vector3d> refreshed_old_;  // ... from here
   std::vector<uint8_t> drop_, add_;
   std::vector<int> from_;                 // maintain: old index of each point (-1: added)
   std::vector<Eigen::Vector3d> removed_;  // maintain: the points eliminated

@@ -151,6 +151,29 @@ TEST(SlidingMap, KeepsReobservedPointsDropsUnobservedOnes) {
 }
 
 // The lifetimes the header documents for the defaults.
+// refresh_positions (beyond the paper): a point first seen far away, 10 cm
+// off, seen again from nearby takes the nearer observation's position; the
+// paper's steps 1–4 keep the first one. A farther observation never moves it.
+TEST(SlidingMap, RefreshPositionsTakesTheTighterObservation) {
+  const PointNoise noise{0.02, 0.0015};
+  for (const bool refresh : {false, true}) {
+    SlidingMapConfig config;
+    config.refresh_positions = refresh;
+    SlidingMap map(config);
+    map.maintain({Eigen::Vector3d(30.0, 0.0, -1.70)}, noise);  // far, 10 cm high
+    // The sensor drives 25 m towards it: the point is now 5 m ahead.
+    map.move(make_pose(Eigen::Vector3d(-25.0, 0, 0), Eigen::Quaterniond::Identity()), Matrix6d::Zero());
+    map.maintain({Eigen::Vector3d(5.0, 0.0, -1.80)}, noise);
+    ASSERT_EQ(map.size(), 1u);
+    EXPECT_NEAR(map.points()[0].z(), refresh ? -1.80 : -1.70, 1e-12) << "refresh " << refresh;
+    // A farther observation of it does not move it back.
+    map.move(make_pose(Eigen::Vector3d(10.0, 0, 0), Eigen::Quaterniond::Identity()), Matrix6d::Zero());
+    map.maintain({Eigen::Vector3d(15.0, 0.0, -1.75)}, noise);
+    ASSERT_EQ(map.size(), 1u);
+    EXPECT_NEAR(map.points()[0].z(), refresh ? -1.80 : -1.70, 1e-12) << "refresh " << refresh;
+  }
+}
+
 TEST(SlidingMap, DocumentedLifetimesOfUnobservedPoints) {
   const SlidingMapConfig config;
   const Matrix6d pose_cov = calibrate_covariance(Matrix6d::Zero(), CovarianceCalibration{});

@@ -211,9 +211,11 @@ ReplaySettings replay_settings(const KeyframeExportConfig& config, const fs::pat
     } catch (const ConfigError& e) {
       throw InputError(odometry_config, e.what());
     }
+    s.sliding_map.refresh_positions = config.sliding_map.refresh_positions;  // the replay's own (see the header)
     PresentKeys present{map_node, {}};
     s.sliding_map.visit(present);
-    for (const std::string& k : present.keys) s.from_odometry.push_back(prefix + "." + k);
+    for (const std::string& k : present.keys)
+      if (k != "refresh_positions") s.from_odometry.push_back(prefix + "." + k);
   }
   find_vertical_correction(odo, "", odometry_config, &s.vertical_correction_deg, &s.from_odometry);
   // Range limits of the scans fed to the map, at the section's top level.

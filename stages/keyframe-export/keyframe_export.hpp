@@ -70,7 +70,15 @@ struct KeyframeThresholds {
 struct KeyframeExportConfig {
   KeyframeThresholds keyframes;             // key-frame selection
   std::string replay_settings = "odometry"; // odometry | own
-  SlidingMapConfig sliding_map;             // the map maintenance replayed (defaults as the odometry's)
+  // The map maintenance replayed (defaults as the odometry's, but for
+  // refresh_positions: on here, and never taken from the odometry — the
+  // local maps feed the ground fits, which the first long-range sighting of
+  // the ground would bias; garage Ground-Odom z 0.073 -> 0.038 m).
+  SlidingMapConfig sliding_map = [] {
+    SlidingMapConfig c;
+    c.refresh_positions = true;
+    return c;
+  }();
   double vertical_angle_correction_deg = 0.0;  // elevation-angle correction of the scans [deg]
   double range_sigma_m = 0.0;               // point noise along the ray (0: session.yaml's, else 0.02) [m]
   double angle_sigma_deg = 0.0;             // point noise across it (0: session.yaml's, else 0.086) [deg]
