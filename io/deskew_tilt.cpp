@@ -38,7 +38,7 @@ std::vector<std::pair<double, double>> read_tilt_sigma(const fs::path& file) {
     if (line.empty() || line[0] == '#') continue;
     std::istringstream ss(line);
     double t, s;
-    if (!(ss >> t >> s) || !(s >= 0) || (!out.empty() && t < out.back().first))
+    if (!(ss >> t >> s) || !std::isfinite(t) || !(s >= 0 && std::isfinite(s)) || (!out.empty() && t < out.back().first))
       throw InputError(file, strf("line %d: expected 'stamp sigma_deg' with increasing stamps and sigma >= 0", n));
     out.emplace_back(t, s);
   }
@@ -47,12 +47,14 @@ std::vector<std::pair<double, double>> read_tilt_sigma(const fs::path& file) {
 
 std::vector<pose_graph::TiltObservation> tilt_priors(const Keyframes& keyframes, const Trajectory& motion,
                                                      const std::vector<std::pair<double, double>>& ekf_sigma,
-                                                     const StampedPose& odometry_first, double sigma_deg) {
+                                                     double sigma_deg) {
   std::vector<pose_graph::TiltObservation> out;
   Eigen::Matrix3d R_odom_lidar0;
-  if (!orientation_at(motion, odometry_first.stamp, &R_odom_lidar0)) return out;
+  if (keyframes.keyframes.empty()) return out;
+  const Keyframe& first = keyframes.keyframes.front();
+  if (!orientation_at(motion, first.stamp, &R_odom_lidar0)) return out;
   const Eigen::Vector3d up_world =
-      (odometry_first.T.linear() * R_odom_lidar0.transpose() * Eigen::Vector3d::UnitZ()).normalized();
+      (first.T_world_kf.linear() * R_odom_lidar0.transpose() * Eigen::Vector3d::UnitZ()).normalized();
   for (const Keyframe& k : keyframes.keyframes) {
     Eigen::Matrix3d R;
     if (!orientation_at(motion, k.stamp, &R)) continue;
@@ -68,10 +70,13 @@ std::vector<pose_graph::TiltObservation> tilt_priors(const Keyframes& keyframes,
   return out;
 }
 
-std::vector<pose_graph::TiltObservation> read_tilt_priors(const fs::path& motion_file, const fs::path& tilt_file,
-                                                          const Keyframes& keyframes, const StampedPose& odometry_first,
+DeskewTiltFiles deskew_tilt_files(const fs::path& work) {
+  return {work / "deskew" / "motion.tum", work / "deskew" / "tilt_sigma.txt"};
+}
+
+std::vector<pose_graph::TiltObservation> read_tilt_priors(const DeskewTiltFiles& files, const Keyframes& keyframes,
                                                           double sigma_deg) {
-  return tilt_priors(keyframes, read_tum(motion_file), read_tilt_sigma(tilt_file), odometry_first, sigma_deg);
+  return tilt_priors(keyframes, read_tum(files.motion), read_tilt_sigma(files.sigma), sigma_deg);
 }
 
 }  // namespace gs::io

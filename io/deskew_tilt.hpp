@@ -16,21 +16,26 @@ namespace gs::io {
 
 // Tilt priors for the key-frames from the deskew motion (T_odom_lidar at
 // high rate, odom gravity-aligned): up_kf = R_odom_lidar(t_k)ᵀ e_z, and the
-// world's up through the odometry's first pose (world = its frame):
-// up_world = R_world_lidar(t_0) R_odom_lidar(t_0)ᵀ e_z. Key-frames outside the
-// motion's time span get none.
+// world's up through the first key-frame's pose (scan 0, which defines the
+// world): up_world = R_world_kf0 R_odom_lidar(t_0)ᵀ e_z. Key-frames outside
+// the motion's time span get none.
 // σ_k = sqrt(σ_ekf(t_k)² + sigma_deg²), σ_ekf from `ekf_sigma` (stamp, σ [deg],
 // the stamps of `motion`).
 std::vector<pose_graph::TiltObservation> tilt_priors(const Keyframes& keyframes, const Trajectory& motion,
                                                      const std::vector<std::pair<double, double>>& ekf_sigma,
-                                                     const StampedPose& odometry_first, double sigma_deg);
+                                                     double sigma_deg);
 // deskew/tilt_sigma.txt: "stamp sigma_deg" lines; InputError naming the file.
 std::vector<std::pair<double, double>> read_tilt_sigma(const std::filesystem::path& file);
 
+// WORK/deskew's motion and tilt files; present() when deskew wrote both (mode imu with an IMU).
+struct DeskewTiltFiles {
+  std::filesystem::path motion, sigma;
+  bool present() const { return std::filesystem::exists(motion) && std::filesystem::exists(sigma); }
+};
+DeskewTiltFiles deskew_tilt_files(const std::filesystem::path& work);
+
 // Both files read, then tilt_priors(); InputError naming the file.
-std::vector<pose_graph::TiltObservation> read_tilt_priors(const std::filesystem::path& motion_file,
-                                                          const std::filesystem::path& tilt_file,
-                                                          const Keyframes& keyframes, const StampedPose& odometry_first,
+std::vector<pose_graph::TiltObservation> read_tilt_priors(const DeskewTiltFiles& files, const Keyframes& keyframes,
                                                           double sigma_deg);
 
 }  // namespace gs::io

@@ -92,6 +92,14 @@ TEST(PoseGraph, ComposeCovarianceOfAChain) {
 // A straight drive on a level floor: key-frames every 2 m, the LiDAR 1.8 m up.
 // The odometry edges carry a pitch bias (the paper's "upward bowl", Fig. 1a):
 // integrated, the trajectory climbs. Each key-frame observes the floor.
+// ground-fit's Σ_Π of an observation Π: σ 1 cm along the normal, the
+// normal's tilt σ 0.1° (its sigma floors) times ‖Π‖ across it.
+Eigen::Matrix3d fit_covariance(const Eigen::Vector3d& cp) {
+  const Eigen::Vector3d u = cp.normalized();
+  const double s_d = 0.01, s_t = cp.norm() * 0.1 * M_PI / 180;
+  return s_d * s_d * u * u.transpose() + s_t * s_t * (Eigen::Matrix3d::Identity() - u * u.transpose());
+}
+
 struct DriftScene {
   std::vector<Eigen::Isometry3d> truth;
   Graph graph;
@@ -123,11 +131,7 @@ DriftScene drift_scene(int n, double pitch_bias_rad) {
     o.keyframe = k;
     const Eigen::Vector3d n_k = Tk.linear().transpose() * Eigen::Vector3d::UnitZ();
     o.cp_kf = -Tk.translation().z() * n_k;
-    // ground-fit's Σ_Π: σ 1 cm along the normal, the normal's tilt σ 0.1° (its
-    // sigma floors) times ‖Π‖ across it.
-    const Eigen::Vector3d u = o.cp_kf.normalized();
-    const double s_d = 0.01, s_t = o.cp_kf.norm() * 0.1 * M_PI / 180;
-    o.cov = s_d * s_d * u * u.transpose() + s_t * s_t * (Eigen::Matrix3d::Identity() - u * u.transpose());
+    o.cov = fit_covariance(o.cp_kf);
     lm.observations.push_back(o);
   }
   lm.cp_anchor = lm.observations[0].cp_kf;
@@ -222,9 +226,7 @@ GarageScene garage_scene() {
     o.keyframe = int(k);
     const Eigen::Vector3d u_true = Tk.linear().transpose() * Eigen::Vector3d::UnitZ();
     const Eigen::Vector3d cp = -(Tk.translation().z() + 1.8) * u_true;
-    const Eigen::Vector3d u = cp.normalized();
-    const double s_d = 0.01, s_t = cp.norm() * 0.1 * M_PI / 180;
-    o.cov = s_d * s_d * u * u.transpose() + s_t * s_t * (Eigen::Matrix3d::Identity() - u * u.transpose());
+    o.cov = fit_covariance(cp);
     const Eigen::LLT<Eigen::Matrix3d> llt(o.cov);
     o.cp_kf = cp + llt.matrixL() * Eigen::Vector3d(g(rng), g(rng), g(rng));
     lm.observations.push_back(o);
@@ -462,9 +464,7 @@ TwoFloorScene two_floor_scene() {
       o.keyframe = int(k);
       const double floor_z = floor == 0 ? -1.8 : -4.8;
       o.cp_kf = -(Tk.translation().z() - floor_z) * (Tk.linear().transpose() * Eigen::Vector3d::UnitZ());
-      const Eigen::Vector3d u = o.cp_kf.normalized();
-      const double s_d = 0.01, s_t = o.cp_kf.norm() * 0.1 * M_PI / 180;
-      o.cov = s_d * s_d * u * u.transpose() + s_t * s_t * (Eigen::Matrix3d::Identity() - u * u.transpose());
+      o.cov = fit_covariance(o.cp_kf);
       lm.observations.push_back(o);
     }
     // Associate's initial CP: the anchor's observation.

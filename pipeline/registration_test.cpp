@@ -20,21 +20,8 @@ namespace {
 
 constexpr double kDeg = M_PI / 180.0;
 
-Eigen::Isometry3d pose(double roll_deg, double pitch_deg, double yaw_deg, const Eigen::Vector3d& t) {
-  Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
-  T.linear() = (Eigen::AngleAxisd(yaw_deg * kDeg, Eigen::Vector3d::UnitZ()) *
-                Eigen::AngleAxisd(pitch_deg * kDeg, Eigen::Vector3d::UnitY()) *
-                Eigen::AngleAxisd(roll_deg * kDeg, Eigen::Vector3d::UnitX()))
-                   .toRotationMatrix();
-  T.translation() = t;
-  return T;
-}
-
-// Translation [m] and rotation [deg] of T_a⁻¹ T_b.
-std::pair<double, double> pose_error(const Eigen::Isometry3d& a, const Eigen::Isometry3d& b) {
-  const Eigen::Isometry3d d = a.inverse() * b;
-  return {d.translation().norm(), rotation_angle(d.linear()) / kDeg};
-}
+using test_scene::pose;
+using test_scene::pose_error;
 
 TEST(SensorPointCovariance, RangeAlongTheRayAngleAcross) {
   const PointNoise noise{0.02, 0.001};

@@ -7,8 +7,10 @@
 #include <cmath>
 #include <limits>
 #include <random>
+#include <utility>
 #include <vector>
 
+#include "pipeline/geometry.hpp"
 #include "pipeline/registration.hpp"
 
 namespace gs::test_scene {
@@ -83,6 +85,24 @@ inline std::vector<Eigen::Vector3d> scan(const Room& room, const Eigen::Isometry
     }
   }
   return out;
+}
+
+// A pose from roll, pitch, yaw [deg] (applied x, then y, then z) and t [m].
+inline Eigen::Isometry3d pose(double roll_deg, double pitch_deg, double yaw_deg, const Eigen::Vector3d& t) {
+  const double deg = M_PI / 180.0;
+  Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+  T.linear() = (Eigen::AngleAxisd(yaw_deg * deg, Eigen::Vector3d::UnitZ()) *
+                Eigen::AngleAxisd(pitch_deg * deg, Eigen::Vector3d::UnitY()) *
+                Eigen::AngleAxisd(roll_deg * deg, Eigen::Vector3d::UnitX()))
+                   .toRotationMatrix();
+  T.translation() = t;
+  return T;
+}
+
+// Translation [m] and rotation [deg] of T_a⁻¹ T_b.
+inline std::pair<double, double> pose_error(const Eigen::Isometry3d& a, const Eigen::Isometry3d& b) {
+  const Eigen::Isometry3d d = a.inverse() * b;
+  return {d.translation().norm(), rotation_angle(d.linear()) * 180.0 / M_PI};
 }
 
 }  // namespace gs::test_scene

@@ -11,6 +11,7 @@
 #include <octomap/OcTree.h>
 
 #include <fstream>
+#include <regex>
 
 #include "io/pcd.hpp"
 #include "tests/testing.hpp"
@@ -53,15 +54,17 @@ TEST(Maps, LoadBackInPclAndOctomap) {
 
   std::ifstream cfg(work / "assemble-map" / "config.yaml");
   const std::string text((std::istreambuf_iterator<char>(cfg)), std::istreambuf_iterator<char>());
+  std::smatch m;
+  ASSERT_TRUE(std::regex_search(text, m, std::regex("octree_resolution_m: *([0-9.eE+-]+)"))) << text;
+  const double resolution_m = std::stod(m[1].str());
   for (const auto& e : fs::directory_iterator(work / "assemble-map")) {
     if (e.path().extension() != ".bt") continue;
     ++trees;
     octomap::OcTree tree(0.1);
     ASSERT_TRUE(tree.readBinary(e.path().string())) << e.path();
     EXPECT_GT(tree.getNumLeafNodes(), 0u) << e.path();
-    EXPECT_NE(text.find("octree_resolution_m: " + std::to_string(tree.getResolution()).substr(0, 3)), std::string::npos)
-        << e.path() << ": resolution " << tree.getResolution();
-    // Occupied cells lie where the points are (one cell of slack).
+    EXPECT_NEAR(tree.getResolution(), resolution_m, 1e-9) << e.path();
+    // Occupied cells lie where the points are (two cells of slack).
     const double slack = 2 * tree.getResolution();
     for (auto it = tree.begin_leafs(); it != tree.end_leafs(); ++it) {
       if (!tree.isNodeOccupied(*it)) continue;
@@ -69,7 +72,6 @@ TEST(Maps, LoadBackInPclAndOctomap) {
       EXPECT_TRUE(c.x() > lo.x() - slack && c.x() < hi.x() + slack && c.y() > lo.y() - slack &&
                   c.y() < hi.y() + slack && c.z() > lo.z() - slack && c.z() < hi.z() + slack)
           << e.path() << ": occupied cell at " << c;
-      break;
     }
   }
   EXPECT_GE(trees, 1) << "no OctoMap in " << (work / "assemble-map");

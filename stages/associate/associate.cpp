@@ -354,13 +354,12 @@ Association run(const AssociateConfig& config, StageContext& ctx) {
   const fs::path planes_file = ctx.work / "ground-fit" / "planes.json";
   io::Keyframes kfs = io::read_keyframes(kf_file);
   ctx.qa.input(kf_file, "keyframes");
-  const fs::path motion_file = ctx.work / "deskew" / "motion.tum", tilt_file = ctx.work / "deskew" / "tilt_sigma.txt";
+  const io::DeskewTiltFiles tilt_files = io::deskew_tilt_files(ctx.work);
   bool levelled = false;
-  if (config.level_with_tilt && !kfs.keyframes.empty() && fs::exists(motion_file) && fs::exists(tilt_file)) {
-    const io::Keyframe& k0 = kfs.keyframes.front();
-    const auto tilts = io::read_tilt_priors(motion_file, tilt_file, kfs, {k0.stamp, k0.T_world_kf}, config.tilt_sigma_deg);
-    ctx.qa.input(motion_file, "deskew motion (gravity-referenced tilt)");
-    ctx.qa.input(tilt_file, "deskew tilt sigma");
+  if (config.level_with_tilt && tilt_files.present()) {
+    const auto tilts = io::read_tilt_priors(tilt_files, kfs, config.tilt_sigma_deg);
+    ctx.qa.input(tilt_files.motion, "deskew motion (gravity-referenced tilt)");
+    ctx.qa.input(tilt_files.sigma, "deskew tilt sigma");
     if (!tilts.empty()) kfs = level_keyframes(kfs, tilts), levelled = true;
   }
   ctx.qa.quality()["levelled_with_tilt"] = levelled;

@@ -228,12 +228,16 @@ Result run(const LoopCloseConfig& config, StageContext& ctx) {
 
   const json opt = io::read_artifact(opt_file, "groundslam.keyframes_optimized", 1);
   ctx.qa.input(opt_file, "Ground-Odom graph");
-  const json opt_solver = opt.value("solver", json::object());
   pose_graph::Graph graph;
   bool ground = true;
+  std::string plane_residual = "cp";  // the ground factors as optimize solved them
+  double parallel_floors_sigma_deg = 0.0;
   try {
     graph = pose_graph::graph_from_json(opt.at("graph"), opt_file);
     ground = opt.at("ground").get<bool>();
+    const json solver = opt.value("solver", json::object());
+    plane_residual = solver.value("plane_residual", plane_residual);
+    parallel_floors_sigma_deg = solver.value("parallel_floors_sigma_deg", parallel_floors_sigma_deg);
   } catch (const json::exception& e) {
     throw InputError(opt_file, std::string("malformed: ") + e.what());
   }
@@ -302,8 +306,8 @@ Result run(const LoopCloseConfig& config, StageContext& ctx) {
     so.plane_loss = config.plane_loss;
     so.plane_loss_scale = config.plane_loss_scale;
     // The ground factors as optimize solved them (its tilt priors are in the graph).
-    so.plane_residual = opt_solver.value("plane_residual", std::string("cp"));
-    so.parallel_floors_sigma_deg = opt_solver.value("parallel_floors_sigma_deg", 0.0);
+    so.plane_residual = plane_residual;
+    so.parallel_floors_sigma_deg = parallel_floors_sigma_deg;
     so.threads = ctx.threads;
     result.solve = pose_graph::optimize(graph, so);
     if (!result.solve.usable) throw std::runtime_error("Ceres returned no usable solution: " + result.solve.termination);
@@ -328,7 +332,7 @@ Result run(const LoopCloseConfig& config, StageContext& ctx) {
     so.use_planes = ground;
     so.landmark_frame = config.landmark_frame;
     so.min_world_cp_norm_m = config.min_world_cp_norm_m;
-    so.parallel_floors_sigma_deg = opt_solver.value("parallel_floors_sigma_deg", 0.0);
+    so.parallel_floors_sigma_deg = parallel_floors_sigma_deg;
     result.solve.before = result.solve.after = pose_graph::evaluate(graph, so);
   }
 

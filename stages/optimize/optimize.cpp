@@ -271,17 +271,16 @@ Result run(const OptimizeConfig& config, StageContext& ctx) {
   if (!config.ground) log::info("ground factors off (ICP-Odom): the result equals the odometry");
 
   // Tilt priors: only from an EKF that saw gravity (deskew mode imu).
-  const fs::path motion_file = ctx.work / "deskew" / "motion.tum";
-  const fs::path tilt_file = ctx.work / "deskew" / "tilt_sigma.txt";
-  if (config.tilt_prior && fs::exists(motion_file) && fs::exists(tilt_file) && !odom.empty()) {
-    graph.tilts = io::read_tilt_priors(motion_file, tilt_file, kfs, odom.front(), config.tilt_sigma_deg);
-    ctx.qa.input(motion_file, "deskew motion (gravity-referenced tilt)");
-    ctx.qa.input(tilt_file, "deskew tilt sigma");
+  const io::DeskewTiltFiles tilt_files = io::deskew_tilt_files(ctx.work);
+  if (config.tilt_prior && tilt_files.present()) {
+    graph.tilts = io::read_tilt_priors(tilt_files, kfs, config.tilt_sigma_deg);
+    ctx.qa.input(tilt_files.motion, "deskew motion (gravity-referenced tilt)");
+    ctx.qa.input(tilt_files.sigma, "deskew tilt sigma");
     if (graph.tilts.size() < kfs.keyframes.size())
       ctx.qa.warn(strf("tilt priors for %zu of %zu key-frames: the others are outside %s", graph.tilts.size(),
-                       kfs.keyframes.size(), motion_file.c_str()));
+                       kfs.keyframes.size(), tilt_files.motion.c_str()));
   } else if (config.tilt_prior) {
-    log::info("no " + tilt_file.string() + " (deskew did not run in mode imu): no tilt priors");
+    log::info("no " + tilt_files.sigma.string() + " (deskew did not run in mode imu): no tilt priors");
   }
 
   pose_graph::SolverOptions options = solver_options(config, ctx.threads);
