@@ -499,6 +499,10 @@ IcpResult register_point_to_plane(const std::vector<Eigen::Vector3d>& source,
       break;
     }
   }
+  if (!result.converged && result.iterations == config.max_iterations &&
+      result.last_step_deg * kPi / 180.0 < config.settled_factor * eps_rot &&
+      result.last_step_m < config.settled_factor * config.convergence_translation_m)
+    result.converged = result.settled = true;
 
   // Diagnostics and covariance at the estimate.
   associate(T);

@@ -185,6 +185,11 @@ struct IcpConfig {
   double normal_max_curvature = 0.1;            // surface variation above this: not planar, no match
   double convergence_translation_m = 1e-4;      // converged when an update moves less than this [m]
   double convergence_rotation_deg = 1e-3;       // ... and turns less than this [deg]
+  // Out of iterations with the last update below settled_factor times the
+  // convergence thresholds: the estimate creeps by a fraction of a
+  // millimetre (a near limit cycle of the correspondences), it has not
+  // failed; accepted as converged and reported as settled.
+  double settled_factor = 10.0;
   int min_inliers = 30;                         // fewer matches: not converged
   template <class V>
   void visit(V& v) {
@@ -203,6 +208,9 @@ struct IcpConfig {
     v("convergence_translation_m", convergence_translation_m,
       "converged when an update moves less than this [m]");
     v("convergence_rotation_deg", convergence_rotation_deg, "... and turns less than this [deg]");
+    v("settled_factor", settled_factor,
+      "out of iterations with the last update below this multiple of the convergence thresholds: "
+      "accepted as converged (settled); 1: off");
     v("min_inliers", min_inliers, "fewer matches: not converged");
   }
 };
@@ -210,6 +218,7 @@ struct IcpConfig {
 struct IcpResult {
   Eigen::Isometry3d T_target_source = Eigen::Isometry3d::Identity();
   bool converged = false;   // update below the thresholds with enough inliers
+  bool settled = false;     // converged by the settled test (IcpConfig::settled_factor)
   int iterations = 0;       // Gauss-Newton iterations run
   int inliers = 0;          // source points with a match and a valid normal, at the estimate
   double rms_m = 0.0;       // RMS point-to-plane residual of the inliers [m]

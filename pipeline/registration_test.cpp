@@ -236,6 +236,33 @@ TEST(Icp, RecoversAKnownTransformBetweenSyntheticScans) {
   EXPECT_GT(Eigen::SelfAdjointEigenSolver<Matrix6d>(r.covariance).eigenvalues().minCoeff(), 0.0);
 }
 
+// Out of iterations with the last update under settled_factor times the
+// convergence thresholds: accepted as converged and flagged settled; under
+// factor 1 the same run is not converged.
+TEST(Icp, AcceptsARunOutOfIterationsThatSettledAsConverged) {
+  const test_scene::Room room;
+  const auto target = voxel_downsample(test_scene::scan(room, Eigen::Isometry3d::Identity(), 32, 1024), 0.1);
+  const auto source = voxel_downsample(test_scene::scan(room, pose(0, 0, 3.0, {0.3, 0.1, 0.0}), 32, 1024), 0.2);
+  VoxelHashMap map;
+  map.build(target, 1.0);
+  IcpConfig config;
+  config.max_iterations = 8;
+  config.convergence_translation_m = 1e-12;  // unreachable: the run ends out of iterations
+  config.convergence_rotation_deg = 1e-10;
+  config.settled_factor = 1.0;
+  const IcpResult strict = register_point_to_plane(source, map, Eigen::Isometry3d::Identity(), config, {});
+  EXPECT_FALSE(strict.converged);
+  EXPECT_FALSE(strict.settled);
+  EXPECT_EQ(strict.iterations, 8);
+  // A factor that admits the last step actually taken.
+  config.settled_factor = 1.01 * std::max(strict.last_step_m / config.convergence_translation_m,
+                                          strict.last_step_deg / config.convergence_rotation_deg);
+  const IcpResult settled = register_point_to_plane(source, map, Eigen::Isometry3d::Identity(), config, {});
+  EXPECT_TRUE(settled.converged);
+  EXPECT_TRUE(settled.settled);
+  EXPECT_EQ(settled.T_target_source.matrix(), strict.T_target_source.matrix());
+}
+
 TEST(Icp, ThreadCountDoesNotChangeTheResult) {
   const test_scene::Room room;
   const Eigen::Isometry3d T_world_source = pose(0, 0, 3.0, {0.3, 0.1, 0.0});

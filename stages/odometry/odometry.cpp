@@ -188,8 +188,11 @@ void OdometryConfig::validate() const {
   positive(failure_sigma_deskew_rotation_deg, "failure_sigma_deskew_rotation_deg");
   positive(icp.max_correspondence_distance_m, "icp.max_correspondence_distance_m");
   positive(icp.normal_radius_m, "icp.normal_radius_m");
+  if (!(icp.settled_factor >= 1)) throw ConfigError("odometry.icp.settled_factor must be >= 1");
   positive(sliding_map.voxel_size_m, "sliding_map.voxel_size_m");
   positive(sliding_map.scan_voxel_m, "sliding_map.scan_voxel_m");
+  if (!(sliding_map.refresh_sigma_ratio > 0 && sliding_map.refresh_sigma_ratio <= 1))
+    throw ConfigError("odometry.sliding_map.refresh_sigma_ratio must be in (0, 1]");
   positive(covariance.scale, "covariance.scale");
   if (!(min_range_m >= 0 && min_range_m < max_range_m))
     throw ConfigError("odometry.min_range_m must be in [0, max_range_m)");
@@ -309,18 +312,20 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     st.converged = icp.converged;
     Eigen::Isometry3d T_prev_curr = icp.T_target_source;
     Matrix6d cov = calibrate_covariance(icp.covariance, config.covariance);
-    // The covariance the map is moved with (eq. 6): the edge's, except after a
-    // failed registration, when the map ages as if the motion were unknown
-    // (failure_sigma_*), so the points it holds are re-observed or dropped
-    // before they mislead the next scans.
-    Matrix6d cov_map = cov;
+    // The map is moved with the edge's covariance (eq. 6). After a failed
+    // registration the edge is the prediction: without deskew's motion the map
+    // ages as if the motion were unknown (failure_sigma_*), so the points it
+    // holds are re-observed or dropped before they mislead the next scans;
+    // with it, by the prediction's own σ (failure_sigma_deskew_*): wiping a
+    // map on a good prediction leaves the next scans a map of a few scans,
+    // against which they drift (measured on campus, README).
     if (!icp.converged) {
       // Keep going with the prediction; the edge carries that prediction's covariance.
       T_prev_curr = T_prev_curr_guess;
       cov = failure_covariance(config, deskew.present());
-      cov_map = failure_covariance(config, false);
       add_flag(st.flag, "not_converged");
     }
+    if (icp.settled) add_flag(st.flag, "settled");
     if (icp.inliers < config.min_inliers) add_flag(st.flag, "few_inliers");
     if (st.overlap < config.min_overlap) add_flag(st.flag, "low_overlap");
     st.sigma_pos_m = std::sqrt(std::max(0.0, cov.bottomRightCorner<3, 3>().trace()));
@@ -341,7 +346,7 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     // 4. The map into L_k (eqs. 5–6: T_{k,k-1} = T_{k-1,k}⁻¹ with the
     // covariance of the inverse), then §IV-B maintenance with the scan.
     const Clock::time_point t_map = Clock::now();
-    map.move(T_prev_curr.inverse(), covariance_of_inverse(T_prev_curr, cov_map));
+    map.move(T_prev_curr.inverse(), covariance_of_inverse(T_prev_curr, cov));
     map.maintain(scan.map_points, scan.map_covariances);
     st.map_points = int(map.size());
     st.ms_map = ms_since(t_map);
