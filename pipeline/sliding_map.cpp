@@ -53,6 +53,8 @@ SlidingMap::SlidingMap(const SlidingMapConfig& config) : config_(config) {
     throw std::invalid_argument("sliding_map.maintenance: unknown method '" + config_.maintenance + "'");
   if (config_.association != "euclidean" && config_.association != "mahalanobis")
     throw std::invalid_argument("sliding_map.association: unknown metric '" + config_.association + "'");
+  if (!(config_.refresh_sigma_ratio > 0 && config_.refresh_sigma_ratio <= 1))
+    throw std::invalid_argument("sliding_map.refresh_sigma_ratio must be in (0, 1]");
   rebuild_index();
 }
 
@@ -129,10 +131,11 @@ MaintenanceStats SlidingMap::maintain(const std::vector<Eigen::Vector3d>& scan,
   // scan order: the last observation of a map point wins, deterministically).
   refreshed_.assign(points_.size(), 0);
   refreshed_old_.clear();
+  const double refresh_trace_ratio = config_.refresh_sigma_ratio * config_.refresh_sigma_ratio;
   for (long i = 0; i < n; ++i)
     if (match_[i] >= 0) {
       const int j = match_[i];
-      if (config_.refresh_positions && scan_cov[i].trace() < covariances_[j].trace()) {
+      if (config_.refresh_positions && scan_cov[i].trace() < refresh_trace_ratio * covariances_[j].trace()) {
         refreshed_old_.push_back(points_[j]);  // its old neighbourhood loses it: normals there are recomputed
         refreshed_[j] = 1;
         points_[j] = scan[i];

@@ -69,6 +69,7 @@ struct SlidingMapConfig {
   // sighting of the ground (range bias, elevation error) from outliving a
   // close look at it.
   bool refresh_positions = false;
+  double refresh_sigma_ratio = 1.0;         // refresh only when the observation's sqrt(trace Σ) is below this share of the point's current one
   template <class V>
   void visit(V& v) {
     v.choice("maintenance", maintenance, {"observation", "range"},
@@ -87,7 +88,9 @@ struct SlidingMapConfig {
       "point at 20 m lives ~22 s at 10 Hz standing still, at 80 m ~0.7 s");
     v("range_cutoff_m", range_cutoff_m, "range: drop points farther from the sensor [m]");
     v("refresh_positions", refresh_positions,
-      "an associated point also takes its observation's position when that is tighter than the point was (beyond the paper's steps 1-4)");
+      "an associated point also takes its observation's position when that is tighter than the point is (refresh_sigma_ratio; beyond the paper's steps 1-4)");
+    v("refresh_sigma_ratio", refresh_sigma_ratio,
+      "refresh_positions: only when the observation's sqrt(trace cov) is below this share of the point's current one (1: any tighter observation)");
   }
 };
 

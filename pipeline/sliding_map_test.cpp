@@ -174,6 +174,31 @@ TEST(SlidingMap, RefreshPositionsTakesTheTighterObservation) {
   }
 }
 
+// refresh_sigma_ratio: the odometry refreshes only a sighting with at most
+// half the point's current σ (its last observation's, step 2, grown by the
+// motion since). The point first seen at 30 m (σ 6.7 cm with this noise) is
+// seen again at 20 m (σ 4.7 cm, ratio 0.70: kept, its covariance reset to the
+// 20 m one), then at 3 m (σ 2.1 cm, ratio 0.45: refreshed).
+TEST(SlidingMap, RefreshSigmaRatioRefreshesOnlyAMuchTighterObservation) {
+  const PointNoise noise{0.02, 0.0015};
+  SlidingMapConfig config;
+  config.refresh_positions = true;
+  config.refresh_sigma_ratio = 0.5;
+  SlidingMap map(config);
+  map.maintain({Eigen::Vector3d(30.0, 0.0, -1.70)}, noise);
+  map.move(make_pose(Eigen::Vector3d(-10.0, 0, 0), Eigen::Quaterniond::Identity()), Matrix6d::Zero());
+  map.maintain({Eigen::Vector3d(20.0, 0.0, -1.80)}, noise);
+  ASSERT_EQ(map.size(), 1u);
+  EXPECT_NEAR(map.points()[0].z(), -1.70, 1e-12);
+  map.move(make_pose(Eigen::Vector3d(-17.0, 0, 0), Eigen::Quaterniond::Identity()), Matrix6d::Zero());
+  map.maintain({Eigen::Vector3d(3.0, 0.0, -1.80)}, noise);
+  ASSERT_EQ(map.size(), 1u);
+  EXPECT_NEAR(map.points()[0].z(), -1.80, 1e-12);
+  SlidingMapConfig bad = config;
+  bad.refresh_sigma_ratio = 0.0;
+  EXPECT_THROW(SlidingMap{bad}, std::invalid_argument);
+}
+
 TEST(SlidingMap, DocumentedLifetimesOfUnobservedPoints) {
   const SlidingMapConfig config;
   const Matrix6d pose_cov = calibrate_covariance(Matrix6d::Zero(), CovarianceCalibration{});

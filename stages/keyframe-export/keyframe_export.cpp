@@ -64,6 +64,14 @@ std::vector<int> select_keyframes(const io::Trajectory& trajectory, const Keyfra
 // ---------------------------------------------------------------------------
 // Covariance along the chain.
 
+// A scan edge's covariance without its rotation–translation cross terms.
+static Matrix6d decoupled(const Matrix6d& cov) {
+  Matrix6d c = cov;
+  c.topRightCorner<3, 3>().setZero();
+  c.bottomLeftCorner<3, 3>().setZero();
+  return c;
+}
+
 Matrix6d compose_covariance(const Eigen::Isometry3d& T_bc, const Matrix6d& cov_ab, const Matrix6d& cov_bc) {
   // T_ab Exp(ξ_ab) T_bc Exp(ξ_bc) = T_ab T_bc Exp(Ad(T_bc⁻¹) ξ_ab) Exp(ξ_bc)
   // ⇒ ξ_ac ≈ Ad(T_bc)⁻¹ ξ_ab + ξ_bc (first order, independent ξ_ab, ξ_bc).
@@ -212,10 +220,11 @@ ReplaySettings replay_settings(const KeyframeExportConfig& config, const fs::pat
       throw InputError(odometry_config, e.what());
     }
     s.sliding_map.refresh_positions = config.sliding_map.refresh_positions;  // the replay's own (see the header)
+    s.sliding_map.refresh_sigma_ratio = config.sliding_map.refresh_sigma_ratio;
     PresentKeys present{map_node, {}};
     s.sliding_map.visit(present);
     for (const std::string& k : present.keys)
-      if (k != "refresh_positions") s.from_odometry.push_back(prefix + "." + k);
+      if (k != "refresh_positions" && k != "refresh_sigma_ratio") s.from_odometry.push_back(prefix + "." + k);
   }
   find_vertical_correction(odo, "", odometry_config, &s.vertical_correction_deg, &s.from_odometry);
   // Range limits of the scans fed to the map, at the section's top level.
@@ -388,7 +397,8 @@ Result run(const KeyframeExportConfig& config, StageContext& ctx) {
           // eqs. (5)–(6) move the map from L_{k-1} to L_k with T_cur_prev and
           // its covariance Ad(T_prev_cur) Σ Ad(T_prev_cur)ᵀ.
           map.move(T_prev_cur.inverse(), covariance_of_inverse(T_prev_cur, edge.cov));
-          cov_kf_scan = compose_covariance(T_prev_cur, cov_kf_scan, edge.cov);
+          cov_kf_scan = compose_covariance(T_prev_cur, cov_kf_scan,
+                                           config.decouple_scan_covariance ? decoupled(edge.cov) : edge.cov);
         }
         const MaintenanceStats st = map.maintain(scan_points(clouds[j], settings), settings.noise);
         associated += st.associated, eliminated += st.eliminated, added += st.added;

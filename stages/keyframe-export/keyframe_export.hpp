@@ -71,9 +71,11 @@ struct KeyframeExportConfig {
   KeyframeThresholds keyframes;             // key-frame selection
   std::string replay_settings = "odometry"; // odometry | own
   // The map maintenance replayed (defaults as the odometry's, but for
-  // refresh_positions: on here, and never taken from the odometry — the
-  // local maps feed the ground fits, which the first long-range sighting of
-  // the ground would bias; garage Ground-Odom z 0.073 -> 0.038 m).
+  // refresh_positions and refresh_sigma_ratio: on, at any tighter sighting,
+  // here, and never taken from the odometry — the local maps feed the ground
+  // fits, which the first long-range sighting of the ground would bias;
+  // garage Ground-Odom z 0.073 -> 0.038 m; the replay has no registration a
+  // map following the current pose could drift).
   SlidingMapConfig sliding_map = [] {
     SlidingMapConfig c;
     c.refresh_positions = true;
@@ -86,6 +88,15 @@ struct KeyframeExportConfig {
   double max_range_m = 100.0;               // ... farther than this (0: no limit) [m]
   double max_edge_mismatch_m = 0.01;        // edges.json vs trajectory.tum: larger gap is bad input [m]
   double max_edge_mismatch_deg = 0.05;      // ... in rotation [deg]
+  // Each scan edge's rotation–translation cross-covariance (Censi's, a
+  // property of the sensor's white noise) is dropped before the key-frame
+  // edges are composed; the composition still couples them through the
+  // lever arm. The odometry's drift is systematic (the sliding map's range
+  // bias) and does not follow those cross terms: with them, the tilt priors'
+  // correction of a ramp's pitch drift moved the key-frames along the ramp
+  // (garage Ground-Odom trans-x 0.032 -> 0.021 m, 0.155 -> 0.089 m with the
+  // session-3 odometry; NEES/6 on garage-small 0.93 with them, 0.89 without).
+  bool decouple_scan_covariance = true;
   // Local maps: binary (default) | binary_compressed. LZF does not pay on
   // float coordinates and covariances: on garage-small the compressed local
   // maps were 2.6 % larger than binary.
@@ -106,6 +117,9 @@ struct KeyframeExportConfig {
     v("max_edge_mismatch_m", max_edge_mismatch_m,
       "an odometry edge and the trajectory's relative pose further apart than this: bad input [m]");
     v("max_edge_mismatch_deg", max_edge_mismatch_deg, "... in rotation [deg]");
+    v("decouple_scan_covariance", decouple_scan_covariance,
+      "drop each scan edge's rotation-translation cross-covariance before composing the key-frame edges "
+      "(the odometry's drift is systematic and does not follow Censi's cross terms); beyond the paper");
     v.choice("pcd_encoding", pcd_encoding, {"binary", "binary_compressed"},
              "local map PCD encoding (compression does not pay on float covariances: ~3 % larger)");
   }

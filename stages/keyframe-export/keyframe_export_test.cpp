@@ -296,10 +296,13 @@ TEST_F(BoxRoom, KeyframesAndEdgesAreValidAndComposed) {
     const int a = read.keyframes[k].scan, c = read.keyframes[k + 1].scan;
     const Eigen::Isometry3d T_ac = truth[size_t(a)].T.inverse() * truth[size_t(c)].T;
     EXPECT_LT((e.T_from_to.inverse() * T_ac).translation().norm(), 1e-6);
-    // The chain's covariance, composed scan by scan.
+    // The chain's covariance, composed scan by scan from the scan edges
+    // without their rotation-translation cross term (decouple_scan_covariance).
+    Matrix6d scan_cov = fixture_edge_cov();
+    scan_cov(0, 4) = scan_cov(4, 0) = 0.0;
     Matrix6d cov = Matrix6d::Zero();
     for (int i = a; i < c; ++i)
-      cov = compose_covariance(truth[size_t(i)].T.inverse() * truth[size_t(i + 1)].T, cov, fixture_edge_cov());
+      cov = compose_covariance(truth[size_t(i)].T.inverse() * truth[size_t(i + 1)].T, cov, scan_cov);
     EXPECT_LT((e.cov - cov).norm(), 1e-9 * cov.norm());
     EXPECT_EQ(e.cov.llt().info(), Eigen::Success);
   }

@@ -90,6 +90,23 @@ inline IcpConfig default_icp() {
   return c;
 }
 
+// The sliding map of the odometry: the paper's steps 1–4, and (beyond the
+// paper) an associated point takes its observation's position when that
+// observation's σ is at most half the point's current one (its last
+// observation's, step 2, grown by the motion since, eq. 6): a surface first
+// seen from afar (range bias, elevation error) or not seen for a while gives
+// way to a much closer look, while the steady re-observations of a point keep
+// it where it is, so the map does not follow the current pose (with any
+// tighter sighting it does: garage yaw 0.055 -> 0.214 deg in session 2).
+// Garage ICP-Odom trans / rot: steps 1–4 0.562 m / 0.406 deg, with the
+// refresh 0.161 / 0.522 (README "Beyond the paper").
+inline SlidingMapConfig default_sliding_map() {
+  SlidingMapConfig c;
+  c.refresh_positions = true;
+  c.refresh_sigma_ratio = 0.5;
+  return c;
+}
+
 struct OdometryConfig {
   double vertical_angle_correction_deg = 0.0;  // elevation correction of every point (KITTI's HDL-64E: ~0.2) [deg]
   double min_range_m = 1.0;                    // nearer points (the vehicle itself) are dropped [m]
@@ -108,7 +125,7 @@ struct OdometryConfig {
   int min_inliers = 200;                       // fewer ICP inliers: flagged few_inliers
   double max_failed_share = 0.05;              // more not-converged scans than this share: loud qa warning
   IcpConfig icp = default_icp();               // scan-to-map registration
-  SlidingMapConfig sliding_map;                // the sensor-centric sliding map
+  SlidingMapConfig sliding_map = default_sliding_map();  // the sensor-centric sliding map
   CovarianceCalibration covariance = default_calibration();  // Censi's covariance scaled and floored
   MotionLimits limits;                         // platform limits for the per-scan flags
 
