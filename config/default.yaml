@@ -108,6 +108,7 @@ odometry:
     normal_max_curvature: 0.02  # surface variation lambda_min/sum above this: not planar, no match
     convergence_translation_m: 0.0001  # converged when an update moves less than this [m]
     convergence_rotation_deg: 0.001  # ... and turns less than this [deg]
+    settled_factor: 10.0  # out of iterations with the last update below this multiple of the convergence thresholds: accepted as converged (settled); 1: off
     min_inliers: 30  # fewer matches: not converged
   sliding_map:  # sensor-centric sliding map (paper §IV-B)
     maintenance: "observation"  # observation-based (ICP-Odom) or range-based (ICP-Odom*) map maintenance
@@ -119,7 +120,8 @@ odometry:
     association_chi2: 11.34  # mahalanobis: gate on the squared distance (3 dof; 11.34 = 99 %)
     max_point_sigma_m: 0.2  # observation: drop a point once sqrt(trace cov) exceeds this [m]; 0.2 m: an unobserved point at 20 m lives ~22 s at 10 Hz standing still, at 80 m ~0.7 s
     range_cutoff_m: 80.0  # range: drop points farther from the sensor [m]
-    refresh_positions: false  # an associated point also takes its observation's position when that is tighter than the point was (beyond the paper's steps 1-4)
+    refresh_positions: true  # an associated point also takes its observation's position when that is tighter than the point is (refresh_sigma_ratio; beyond the paper's steps 1-4)
+    refresh_sigma_ratio: 0.5  # refresh_positions: only when the observation's sqrt(trace cov) is below this share of the point's current one (1: any tighter observation)
   covariance:  # Censi's covariance scale and floor (NEES-calibrated on garage-small)
     scale: 1.0  # factor on Censi's covariance (provisional, pending NEES calibration)
     min_sigma_translation_m: 0.001  # floor of the 1-sigma translation per axis, per scan [m]
@@ -145,7 +147,8 @@ keyframe-export:
     association_chi2: 11.34  # mahalanobis: gate on the squared distance (3 dof; 11.34 = 99 %)
     max_point_sigma_m: 0.2  # observation: drop a point once sqrt(trace cov) exceeds this [m]; 0.2 m: an unobserved point at 20 m lives ~22 s at 10 Hz standing still, at 80 m ~0.7 s
     range_cutoff_m: 80.0  # range: drop points farther from the sensor [m]
-    refresh_positions: true  # an associated point also takes its observation's position when that is tighter than the point was (beyond the paper's steps 1-4)
+    refresh_positions: true  # an associated point also takes its observation's position when that is tighter than the point is (refresh_sigma_ratio; beyond the paper's steps 1-4)
+    refresh_sigma_ratio: 1.0  # refresh_positions: only when the observation's sqrt(trace cov) is below this share of the point's current one (1: any tighter observation)
   vertical_angle_correction_deg: 0.0  # elevation-angle correction of the scans (as the odometry's) [deg]
   range_sigma_m: 0.0  # point noise along the ray; 0: session.yaml's, else 0.02 [m]
   angle_sigma_deg: 0.0  # point noise across the ray; 0: session.yaml's, else 0.086 [deg]
@@ -153,6 +156,7 @@ keyframe-export:
   max_range_m: 100.0  # scan points farther than this are dropped (0: no limit) [m]
   max_edge_mismatch_m: 0.01  # an odometry edge and the trajectory's relative pose further apart than this: bad input [m]
   max_edge_mismatch_deg: 0.05  # ... in rotation [deg]
+  decouple_scan_covariance: true  # drop each scan edge's rotation-translation cross-covariance before composing the key-frame edges (the odometry's drift is systematic and does not follow Censi's cross terms); beyond the paper
   pcd_encoding: "binary"  # local map PCD encoding (compression does not pay on float covariances: ~3 % larger)
 
 ground-fit:
@@ -229,6 +233,7 @@ loop-close:
     normal_max_curvature: 0.1  # surface variation lambda_min/sum above this: not planar, no match
     convergence_translation_m: 0.001  # converged when an update moves less than this [m]
     convergence_rotation_deg: 0.01  # ... and turns less than this [deg]
+    settled_factor: 10.0  # out of iterations with the last update below this multiple of the convergence thresholds: accepted as converged (settled); 1: off
     min_inliers: 30  # fewer matches: not converged
   range_sigma_m: 0.02  # point noise for the covariance: range 1-sigma [m]
   angle_sigma_rad: 0.0015  # point noise for the covariance: angular 1-sigma [rad]
