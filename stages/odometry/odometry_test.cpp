@@ -225,3 +225,58 @@ TEST(OdometryRealData, Kitti05HeadFrameToFrameWithinTwoCentimetresAndATenthOfADe
   for (const auto& t : gs::io::read_scan_twists(work / "odometry" / "scan_motion.csv"))
     EXPECT_EQ(t.norm(), 0.0);
 }
+
+namespace {
+
+// Column `c` of scans.csv, row by row (header skipped).
+std::vector<double> scans_column(const fs::path& work, int c) {
+  std::vector<double> out;
+  const auto lines = lines_of(work / "odometry" / "scans.csv");
+  for (size_t i = 1; i < lines.size(); ++i) {
+    std::istringstream row(lines[i]);
+    std::string cell;
+    for (int k = 0; k <= c; ++k) std::getline(row, cell, ',');
+    out.push_back(std::stod(cell));
+  }
+  return out;
+}
+
+}  // namespace
+
+// A failed registration keeps the prediction, and its edge carries the
+// prediction's σ: deskew's motion 2 cm (failure_sigma_deskew_*), none 0.5 m.
+// The map is moved with that same covariance (eq. 6), so with deskew it
+// survives and without it its unobserved points are dropped (the sliding
+// map's own tests). Every registration is made to fail (one iteration,
+// unreachable convergence thresholds, no settled test).
+TEST(Odometry, AFailedScanCarriesThePredictionsSigma) {
+  TempDir dir;
+  const fs::path session = gs::testing::write_box_session(dir.path(), 6);
+  const std::string fail =
+      "--set coarse_kernel_scale_m=0 --set icp.max_iterations=1 --set icp.settled_factor=1 "
+      "--set icp.convergence_translation_m=1e-15 --set icp.convergence_rotation_deg=1e-15";
+  // Deskew's output, written from the ground truth (the box scans are not
+  // distorted, so the sweep compensation is small; the test is on the map).
+  const fs::path with = dir / "with_deskew";
+  fs::create_directories(with / "deskew");
+  gs::io::write_tum(with / "deskew" / "motion.tum", gs::io::read_tum(session / "ground_truth.tum"));
+  {
+    std::ofstream(with / "deskew" / "deskew.json") << R"({"mode": "imu"})";
+  }
+  const fs::path without = dir / "without_deskew";
+  deskew_off(session, without);
+  for (const fs::path& work : {with, without}) {
+    const auto res = gs::testing::run(odometry_cmd(session, work, fail));
+    ASSERT_EQ(res.exit_code, 0) << res.out;
+  }
+  const std::vector<double> converged_with = scans_column(with, 11), converged_without = scans_column(without, 11);
+  const std::vector<double> sigma_with = scans_column(with, 9), sigma_without = scans_column(without, 9);
+  ASSERT_EQ(converged_with.size(), 6u);
+  ASSERT_EQ(converged_without.size(), 6u);
+  for (size_t k = 1; k < 6; ++k) {
+    EXPECT_EQ(converged_with[k], 0.0) << "scan " << k;
+    EXPECT_EQ(converged_without[k], 0.0) << "scan " << k;
+    EXPECT_NEAR(sigma_with[k], std::sqrt(3.0) * 0.02, 1e-6) << "scan " << k;
+    EXPECT_NEAR(sigma_without[k], std::sqrt(3.0) * 0.5, 1e-6) << "scan " << k;
+  }
+}
