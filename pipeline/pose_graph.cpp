@@ -257,6 +257,36 @@ struct NormalPriorFactor {
   double inv_sigma;
 };
 
+// Normal factor (with HeightFactor, SolverOptions::distance_normals): the
+// observed normal n_j (key-frame frame) turned into the world against the
+// landmark's, r = (s Π/‖Π‖ − R_w_j n_j) / σ_n, s the key-frame's side of the
+// plane, σ_n² = ½ tr(P Σ_Π^j P) / ‖Π^j‖², P the projector onto the plane.
+// The normal part of eq. (19)'s information without its world-form lever
+// arm: a biased normal turns the key-frame by its angle, not by that angle
+// times ‖t_w_j‖.
+struct NormalFactor {
+  NormalFactor(const Eigen::Vector3d& n_kf, double side, double sigma_rad)
+      : n_kf(n_kf), side(side), inv_sigma(1.0 / sigma_rad) {}
+
+  template <class T>
+  bool operator()(const T* cp, const T* x, T* residual) const {
+    using Vec3 = Eigen::Matrix<T, 3, 1>;
+    const Vec3 n = Eigen::Map<const Vec3>(cp).normalized() * T(side);
+    const Eigen::Quaternion<T> q(x[6], x[3], x[4], x[5]);
+    const Vec3 m = q * n_kf.template cast<T>();
+    for (int i = 0; i < 3; ++i) residual[i] = (n[i] - m[i]) * T(inv_sigma);
+    return true;
+  }
+  static ceres::CostFunction* create(const PlaneObservation& o, double side) {
+    const Eigen::Vector3d n_j = o.cp_kf.normalized();
+    const Eigen::Matrix3d P = Eigen::Matrix3d::Identity() - n_j * n_j.transpose();
+    const double sigma_rad = std::sqrt(0.5 * (P * o.cov * P).trace()) / o.cp_kf.norm();
+    return new ceres::AutoDiffCostFunction<NormalFactor, 3, 3, 7>(new NormalFactor(n_j, side, sigma_rad));
+  }
+  Eigen::Vector3d n_kf;
+  double side, inv_sigma;
+};
+
 // Parallel floors (beyond the paper): the unit normals of two floor
 // landmarks in the world form, r = (Π_a/‖Π_a‖ − s Π_b/‖Π_b‖) / σ, s = ±1 so
 // that a floor above the world origin (CP pointing up) compares with one
@@ -665,6 +695,7 @@ SolveResult optimize(const Graph& graph, const SolverOptions& options) {
   result.fixed_keyframe = options.fixed_keyframe;
   result.plane_residual = options.plane_residual;
   result.parallel_floors_sigma_deg = options.parallel_floors_sigma_deg;
+  result.distance_normals = options.distance_normals;
   const std::vector<char> world = world_form(graph, options);
   auto plane_cov = plane_covariances(graph, world);  // at the initial estimate (updated between solves)
   result.before = graph_stats(graph, options, plane_cov, world);
@@ -712,6 +743,10 @@ SolveResult optimize(const Graph& graph, const SolverOptions& options) {
           const double side = d - cps[l].dot(graph.T_world_kf[size_t(o.keyframe)].translation()) / d >= 0 ? 1.0 : -1.0;
           problem.AddResidualBlock(HeightFactor::create(o.cp_kf.norm(), side, std::sqrt(n_j.dot(o.cov * n_j))), loss,
                                    cps[l].data(), pose(o.keyframe));
+          if (options.distance_normals)
+            problem.AddResidualBlock(NormalFactor::create(o, side),
+                                     make_loss(options.plane_loss, options.plane_loss_scale), cps[l].data(),
+                                     pose(o.keyframe));
         } else if (world[l]) {
           auto* f = new WorldPlaneFactor(o.cp_kf, plane_cov[l][k]);
           problem.AddResidualBlock(f, loss, cps[l].data(), pose(o.keyframe));
@@ -729,11 +764,11 @@ SolveResult optimize(const Graph& graph, const SolverOptions& options) {
       }
     }
   }
-  // Height factors leave a landmark's normal free about the line of its
-  // key-frames (a ramp driven straight, a single observation): a weak prior
-  // holds it at the initial estimate (a landmark's own observations, under
-  // the levelled poses) there.
-  if (options.use_planes && options.plane_residual == "distance")
+  // Height factors alone leave a landmark's normal free about the line of
+  // its key-frames (a ramp driven straight, a single observation): without
+  // the normal factors a weak prior holds it at the initial estimate (a
+  // landmark's own observations, under the levelled poses) there.
+  if (options.use_planes && options.plane_residual == "distance" && !options.distance_normals)
     for (size_t l = 0; l < graph.landmarks.size(); ++l)
       if (world[l]) {
         const Eigen::Vector3d n0 = cps[l].normalized();

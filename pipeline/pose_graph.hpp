@@ -135,8 +135,15 @@ struct SolverOptions {
   // (1 dof, pose_graph.cpp HeightFactor), for graphs whose tilt comes from
   // tilt priors. Beyond the paper.
   std::string plane_residual = "cp";
-  // "distance": each landmark's normal held at its initial estimate with this
-  // 1σ, so that a landmark whose key-frames lie on a line is determined [deg].
+  // "distance": each observation's normal also enters, as its own residual
+  // R_w_j n_j − n_w in the world (pose_graph.cpp NormalFactor), with the σ of
+  // Σ_Π's tangent part: a ramp's slope then comes from its fits under the
+  // tilt-referenced key-frames rather than from the odometry's height gain
+  // along it. false: only a weak prior per landmark at its initial normal.
+  bool distance_normals = true;
+  // distance_normals false: each landmark's normal held at its initial
+  // estimate with this 1σ, so that a landmark whose key-frames lie on a line
+  // is determined [deg].
   double distance_normal_sigma_deg = 1.0;
   bool use_tilts = true;               // the graph's tilt priors (Graph::tilts) in the solve
   int threads = 1;
@@ -179,6 +186,7 @@ struct SolveResult {
   int parallel_factors = 0;       // parallel-floor factors in the problem
   std::string plane_residual;     // the options' ground factor (cp | distance), for a later re-solve
   double parallel_floors_sigma_deg = 0.0;  // the options' parallel-floor σ, likewise
+  bool distance_normals = false;  // the options' distance_normals, likewise
   int world_landmarks = 0;        // landmarks solved as Π^w (landmark_frame world)
   int anchored_landmarks = 0;     // ... as Π^a (landmark_frame anchor, or the ‖Π^w‖ fallback)
   int fixed_keyframe = 0;

@@ -508,6 +508,54 @@ TEST(PoseGraph, ParallelFloorsAndHeightFactors) {
   EXPECT_LT(max_z_error(c.graph.T_world_kf, s.truth), 0.05);
 }
 
+// Key-frames driven in a straight line see a plane that slopes 2 deg
+// sideways; associate's initial landmark is level. Height factors cannot see
+// a tilt about the line they lie on: the landmark keeps its initial normal
+// under the weak prior. The normal factors (distance_normals) recover the
+// slope from the observed normals under the tilt-referenced key-frames.
+TEST(PoseGraph, NormalFactorsRecoverASlopeAboutTheLineOfItsKeyframes) {
+  const double slope = 2.0 * M_PI / 180;
+  const Eigen::Vector3d n_true(0.0, -std::sin(slope), -std::cos(slope));  // towards the ground
+  const double d = 1.8;                                                   // n·p = d on the plane
+  Graph g;
+  std::vector<Eigen::Isometry3d> truth;
+  for (int k = 0; k < 6; ++k) truth.push_back(pose(2.0 * k, 0, 0, 0, 0, 0));
+  for (size_t k = 0; k < truth.size(); ++k) {
+    g.T_world_kf.push_back(truth[k]);
+    if (k + 1 < truth.size()) g.odometry.push_back({int(k), int(k + 1), truth[k].inverse() * truth[k + 1], edge_cov(1e-4, 1e-3)});
+  }
+  g.tilts = true_tilts(truth, 0.05);
+  PlaneLandmark lm;
+  lm.id = 0;
+  lm.anchor = 0;
+  for (size_t k = 0; k < truth.size(); ++k) {
+    PlaneObservation o;
+    o.keyframe = int(k);
+    const double dist = d - n_true.dot(truth[k].translation());  // the plane's distance from key-frame k
+    o.cp_kf = dist * (truth[k].linear().transpose() * n_true);
+    o.cov = fit_covariance(o.cp_kf);
+    lm.observations.push_back(o);
+  }
+  lm.cp_anchor = Eigen::Vector3d(0, 0, -d);  // level: 2 deg off
+  g.landmarks.push_back(lm);
+  auto slope_error_deg = [&](const SolveResult& r) {
+    const Eigen::Vector3d n = r.graph.landmarks[0].cp_anchor.normalized();  // anchor 0 is the world frame
+    return std::acos(std::min(1.0, n.dot(n_true))) * 180 / M_PI;
+  };
+  SolverOptions height;
+  height.plane_residual = "distance";
+  height.distance_normals = false;
+  const SolveResult prior = optimize(g, height);
+  ASSERT_TRUE(prior.usable) << prior.termination;
+  EXPECT_GT(slope_error_deg(prior), 1.5);
+  height.distance_normals = true;
+  const SolveResult normals = optimize(g, height);
+  ASSERT_TRUE(normals.usable) << normals.termination;
+  EXPECT_TRUE(normals.distance_normals);
+  EXPECT_LT(slope_error_deg(normals), 0.02);
+  EXPECT_LT(max_z_error(normals.graph.T_world_kf, truth), 0.005);
+}
+
 TEST(PoseGraph, CarryToScans) {
   std::vector<Eigen::Isometry3d> scans;
   for (int s = 0; s < 10; ++s) scans.push_back(pose(s, 0, 0, 0, 0, 0));

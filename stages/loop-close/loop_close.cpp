@@ -232,12 +232,14 @@ Result run(const LoopCloseConfig& config, StageContext& ctx) {
   bool ground = true;
   std::string plane_residual = "cp";  // the ground factors as optimize solved them
   double parallel_floors_sigma_deg = 0.0;
+  bool distance_normals = false;
   try {
     graph = pose_graph::graph_from_json(opt.at("graph"), opt_file);
     ground = opt.at("ground").get<bool>();
     const json solver = opt.value("solver", json::object());
     plane_residual = solver.value("plane_residual", plane_residual);
     parallel_floors_sigma_deg = solver.value("parallel_floors_sigma_deg", parallel_floors_sigma_deg);
+    distance_normals = solver.value("distance_normals", distance_normals);
   } catch (const json::exception& e) {
     throw InputError(opt_file, std::string("malformed: ") + e.what());
   }
@@ -308,6 +310,7 @@ Result run(const LoopCloseConfig& config, StageContext& ctx) {
     // The ground factors as optimize solved them (its tilt priors are in the graph).
     so.plane_residual = plane_residual;
     so.parallel_floors_sigma_deg = parallel_floors_sigma_deg;
+    so.distance_normals = distance_normals;
     so.threads = ctx.threads;
     result.solve = pose_graph::optimize(graph, so);
     if (!result.solve.usable) throw std::runtime_error("Ceres returned no usable solution: " + result.solve.termination);

@@ -150,6 +150,7 @@ pose_graph::SolverOptions solver_options(const OptimizeConfig& config, int threa
   o.min_world_cp_norm_m = config.min_world_cp_norm_m;
   o.plane_covariance_updates = config.plane_covariance_updates;
   o.parallel_floors_sigma_deg = config.parallel_floors_sigma_deg;
+  o.distance_normals = config.distance_normals;
   o.use_tilts = config.tilt_prior;
   o.plane_residual = config.plane_residual == "distance" ? "distance" : "cp";
   o.threads = threads;
@@ -211,6 +212,7 @@ json keyframes_optimized_json(const io::Keyframes& keyframes, const pose_graph::
                    {"plane_factors", r.plane_factors},
                    {"plane_residual", r.plane_residual},
                    {"parallel_floors_sigma_deg", r.parallel_floors_sigma_deg},
+                   {"distance_normals", r.distance_normals},
                    {"tilt_factors", r.tilt_factors},
                    {"parallel_floor_factors", r.parallel_factors},
                    {"cost_initial", r.cost_initial},

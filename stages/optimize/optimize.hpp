@@ -52,6 +52,10 @@ struct OptimizeConfig {
   double tilt_sigma_deg = 0.1;          // added in quadrature to the EKF's own tilt σ (deskew/tilt_sigma.txt): its errors are correlated in time [deg]
   double parallel_floors_sigma_deg = 0.2;  // > 0: floor landmarks held parallel to the first floor with this 1σ (issue 6: floors parallel within 0.2°) [deg]
   std::string plane_residual = "auto";  // cp (eq. 19) | distance (height above the plane only) | auto: distance with tilt priors, else cp
+  // distance: each observation's normal as its own residual, σ from Σ_Π
+  // (garage Ground-Odom z 0.052 -> 0.040 m, floors 3.065 / 3.040 -> 3.046 /
+  // 3.029 m apart, rot 0.130 -> 0.159 deg); false: a weak prior per landmark.
+  bool distance_normals = true;
   template <class V>
   void visit(V& v) {
     v("ground", ground, "SE3-plane factors of eq. (19); false: odometry edges only (ICP-Odom)");
@@ -73,6 +77,9 @@ struct OptimizeConfig {
       "added in quadrature to the EKF's own 1 sigma tilt (deskew/tilt_sigma.txt), whose errors are correlated in time [deg]");
     v.choice("plane_residual", plane_residual, {"auto", "cp", "distance"},
              "ground factor: cp (eq. 19, 3 dof), distance (the key-frame's height above the plane, 1 dof), auto: distance when tilt priors are in the graph, else cp");
+    v("distance_normals", distance_normals,
+      "plane_residual distance: each observation's normal as its own residual with the sigma of its fit "
+      "(the height factor alone leaves it to a weak prior per landmark); beyond the paper");
     v("parallel_floors_sigma_deg", parallel_floors_sigma_deg,
       "> 0: every floor landmark held parallel to the first floor with this 1 sigma; 0: off; beyond the paper [deg]");
   }
