@@ -891,6 +891,17 @@ JacobianCheck run_checker(const ceres::CostFunction& f, const std::vector<const 
   if (!probe_ok) out.message = results.error_log;
   return out;
 }
+
+// The factor's residual r against the closed form it should equal.
+void compare_residual(const Eigen::VectorXd& r, const Eigen::VectorXd& expected, const std::string& what,
+                      JacobianCheck* out) {
+  const double error = (r - expected).cwiseAbs().maxCoeff();
+  out->max_abs_error = std::max(out->max_abs_error, error);
+  if (error > 1e-9 * std::max(1.0, expected.cwiseAbs().maxCoeff())) {
+    out->ok = false;
+    out->message += "residual differs from " + what + " by " + std::to_string(error);
+  }
+}
 }  // namespace
 
 JacobianCheck check_plane_factor(const Eigen::Vector3d& cp_anchor, const Eigen::Isometry3d& T_world_anchor,
@@ -922,12 +933,7 @@ JacobianCheck check_relative_pose_factor(const Eigen::Isometry3d& T_world_from, 
   Vector6d r;
   f->Evaluate(params, r.data(), nullptr);
   const Vector6d expected = sqrt_information<6>(edge.cov) * relative_pose_residual(T_world_from, T_world_to, edge.T_from_to);
-  const double residual_error = (r - expected).cwiseAbs().maxCoeff();
-  out.max_abs_error = std::max(out.max_abs_error, residual_error);
-  if (residual_error > 1e-9 * std::max(1.0, expected.cwiseAbs().maxCoeff())) {
-    out.ok = false;
-    out.message += "residual differs from S Log(E) by " + std::to_string(residual_error);
-  }
+  compare_residual(r, expected, "S Log(E)", &out);
   return out;
 }
 
@@ -940,12 +946,7 @@ JacobianCheck check_tilt_factor(const Eigen::Isometry3d& T_world_kf, const TiltO
   Eigen::Vector3d r;
   f->Evaluate(params, r.data(), nullptr);
   const Eigen::Vector3d expected = tilt_residual(T_world_kf, observation) / observation.sigma_rad;
-  const double residual_error = (r - expected).cwiseAbs().maxCoeff();
-  out.max_abs_error = std::max(out.max_abs_error, residual_error);
-  if (residual_error > 1e-9 * std::max(1.0, expected.cwiseAbs().maxCoeff())) {
-    out.ok = false;
-    out.message += "residual differs from tilt_residual / sigma by " + std::to_string(residual_error);
-  }
+  compare_residual(r, expected, "tilt_residual / sigma", &out);
   return out;
 }
 

@@ -29,6 +29,25 @@ Matrix6d edge_cov(double sigma_rot_rad, double sigma_t_m) {
   return c;
 }
 
+// The odometry of a true trajectory: key-frame k+1's edge is the true motion
+// times Exp(error(k)) ([ω, v]), with covariance cov; the key-frames are
+// chained from truth[0] through those edges.
+template <class Error>
+void chain_odometry(const std::vector<Eigen::Isometry3d>& truth, Error error, const Matrix6d& cov, Graph* graph) {
+  Eigen::Isometry3d T = truth[0];
+  graph->T_world_kf.push_back(T);
+  for (size_t k = 0; k + 1 < truth.size(); ++k) {
+    RelativeEdge e;
+    e.from = int(k);
+    e.to = int(k + 1);
+    e.T_from_to = truth[k].inverse() * truth[k + 1] * se3_exp(error(k));
+    e.cov = cov;
+    graph->odometry.push_back(e);
+    T = T * e.T_from_to;
+    graph->T_world_kf.push_back(T);
+  }
+}
+
 TEST(PoseGraph, Se3ManifoldMatchesGeometry) {
   const Eigen::Isometry3d T = pose(1.0, -2.0, 0.5, 0.3, -0.2, 2.5);
   Vector6d d;
@@ -108,19 +127,9 @@ struct DriftScene {
 DriftScene drift_scene(int n, double pitch_bias_rad) {
   DriftScene s;
   for (int k = 0; k < n; ++k) s.truth.push_back(pose(2.0 * k, 0.3 * std::sin(0.2 * k), 1.8, 0, 0, 0.05 * k));
-  Eigen::Isometry3d T = s.truth[0];
-  s.graph.T_world_kf.push_back(T);
-  for (int k = 0; k + 1 < n; ++k) {
-    RelativeEdge e;
-    e.from = k;
-    e.to = k + 1;
-    e.T_from_to = s.truth[size_t(k)].inverse() * s.truth[size_t(k + 1)] *
-                  se3_exp((Vector6d() << 0, pitch_bias_rad, 0, 0, 0, 0).finished());
-    e.cov = edge_cov(0.002, 0.01);
-    s.graph.odometry.push_back(e);
-    T = T * e.T_from_to;
-    s.graph.T_world_kf.push_back(T);
-  }
+  chain_odometry(
+      s.truth, [&](size_t) { return (Vector6d() << 0, pitch_bias_rad, 0, 0, 0, 0).finished(); },
+      edge_cov(0.002, 0.01), &s.graph);
   PlaneLandmark lm;
   lm.id = 0;
   lm.anchor = 0;
@@ -201,21 +210,15 @@ GarageScene garage_scene() {
   for (int k = 0; k < per_leg; ++k) s.truth.push_back(pose(2.0 * (per_leg - 1 - k), 6.0, 0, 0, 0, M_PI));
   std::mt19937 rng(7);
   std::normal_distribution<double> g(0.0, 1.0);
-  Eigen::Isometry3d T = s.truth[0];
-  s.graph.T_world_kf.push_back(T);
-  for (size_t k = 0; k + 1 < s.truth.size(); ++k) {
-    RelativeEdge e;
-    e.from = int(k);
-    e.to = int(k + 1);
-    Vector6d noise;
-    noise << 0.0002 * g(rng), 0.0004 + 0.0002 * g(rng), 0.0002 * g(rng), 0.005 * g(rng), 0.005 * g(rng),
-        0.002 + 0.005 * g(rng);  // pitch bias 0.023 deg per edge (2.3 deg in all), z 2 mm per edge
-    e.T_from_to = s.truth[k].inverse() * s.truth[k + 1] * se3_exp(noise);
-    e.cov = edge_cov(0.001, 0.01);
-    s.graph.odometry.push_back(e);
-    T = T * e.T_from_to;
-    s.graph.T_world_kf.push_back(T);
-  }
+  chain_odometry(
+      s.truth,
+      [&](size_t) {
+        Vector6d noise;
+        noise << 0.0002 * g(rng), 0.0004 + 0.0002 * g(rng), 0.0002 * g(rng), 0.005 * g(rng), 0.005 * g(rng),
+            0.002 + 0.005 * g(rng);  // pitch bias 0.023 deg per edge (2.3 deg in all), z 2 mm per edge
+        return noise;
+      },
+      edge_cov(0.001, 0.01), &s.graph);
   PlaneLandmark lm;
   lm.id = 0;
   lm.anchor = 30;  // 60 m out, its odometry tilted by ~0.7 deg
@@ -318,20 +321,14 @@ LoopScene loop_scene() {
     const double a = 2 * M_PI * (k % per_lap) / per_lap;
     s.truth.push_back(pose(20 * std::cos(a), 12 * std::sin(a), 0, 0, 0, a + M_PI / 2));
   }
-  Eigen::Isometry3d T = s.truth[0];
-  s.graph.T_world_kf.push_back(T);
-  for (size_t k = 0; k + 1 < s.truth.size(); ++k) {
-    RelativeEdge e;
-    e.from = int(k);
-    e.to = int(k + 1);
-    Vector6d noise;
-    noise << 0.004 * g(rng), 0.004 * g(rng), 0.01 + 0.004 * g(rng), 0.05 * g(rng), 0.05 * g(rng), 0.02 * g(rng);
-    e.T_from_to = s.truth[k].inverse() * s.truth[k + 1] * se3_exp(noise);
-    e.cov = edge_cov(0.01, 0.05);
-    s.graph.odometry.push_back(e);
-    T = T * e.T_from_to;
-    s.graph.T_world_kf.push_back(T);
-  }
+  chain_odometry(
+      s.truth,
+      [&](size_t) {
+        Vector6d noise;
+        noise << 0.004 * g(rng), 0.004 * g(rng), 0.01 + 0.004 * g(rng), 0.05 * g(rng), 0.05 * g(rng), 0.02 * g(rng);
+        return noise;
+      },
+      edge_cov(0.01, 0.05), &s.graph);
   for (int k = 0; k < per_lap; k += 3) {
     RelativeEdge e;
     e.from = k;
@@ -437,21 +434,14 @@ TwoFloorScene two_floor_scene() {
   for (int k = 0; k < 20; ++k) s.truth.push_back(pose(2.0 * k, 0.5 * std::sin(0.3 * k), 0, 0, 0, 0));
   for (int k = 1; k < 10; ++k) s.truth.push_back(pose(38 + 2.0 * k, 0, -0.3 * k, 0, slope, 0));
   for (int k = 0; k < 20; ++k) s.truth.push_back(pose(58 + 2.0 * k, 0.5 * std::sin(0.3 * k), -3.0, 0, 0, 0.02 * k));
-  Eigen::Isometry3d T = s.truth[0];
-  s.graph.T_world_kf.push_back(T);
-  for (size_t k = 0; k + 1 < s.truth.size(); ++k) {
-    RelativeEdge e;
-    e.from = int(k);
-    e.to = int(k + 1);
-    const bool on_ramp = k >= 19 && k < 29;
-    // The odometry pitches 0.1 deg per edge on the ramp (1 deg in all), then holds.
-    e.T_from_to = s.truth[k].inverse() * s.truth[k + 1] *
-                  se3_exp((Vector6d() << 0, on_ramp ? 0.1 * M_PI / 180 : 0.0, 0, 0, 0, 0).finished());
-    e.cov = edge_cov(0.002, 0.01);
-    s.graph.odometry.push_back(e);
-    T = T * e.T_from_to;
-    s.graph.T_world_kf.push_back(T);
-  }
+  // The odometry pitches 0.1 deg per edge on the ramp (1 deg in all), then holds.
+  chain_odometry(
+      s.truth,
+      [](size_t k) {
+        const bool on_ramp = k >= 19 && k < 29;
+        return (Vector6d() << 0, on_ramp ? 0.1 * M_PI / 180 : 0.0, 0, 0, 0, 0).finished();
+      },
+      edge_cov(0.002, 0.01), &s.graph);
   for (int floor = 0; floor < 2; ++floor) {
     PlaneLandmark lm;
     lm.id = floor;
@@ -520,10 +510,7 @@ TEST(PoseGraph, NormalFactorsRecoverASlopeAboutTheLineOfItsKeyframes) {
   Graph g;
   std::vector<Eigen::Isometry3d> truth;
   for (int k = 0; k < 6; ++k) truth.push_back(pose(2.0 * k, 0, 0, 0, 0, 0));
-  for (size_t k = 0; k < truth.size(); ++k) {
-    g.T_world_kf.push_back(truth[k]);
-    if (k + 1 < truth.size()) g.odometry.push_back({int(k), int(k + 1), truth[k].inverse() * truth[k + 1], edge_cov(1e-4, 1e-3)});
-  }
+  chain_odometry(truth, [](size_t) { return Vector6d::Zero().eval(); }, edge_cov(1e-4, 1e-3), &g);
   g.tilts = true_tilts(truth, 0.05);
   PlaneLandmark lm;
   lm.id = 0;

@@ -8,6 +8,8 @@
 #include <numeric>
 #include <stdexcept>
 
+#include "pipeline/errors.hpp"
+
 namespace gs {
 
 void transform_point_jacobians(const Eigen::Isometry3d& T, const Eigen::Vector3d& p,
@@ -46,6 +48,14 @@ int unobserved_lifetime_scans(double range_m, const PointNoise& noise, const Mat
     cov = propagate_point_covariance(I, pose_cov, p, cov);
   }
   return 1000000;
+}
+
+void SlidingMapConfig::validate(const std::string& section) const {
+  if (!(voxel_size_m > 0) || !(scan_voxel_m > 0))
+    throw ConfigError(section + ": voxel_size_m and scan_voxel_m must be > 0");
+  if (max_points_per_voxel < 1) throw ConfigError(section + ".max_points_per_voxel must be >= 1");
+  if (!(refresh_sigma_ratio > 0 && refresh_sigma_ratio <= 1))
+    throw ConfigError(section + ".refresh_sigma_ratio must be in (0, 1]");
 }
 
 SlidingMap::SlidingMap(const SlidingMapConfig& config) : config_(config) {

@@ -70,6 +70,9 @@ struct SlidingMapConfig {
   // close look at it.
   bool refresh_positions = false;
   double refresh_sigma_ratio = 1.0;         // refresh only when the observation's sqrt(trace Σ) is below this share of the point's current one
+  // ConfigError naming `section` (e.g. "odometry.sliding_map") when a value
+  // is out of range.
+  void validate(const std::string& section) const;
   template <class V>
   void visit(V& v) {
     v.choice("maintenance", maintenance, {"observation", "range"},

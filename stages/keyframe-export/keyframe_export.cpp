@@ -29,10 +29,7 @@ void KeyframeExportConfig::validate() const {
   if (!(keyframes.distance_m > 0)) throw ConfigError("keyframe-export.keyframes.distance_m must be > 0");
   if (!(keyframes.angle_deg > 0)) throw ConfigError("keyframe-export.keyframes.angle_deg must be > 0");
   if (!(keyframes.time_s >= 0)) throw ConfigError("keyframe-export.keyframes.time_s must be >= 0 (0: off)");
-  if (!(sliding_map.voxel_size_m > 0) || !(sliding_map.scan_voxel_m > 0))
-    throw ConfigError("keyframe-export.sliding_map: voxel_size_m and scan_voxel_m must be > 0");
-  if (sliding_map.max_points_per_voxel < 1)
-    throw ConfigError("keyframe-export.sliding_map.max_points_per_voxel must be >= 1");
+  sliding_map.validate("keyframe-export.sliding_map");
   if (range_sigma_m < 0 || angle_sigma_deg < 0)
     throw ConfigError("keyframe-export: range_sigma_m and angle_sigma_deg must be >= 0 (0: from the session)");
   if (min_range_m < 0 || max_range_m < 0 || (max_range_m > 0 && max_range_m <= min_range_m))

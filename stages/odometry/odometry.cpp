@@ -189,10 +189,7 @@ void OdometryConfig::validate() const {
   positive(icp.max_correspondence_distance_m, "icp.max_correspondence_distance_m");
   positive(icp.normal_radius_m, "icp.normal_radius_m");
   if (!(icp.settled_factor >= 1)) throw ConfigError("odometry.icp.settled_factor must be >= 1");
-  positive(sliding_map.voxel_size_m, "sliding_map.voxel_size_m");
-  positive(sliding_map.scan_voxel_m, "sliding_map.scan_voxel_m");
-  if (!(sliding_map.refresh_sigma_ratio > 0 && sliding_map.refresh_sigma_ratio <= 1))
-    throw ConfigError("odometry.sliding_map.refresh_sigma_ratio must be in (0, 1]");
+  sliding_map.validate("odometry.sliding_map");
   positive(covariance.scale, "covariance.scale");
   if (!(min_range_m >= 0 && min_range_m < max_range_m))
     throw ConfigError("odometry.min_range_m must be in [0, max_range_m)");
