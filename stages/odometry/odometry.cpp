@@ -112,6 +112,14 @@ Matrix6d failure_covariance(const OdometryConfig& c, bool deskew_prediction) {
   return var.asDiagonal();
 }
 
+// Squared Mahalanobis distance of an estimate from the prediction,
+// ε = Log(T_pred⁻¹ T_est) under the sum of their covariances.
+double prediction_distance2(const Eigen::Isometry3d& T_pred, const Eigen::Isometry3d& T_est,
+                            const Matrix6d& cov) {
+  const Vector6d e = se3_log(T_pred.inverse() * T_est);
+  return e.dot(cov.ldlt().solve(e));
+}
+
 void add_flag(std::string& flags, const char* flag) {
   if (!flags.empty()) flags += "+";
   flags += flag;
@@ -186,6 +194,7 @@ void OdometryConfig::validate() const {
   positive(failure_sigma_rotation_deg, "failure_sigma_rotation_deg");
   positive(failure_sigma_deskew_translation_m, "failure_sigma_deskew_translation_m");
   positive(failure_sigma_deskew_rotation_deg, "failure_sigma_deskew_rotation_deg");
+  if (!(prediction_gate_chi2 >= 0)) throw ConfigError("odometry.prediction_gate_chi2 must be >= 0");
   positive(icp.max_correspondence_distance_m, "icp.max_correspondence_distance_m");
   positive(icp.normal_radius_m, "icp.normal_radius_m");
   if (!(icp.settled_factor >= 1)) throw ConfigError("odometry.icp.settled_factor must be >= 1");
@@ -316,11 +325,16 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     // with it, by the prediction's own σ (failure_sigma_deskew_*): wiping a
     // map on a good prediction leaves the next scans a map of a few scans,
     // against which they drift (measured on campus, README).
-    if (!icp.converged) {
+    const bool off_prediction =
+        icp.converged && deskew.present() && config.prediction_gate_chi2 > 0 &&
+        prediction_distance2(T_prev_curr_guess, T_prev_curr, failure_covariance(config, true) + cov) >
+            config.prediction_gate_chi2;
+    if (!icp.converged || off_prediction) {
       // Keep going with the prediction; the edge carries that prediction's covariance.
       T_prev_curr = T_prev_curr_guess;
       cov = failure_covariance(config, deskew.present());
-      add_flag(st.flag, "not_converged");
+      st.converged = false;
+      add_flag(st.flag, off_prediction ? "off_prediction" : "not_converged");
     }
     if (icp.settled) add_flag(st.flag, "settled");
     if (icp.inliers < config.min_inliers) add_flag(st.flag, "few_inliers");
@@ -547,8 +561,8 @@ void run(const OdometryConfig& config, StageContext& ctx) {
                      }()
                          .c_str()));
   if (not_converged)
-    ctx.qa.warn(strf("ICP did not converge on %zu scans: their poses are the constant-velocity or "
-                     "deskew prediction",
+    ctx.qa.warn(strf("ICP failed on %zu scans (not converged, or off deskew's prediction): their "
+                     "poses are the constant-velocity or deskew prediction",
                      not_converged));
   if (n > 1 && double(not_converged) > config.max_failed_share * double(n - 1))
     ctx.qa.warn(strf("ODOMETRY UNRELIABLE: ICP failed on %zu of %zu scans (%.1f %%, more than the "

@@ -121,6 +121,10 @@ struct OdometryConfig {
   // failed scan does not become a hinge the ground constraints bend.
   double failure_sigma_deskew_translation_m = 0.02;  // 1σ per axis of a failed scan's edge, deskew prediction [m]
   double failure_sigma_deskew_rotation_deg = 0.1;    // ... and of its rotation [deg]
+  // An ICP estimate that deskew's prediction rules out is a failure: in a
+  // tunnel the registration can converge 0.4 m along the axis (garage's ramps),
+  // and the map it then moves holds every later scan to the wrong position.
+  double prediction_gate_chi2 = 27.86;         // Mahalanobis² of ICP − deskew prediction beyond this (chi², 6 dof, p = 1e-4): failed, flagged off_prediction (0: off)
   double min_overlap = 0.3;                    // fewer source points matched to the map: flagged low_overlap
   int min_inliers = 200;                       // fewer ICP inliers: flagged few_inliers
   double max_failed_share = 0.05;              // more not-converged scans than this share: loud qa warning
@@ -146,6 +150,10 @@ struct OdometryConfig {
     v("failure_sigma_deskew_translation_m", failure_sigma_deskew_translation_m,
       "1-sigma per axis of a failed scan's edge when the prediction is deskew's IMU + wheel motion [m]");
     v("failure_sigma_deskew_rotation_deg", failure_sigma_deskew_rotation_deg, "... and of its rotation [deg]");
+    v("prediction_gate_chi2", prediction_gate_chi2,
+      "with deskew's prediction: an ICP estimate whose squared Mahalanobis distance from it (the "
+      "prediction's and the ICP's covariance) is beyond this is a failed scan, flagged "
+      "off_prediction (chi-square, 6 dof: 27.86 is p = 1e-4; 0: no gate)");
     v("min_overlap", min_overlap,
       "share of registered points matched to the map below this: flagged low_overlap");
     v("min_inliers", min_inliers, "fewer ICP inliers: flagged few_inliers");
@@ -177,7 +185,7 @@ struct ScanStats {
   double ms_read = 0.0;    // ... of which reading, compensating, filtering, downsampling [ms]
   double ms_icp = 0.0;     // ... registration [ms]
   double ms_map = 0.0;     // ... sliding-map move and maintenance [ms]
-  bool converged = true;
+  bool converged = true;   // the ICP's estimate is the scan's (false: not converged, or off the prediction)
   std::string flag;        // "" or flags joined by '+'
 };
 

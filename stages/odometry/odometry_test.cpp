@@ -280,3 +280,46 @@ TEST(Odometry, AFailedScanCarriesThePredictionsSigma) {
     EXPECT_NEAR(sigma_without[k], std::sqrt(3.0) * 0.5, 1e-6) << "scan " << k;
   }
 }
+
+// An ICP estimate that deskew's prediction rules out is a failed scan: the
+// prediction is kept with its σ and the scan is flagged off_prediction. Here
+// the prediction is the one that is wrong (deskew's motion jumps 15 cm along
+// the path, 7.5σ of its 2 cm, between scans 2 and 3; each sweep itself is
+// compensated correctly), so the gate is seen to act; with the gate off the
+// ICP's estimate, the truth, is kept.
+TEST(Odometry, AnEstimateThePredictionRulesOutIsAFailedScan) {
+  TempDir dir;
+  const fs::path session = gs::testing::write_box_session(dir.path(), 6);
+  const gs::io::Trajectory truth = gs::io::read_tum(session / "ground_truth.tum");
+  gs::io::Trajectory motion;
+  Eigen::Isometry3d jump = Eigen::Isometry3d::Identity();
+  jump.translation() = Eigen::Vector3d(0.15, 0, 0);
+  for (size_t k = 0; k < truth.size(); ++k) {
+    if (k == 3)  // the last instant of scan 2's sweep, before the jump
+      motion.push_back({truth[k].stamp - 1e-4, gs::interpolate(truth[k - 1].T, truth[k].T, 0.999)});
+    motion.push_back({truth[k].stamp, k >= 3 ? jump * truth[k].T : truth[k].T});
+  }
+  const fs::path gated = dir / "gated", ungated = dir / "ungated";
+  for (const fs::path& work : {gated, ungated}) {
+    fs::create_directories(work / "deskew");
+    gs::io::write_tum(work / "deskew" / "motion.tum", motion);
+    std::ofstream(work / "deskew" / "deskew.json") << R"({"mode": "imu"})";
+  }
+  ASSERT_EQ(gs::testing::run(odometry_cmd(session, gated)).exit_code, 0);
+  ASSERT_EQ(gs::testing::run(odometry_cmd(session, ungated, "--set prediction_gate_chi2=0")).exit_code, 0);
+
+  const auto row = [](const fs::path& work, size_t k) { return lines_of(work / "odometry" / "scans.csv")[k + 1]; };
+  EXPECT_NE(row(gated, 3).find(",0,off_prediction,"), std::string::npos) << row(gated, 3);
+  EXPECT_NEAR(scans_column(gated, 9)[3], std::sqrt(3.0) * 0.02, 1e-6);
+  EXPECT_EQ(row(ungated, 3).find("off_prediction"), std::string::npos) << row(ungated, 3);
+  for (size_t k = 1; k <= 2; ++k) EXPECT_EQ(row(gated, k).find("off_prediction"), std::string::npos) << row(gated, k);
+
+  // Scan 2 -> 3: the prediction's 15 cm jump with the gate, the truth without it.
+  const auto step = [&](const fs::path& work) -> Eigen::Vector3d {
+    const gs::io::Trajectory est = gs::io::read_tum(work / "odometry" / "trajectory.tum");
+    return (est[2].T.inverse() * est[3].T).translation();
+  };
+  const Eigen::Vector3d true_step = (truth[2].T.inverse() * truth[3].T).translation();
+  EXPECT_NEAR((step(gated) - true_step).norm(), 0.15, 0.01);
+  EXPECT_LT((step(ungated) - true_step).norm(), 0.01);
+}
