@@ -108,12 +108,11 @@ void fuse(LandmarkEstimate* est, const Observation& cur, const Eigen::Isometry3d
   est->cp_anchor = est->cov_anchor * est->information_vector;
 }
 
-Association associate(const io::Keyframes& kfs, const std::vector<Observation>& observations,
-                      const Eigen::Vector3d& up_lidar, const AssociateConfig& config) {
-  Association out;
-  out.threshold = chi2_quantile(3, config.probability);
+void place_and_merge(const io::Keyframes& kfs, const AssociateConfig& config, Association* a) {
+  Association& out = *a;
+  out.floors.clear();
+  for (Landmark& L : out.landmarks) L.floor = -1;
   const auto& K = kfs.keyframes;
-  if (!K.empty()) out.up_world = (K.front().T_world_kf.linear() * up_lidar).normalized();
   Chain chain;
   chain.next.assign(K.size(), nullptr);
   for (const io::KeyframeEdge& e : kfs.edges)
@@ -126,52 +125,6 @@ Association associate(const io::Keyframes& kfs, const std::vector<Observation>& 
     return chain.cov(a, b);
   };
   auto T_rel = [&](int a, int b) { return K[size_t(a)].T_world_kf.inverse() * K[size_t(b)].T_world_kf; };
-
-  auto start = [&](const Observation& o) {
-    Landmark L;
-    L.id = int(out.landmarks.size());
-    L.estimate.anchor = o.keyframe;
-    fuse(&L.estimate, o, Eigen::Isometry3d::Identity(), Matrix6d::Zero());
-    L.observations.push_back(o);
-    L.chi2_consecutive.push_back(kNaN);
-    L.chi2_running.push_back(kNaN);
-    out.landmarks.push_back(L);
-  };
-
-  for (size_t k = 0; k < observations.size(); ++k) {
-    const Observation& o = observations[k];
-    if (o.keyframe < 0 || o.keyframe >= int(K.size()))
-      throw InputError(strf("ground observation of key-frame %d, which keyframes.json does not have", o.keyframe));
-    if (k == 0) {
-      start(o);
-      continue;
-    }
-    const Observation& prev = observations[k - 1];
-    Decision d;
-    d.from = prev.keyframe, d.to = o.keyframe;
-    const Gate c = consecutive_test(prev, o, T_rel(prev.keyframe, o.keyframe), rel_cov(prev.keyframe, o.keyframe),
-                                    out.threshold);
-    d.chi2_consecutive = c.chi2;
-    d.same = c.same;
-    d.reason = c.same ? "same" : "consecutive";
-    Landmark& L = out.landmarks.back();
-    const int a = L.estimate.anchor;
-    const Matrix6d cov_a = rel_cov(a, o.keyframe);
-    if (d.same && config.running_test) {
-      const Gate r = running_test(L.estimate, o, T_rel(a, o.keyframe), cov_a, out.threshold);
-      d.chi2_running = r.chi2;
-      if (!r.same) d.same = false, d.reason = "running";
-    }
-    out.decisions.push_back(d);
-    if (!d.same) {
-      start(o);
-      continue;
-    }
-    fuse(&L.estimate, o, T_rel(a, o.keyframe), cov_a);
-    L.observations.push_back(o);
-    L.chi2_consecutive.push_back(d.chi2_consecutive);
-    L.chi2_running.push_back(d.chi2_running ? *d.chi2_running : kNaN);
-  }
 
   // World planes under the odometry, levels.
   const Eigen::Vector3d up = out.up_world;
@@ -251,6 +204,74 @@ Association associate(const io::Keyframes& kfs, const std::vector<Observation>& 
     std::sort(f.keyframes.begin(), f.keyframes.end());
     out.floors.push_back(f);
   }
+}
+
+Association associate(const io::Keyframes& kfs, const std::vector<Observation>& observations,
+                      const Eigen::Vector3d& up_lidar, const AssociateConfig& config) {
+  Association out;
+  out.threshold = chi2_quantile(3, config.probability);
+  const auto& K = kfs.keyframes;
+  if (!K.empty()) out.up_world = (K.front().T_world_kf.linear() * up_lidar).normalized();
+  Chain chain;
+  chain.next.assign(K.size(), nullptr);
+  for (const io::KeyframeEdge& e : kfs.edges)
+    if (e.to == e.from + 1) chain.next[size_t(e.from)] = &e;
+  auto rel_cov = [&](int a, int b) -> Matrix6d {
+    if (!config.pose_covariance || a == b) return Matrix6d::Zero();
+    for (int k = a; k < b; ++k)
+      if (!chain.next[size_t(k)])
+        throw InputError(strf("keyframes.json has no edge %d -> %d (needed for the association's pose covariance)", k, k + 1));
+    return chain.cov(a, b);
+  };
+  auto T_rel = [&](int a, int b) { return K[size_t(a)].T_world_kf.inverse() * K[size_t(b)].T_world_kf; };
+
+  auto start = [&](const Observation& o) {
+    Landmark L;
+    L.id = int(out.landmarks.size());
+    L.estimate.anchor = o.keyframe;
+    fuse(&L.estimate, o, Eigen::Isometry3d::Identity(), Matrix6d::Zero());
+    L.observations.push_back(o);
+    L.chi2_consecutive.push_back(kNaN);
+    L.chi2_running.push_back(kNaN);
+    out.landmarks.push_back(L);
+  };
+
+  for (size_t k = 0; k < observations.size(); ++k) {
+    const Observation& o = observations[k];
+    if (o.keyframe < 0 || o.keyframe >= int(K.size()))
+      throw InputError(strf("ground observation of key-frame %d, which keyframes.json does not have", o.keyframe));
+    if (k == 0) {
+      start(o);
+      continue;
+    }
+    const Observation& prev = observations[k - 1];
+    Decision d;
+    d.from = prev.keyframe, d.to = o.keyframe;
+    const Gate c = consecutive_test(prev, o, T_rel(prev.keyframe, o.keyframe), rel_cov(prev.keyframe, o.keyframe),
+                                    out.threshold);
+    d.chi2_consecutive = c.chi2;
+    d.same = c.same;
+    d.reason = c.same ? "same" : "consecutive";
+    Landmark& L = out.landmarks.back();
+    const int a = L.estimate.anchor;
+    const Matrix6d cov_a = rel_cov(a, o.keyframe);
+    if (d.same && config.running_test) {
+      const Gate r = running_test(L.estimate, o, T_rel(a, o.keyframe), cov_a, out.threshold);
+      d.chi2_running = r.chi2;
+      if (!r.same) d.same = false, d.reason = "running";
+    }
+    out.decisions.push_back(d);
+    if (!d.same) {
+      start(o);
+      continue;
+    }
+    fuse(&L.estimate, o, T_rel(a, o.keyframe), cov_a);
+    L.observations.push_back(o);
+    L.chi2_consecutive.push_back(d.chi2_consecutive);
+    L.chi2_running.push_back(d.chi2_running ? *d.chi2_running : kNaN);
+  }
+
+  place_and_merge(kfs, config, &out);
   return out;
 }
 
@@ -348,6 +369,30 @@ io::Keyframes level_keyframes(const io::Keyframes& keyframes, const std::vector<
   return out;
 }
 
+io::Keyframes ground_keyframes(const io::Keyframes& keyframes, const std::vector<pose_graph::TiltObservation>& tilts,
+                               const Association& a) {
+  pose_graph::Graph g;
+  for (const io::Keyframe& k : keyframes.keyframes) g.T_world_kf.push_back(k.T_world_kf);
+  for (const io::KeyframeEdge& e : keyframes.edges) g.odometry.push_back({e.from, e.to, e.T_from_to, e.cov});
+  g.tilts = tilts;
+  for (const Landmark& L : a.landmarks) {
+    pose_graph::PlaneLandmark lm;
+    lm.id = L.id;
+    lm.anchor = L.estimate.anchor;
+    lm.cp_anchor = L.estimate.cp_anchor;
+    for (const Observation& o : L.observations) lm.observations.push_back({o.keyframe, o.cp_kf, o.cov});
+    g.landmarks.push_back(lm);
+  }
+  pose_graph::SolverOptions so;  // optimize's defaults
+  so.plane_loss = "cauchy";
+  so.plane_residual = tilts.empty() ? "cp" : "distance";
+  const pose_graph::SolveResult r = pose_graph::optimize(g, so);
+  io::Keyframes out = keyframes;
+  if (!r.usable) return out;
+  for (size_t k = 0; k < out.keyframes.size(); ++k) out.keyframes[k].T_world_kf = r.graph.T_world_kf[k];
+  return out;
+}
+
 Association run(const AssociateConfig& config, StageContext& ctx) {
   config.validate();
   const fs::path kf_file = ctx.work / "keyframe-export" / "keyframes.json";
@@ -356,8 +401,9 @@ Association run(const AssociateConfig& config, StageContext& ctx) {
   ctx.qa.input(kf_file, "keyframes");
   const io::DeskewTiltFiles tilt_files = io::deskew_tilt_files(ctx.work);
   bool levelled = false;
+  std::vector<pose_graph::TiltObservation> tilts;
   if (config.level_with_tilt && tilt_files.present()) {
-    const auto tilts = io::read_tilt_priors(tilt_files, kfs, config.tilt_sigma_deg);
+    tilts = io::read_tilt_priors(tilt_files, kfs, config.tilt_sigma_deg);
     ctx.qa.input(tilt_files.motion, "deskew motion (gravity-referenced tilt)");
     ctx.qa.input(tilt_files.sigma, "deskew tilt sigma");
     if (!tilts.empty()) kfs = level_keyframes(kfs, tilts), levelled = true;
@@ -372,7 +418,9 @@ Association run(const AssociateConfig& config, StageContext& ctx) {
     const io::Session session = io::open_session(ctx.session);
     up_lidar = session.meta.T_base_lidar.linear().transpose() * Eigen::Vector3d::UnitZ();
   }
-  const Association a = associate(kfs, obs, up_lidar, config);
+  Association a = associate(kfs, obs, up_lidar, config);
+  if (config.level_with_ground && !a.landmarks.empty()) place_and_merge(ground_keyframes(kfs, tilts, a), config, &a);
+  ctx.qa.quality()["levelled_with_ground"] = config.level_with_ground && !a.landmarks.empty();
 
   const fs::path lm = ctx.out / "landmarks.json", fl = ctx.out / "floors.json";
   io::write_artifact(lm, landmarks_json(a, config), "groundslam.landmarks", 1);

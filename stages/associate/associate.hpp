@@ -52,6 +52,12 @@ struct AssociateConfig {
   // at heights that differ by the tilt times their distance and are not merged.
   bool level_with_tilt = true;           // heights and normals under the odometry levelled by the deskew EKF's tilt (mode imu)
   double tilt_sigma_deg = 0.1;           // added in quadrature to the EKF's tilt σ, as optimize's [deg]
+  // Beyond the paper: the odometry's height also drifts along its own z
+  // (campus: +0.95 m over 800 m with the tilt right), so a level revisited
+  // across a slope sits metres off under it. The floors are merged under
+  // the key-frames solved with every landmark's ground factors (each its own
+  // plane, as optimize's; no floor yet), where the height follows the ground.
+  bool level_with_ground = true;         // merge floors by heights under the odometry solved with the landmarks' ground factors
   template <class V>
   void visit(V& v) {
     v("probability", probability, "chi-square test probability (3 dof) for the same plane");
@@ -71,6 +77,9 @@ struct AssociateConfig {
     v("level_with_tilt", level_with_tilt,
       "world heights and normals under the odometry levelled by the deskew EKF's gravity-referenced tilt (odometry edges + tilt priors solved, deskew mode imu); beyond the paper");
     v("tilt_sigma_deg", tilt_sigma_deg, "added in quadrature to the EKF's own 1 sigma tilt, as optimize's [deg]");
+    v("level_with_ground", level_with_ground,
+      "floors merged by heights under the key-frames solved with the landmarks' ground factors (each "
+      "landmark its own plane) instead of under the odometry, whose height drifts; beyond the paper");
   }
   void validate() const;  // ConfigError when a value is out of range
 };
@@ -152,6 +161,11 @@ struct Association {
 Association associate(const io::Keyframes& keyframes, const std::vector<Observation>& observations,
                       const Eigen::Vector3d& up_lidar, const AssociateConfig& config);
 
+// The landmarks' world planes, heights and levels under the key-frame poses
+// given, and the floors merged from them (what associate() ends with); run
+// again under poses the ground has levelled (run()).
+void place_and_merge(const io::Keyframes& keyframes, const AssociateConfig& config, Association* a);
+
 nlohmann::json landmarks_json(const Association& a, const AssociateConfig& config);
 nlohmann::json floors_json(const Association& a);
 
@@ -162,6 +176,12 @@ std::vector<Observation> read_planes(const std::filesystem::path& file);
 // the odometry edges and the priors, solved (pipeline/pose_graph.hpp). The
 // relative poses change only by the tilt corrections.
 io::Keyframes level_keyframes(const io::Keyframes& keyframes, const std::vector<pose_graph::TiltObservation>& tilts);
+
+// The key-frame poses solved with the odometry edges, the tilt priors (may
+// be empty) and every landmark's ground factors, each landmark its own
+// plane (optimize's factors and loss). Unchanged when the solve fails.
+io::Keyframes ground_keyframes(const io::Keyframes& keyframes, const std::vector<pose_graph::TiltObservation>& tilts,
+                               const Association& a);
 
 // The stage: reads keyframe-export/keyframes.json, ground-fit/planes.json and
 // the session's mounting; writes associate/landmarks.json and floors.json.

@@ -219,6 +219,53 @@ TEST(Associate, LevelKeyframesWithTiltPriors) {
   }
 }
 
+// Levelling with the ground (beyond the paper): an odometry whose height
+// drifts along its own z (6 mm per metre here, 0.6 σ of each edge; campus:
+// ~1 mm, 2-3 σ) puts a level revisited across a hill 0.5 m off, beyond 3 σ
+// of the chain, with its tilt right. Under the key-frames solved with the landmarks' ground factors the
+// level's two landmarks agree again and merge; the hill top stays a floor.
+TEST(Associate, MergesALevelRevisitedAcrossAHillUnderTheGround) {
+  const double s = std::tan(8 * kDeg), len = 3.0 / s;
+  const double a0 = 20, a1 = a0 + len, b0 = a1 + 15, b1 = b0 + len;
+  Profile hill{[=](double x) {
+                 if (x < a0) return 0.0;
+                 if (x < a1) return (x - a0) * s;
+                 if (x < b0) return 3.0;
+                 if (x < b1) return 3.0 - (x - b0) * s;
+                 return 0.0;
+               },
+               [=](double x) {
+                 if (x < a0 || (x >= a1 && x < b0) || x >= b1) return 0.0;
+                 return x < a1 ? s : -s;
+               }};
+  Chain c = make_chain(hill, 0, b1 + 20, 1.0, 4);
+  // The odometry: each edge rises 6 mm along its own z, with a σ of 1 cm.
+  std::vector<pose_graph::TiltObservation> tilts;
+  for (size_t k = 0; k < c.kfs.keyframes.size(); ++k) {
+    pose_graph::TiltObservation o;
+    o.keyframe = int(k);
+    o.up_kf = c.kfs.keyframes[k].T_world_kf.linear().transpose() * kUp;  // the truth's tilt
+    o.sigma_rad = 0.1 * kDeg;
+    tilts.push_back(o);
+  }
+  for (io::KeyframeEdge& e : c.kfs.edges) {
+    e.T_from_to.translation().z() += 0.006;
+    e.cov.bottomRightCorner<3, 3>().diagonal().setConstant(0.01 * 0.01);
+  }
+  for (size_t k = 1; k < c.kfs.keyframes.size(); ++k)
+    c.kfs.keyframes[k].T_world_kf = c.kfs.keyframes[k - 1].T_world_kf * c.kfs.edges[k - 1].T_from_to;
+  ASSERT_GT(c.kfs.keyframes.back().T_world_kf.translation().z() - c.kfs.keyframes.front().T_world_kf.translation().z(),
+            0.5);
+
+  Association a = associate(c.kfs, c.obs, kUp, AssociateConfig{});
+  EXPECT_EQ(a.floors.size(), 3u);  // under the odometry: the level's two visits, 0.5 m apart, and the top
+  place_and_merge(ground_keyframes(c.kfs, tilts, a), AssociateConfig{}, &a);
+  ASSERT_EQ(a.floors.size(), 2u);
+  EXPECT_EQ(a.floors[0].landmarks.size(), 2u);  // the level, driven before and after the hill
+  EXPECT_EQ(a.floors[1].landmarks.size(), 1u);  // the top
+  EXPECT_NEAR(a.floors[1].height_m - a.floors[0].height_m, 3.0, 0.1);
+}
+
 TEST(Associate, StageWritesValidArtifacts) {
   gs::testing::TempDir dir;
   const auto work = dir.path() / "work";
