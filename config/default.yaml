@@ -197,6 +197,7 @@ associate:
   floor_merge_max_angle_deg: 2.0  # merged landmarks' normals within this [deg]
   level_with_tilt: true  # world heights and normals under the odometry levelled by the deskew EKF's gravity-referenced tilt (odometry edges + tilt priors solved, deskew mode imu); beyond the paper
   tilt_sigma_deg: 0.1  # added in quadrature to the EKF's own 1 sigma tilt, as optimize's [deg]
+  level_with_ground: true  # floors merged by heights under the key-frames solved with the landmarks' ground factors (each landmark its own plane) instead of under the odometry, whose height drifts; beyond the paper
 
 optimize:
   ground: true  # SE3-plane factors of eq. (19); false: odometry edges only (ICP-Odom)
@@ -212,6 +213,7 @@ optimize:
   tilt_sigma_deg: 0.1  # added in quadrature to the EKF's own 1 sigma tilt (deskew/tilt_sigma.txt), whose errors are correlated in time [deg]
   plane_residual: "auto"  # ground factor: cp (eq. 19, 3 dof), distance (the key-frame's height above the plane, 1 dof), auto: distance when tilt priors are in the graph, else cp
   distance_normals: true  # plane_residual distance: each observation's normal as its own residual with the sigma of its fit (the height factor alone leaves it to a weak prior per landmark); beyond the paper
+  tilt_rate_bias_sigma_deg_per_m: 0.05  # > 0: a constant roll and pitch rate bias of the odometry edges per metre is estimated with a zero-mean prior of this 1 sigma (the ICP's systematic pitch); 0: none; beyond the paper [deg/m]
   parallel_floors_sigma_deg: 0.2  # > 0: every floor landmark held parallel to the first floor with this 1 sigma; 0: off; beyond the paper [deg]
 
 loop-close:

@@ -154,9 +154,13 @@ struct RelativePoseFactor {
     const Eigen::Quaternion<T> q_ab = q_a_inv * q_b;
     const Vec3 t_ab = q_a_inv * (t_b - t_a);
     const Eigen::Quaternion<T> q_m_inv = q_inv.template cast<T>();
-    const Eigen::Quaternion<T> q_e = q_m_inv * q_ab;
-    const Vec3 t_e = q_m_inv * (t_ab - t.template cast<T>());
+    return whitened(q_m_inv * q_ab, q_m_inv * (t_ab - t.template cast<T>()), residual);
+  }
 
+  // S Log(E) for E = (q_e, t_e).
+  template <class T>
+  bool whitened(const Eigen::Quaternion<T>& q_e, const Eigen::Matrix<T, 3, 1>& t_e, T* residual) const {
+    using Vec3 = Eigen::Matrix<T, 3, 1>;
     const T quat[4] = {q_e.w(), q_e.x(), q_e.y(), q_e.z()};
     T omega_raw[3];
     ceres::QuaternionToAngleAxis(quat, omega_raw);
@@ -191,6 +195,70 @@ struct RelativePoseFactor {
   Eigen::Vector3d t;
   Matrix6d S;
 };
+
+// The odometry edge with the odometry's tilt-rate bias (beyond the paper):
+// the ICP's rotation errs systematically, by a constant roll and pitch rate
+// b = (b_x, b_y, 0) per metre of travel (campus: −0.011° of pitch per 1.2 m
+// key-frame edge). With B = Exp([b L, 0]) for an edge of length L the
+// measurement without the bias is T̃_ab B⁻¹, T_ab = T̃_ab B⁻¹ Exp(ξ), so
+//   E = B T̃_ab⁻¹ T_wa⁻¹ T_wb,   r = Log(E) as above.
+// Yaw's rate is left out: nothing in the graph but loops references yaw.
+struct BiasedRelativePoseFactor {
+  BiasedRelativePoseFactor(const RelativeEdge& edge)
+      : base(edge.T_from_to, edge.cov), length_m(edge.T_from_to.translation().norm()) {}
+
+  template <class T>
+  bool operator()(const T* a, const T* b, const T* bias, T* residual) const {
+    using Vec3 = Eigen::Matrix<T, 3, 1>;
+    const Eigen::Map<const Vec3> t_a(a), t_b(b);
+    const Eigen::Quaternion<T> q_a(a[6], a[3], a[4], a[5]);
+    const Eigen::Quaternion<T> q_b(b[6], b[3], b[4], b[5]);
+    const Eigen::Quaternion<T> q_a_inv = q_a.conjugate();
+    const Eigen::Quaternion<T> q_ab = q_a_inv * q_b;
+    const Vec3 t_ab = q_a_inv * (t_b - t_a);
+    const T aa[3] = {bias[0] * T(length_m), bias[1] * T(length_m), T(0)};
+    T qb[4];
+    ceres::AngleAxisToQuaternion(aa, qb);
+    const Eigen::Quaternion<T> q_bias(qb[0], qb[1], qb[2], qb[3]);
+    const Eigen::Quaternion<T> q_m_inv = q_bias * base.q_inv.template cast<T>();
+    return base.whitened(q_m_inv * q_ab, q_bias * (base.q_inv.template cast<T>() * (t_ab - base.t.template cast<T>())),
+                         residual);
+  }
+
+  static ceres::CostFunction* create(const RelativeEdge& edge) {
+    return new ceres::AutoDiffCostFunction<BiasedRelativePoseFactor, 6, 7, 7, 2>(new BiasedRelativePoseFactor(edge));
+  }
+
+  RelativePoseFactor base;
+  double length_m;
+};
+
+// Zero-mean prior on the tilt-rate bias, r = b / σ.
+struct BiasPriorFactor {
+  explicit BiasPriorFactor(double sigma) : inv_sigma(1.0 / sigma) {}
+  template <class T>
+  bool operator()(const T* bias, T* residual) const {
+    residual[0] = bias[0] * T(inv_sigma);
+    residual[1] = bias[1] * T(inv_sigma);
+    return true;
+  }
+  static ceres::CostFunction* create(double sigma) {
+    return new ceres::AutoDiffCostFunction<BiasPriorFactor, 2, 2>(new BiasPriorFactor(sigma));
+  }
+  double inv_sigma;
+};
+
+// The edge with the bias taken out of its measurement: T̃ Exp(−[b L, 0]),
+// the transform BiasedRelativePoseFactor compares the estimate with.
+RelativeEdge unbiased(const RelativeEdge& e, const Eigen::Vector2d& bias_rad_per_m) {
+  RelativeEdge out = e;
+  const double L = e.T_from_to.translation().norm();
+  const Eigen::Vector3d w(bias_rad_per_m.x() * L, bias_rad_per_m.y() * L, 0.0);
+  Eigen::Isometry3d B = Eigen::Isometry3d::Identity();
+  if (w.norm() > 0) B.linear() = Eigen::AngleAxisd(w.norm(), w.normalized()).toRotationMatrix();
+  out.T_from_to = e.T_from_to * B.inverse();
+  return out;
+}
 
 // ---------------------------------------------------------------------------
 // Tilt prior (beyond the paper): r = (R_w_kᵀ up_w − up_k) / σ. For small
@@ -717,8 +785,22 @@ SolveResult optimize(const Graph& graph, const SolverOptions& options) {
     return x;
   };
 
-  for (const RelativeEdge& e : graph.odometry)
-    problem.AddResidualBlock(RelativePoseFactor::create(e), nullptr, pose(e.from), pose(e.to));
+  // The odometry's tilt-rate bias [rad/m], estimated against the tilt priors
+  // (without them a bias turning the whole chain led LM from a start with
+  // every plane many σ off into a wrong minimum: optimize_test's 3 m drift).
+  const bool with_bias = options.tilt_rate_bias_sigma_deg_per_m > 0 && options.use_tilts && !graph.tilts.empty() &&
+                         !graph.odometry.empty();
+  result.tilt_rate_bias_sigma_deg_per_m = with_bias ? options.tilt_rate_bias_sigma_deg_per_m : 0.0;
+  std::array<double, 2> bias = {0.0, 0.0};
+  for (const RelativeEdge& e : graph.odometry) {
+    if (with_bias)
+      problem.AddResidualBlock(BiasedRelativePoseFactor::create(e), nullptr, pose(e.from), pose(e.to), bias.data());
+    else
+      problem.AddResidualBlock(RelativePoseFactor::create(e), nullptr, pose(e.from), pose(e.to));
+  }
+  if (with_bias)
+    problem.AddResidualBlock(BiasPriorFactor::create(options.tilt_rate_bias_sigma_deg_per_m / kRadToDeg), nullptr,
+                             bias.data());
   // Loops under a loss wrapper, so that the annealing below can change its scale.
   std::vector<ceres::LossFunctionWrapper*> loop_losses;
   for (const RelativeEdge& e : graph.loops) {
@@ -858,7 +940,12 @@ SolveResult optimize(const Graph& graph, const SolverOptions& options) {
     result.converged = result.usable = true;
   }
 
-  if (result.usable) result.graph = current_graph();
+  if (result.usable) {
+    result.graph = current_graph();
+    const Eigen::Vector2d b(bias[0], bias[1]);
+    result.tilt_rate_bias_deg_per_m = b * kRadToDeg;
+    for (RelativeEdge& e : result.graph.odometry) e = unbiased(e, b);
+  }
   result.after = graph_stats(result.graph, options, plane_cov, world);
   edge_stats(result.graph, result.graph.loops, &result.loop_chi2);
   for (double c : result.loop_chi2) result.loop_weight.push_back(loss_weight(options.loop_loss, options.loop_loss_scale, c));
@@ -934,6 +1021,23 @@ JacobianCheck check_relative_pose_factor(const Eigen::Isometry3d& T_world_from, 
   f->Evaluate(params, r.data(), nullptr);
   const Vector6d expected = sqrt_information<6>(edge.cov) * relative_pose_residual(T_world_from, T_world_to, edge.T_from_to);
   compare_residual(r, expected, "S Log(E)", &out);
+  return out;
+}
+
+JacobianCheck check_biased_relative_pose_factor(const Eigen::Isometry3d& T_world_from,
+                                                const Eigen::Isometry3d& T_world_to, const RelativeEdge& edge,
+                                                const Eigen::Vector2d& bias_rad_per_m) {
+  std::unique_ptr<ceres::CostFunction> f(BiasedRelativePoseFactor::create(edge));
+  Se3Manifold manifold;
+  const PoseBlock a = to_block(T_world_from), b = to_block(T_world_to);
+  std::array<double, 2> bias = {bias_rad_per_m.x(), bias_rad_per_m.y()};
+  JacobianCheck out = run_checker(*f, {&manifold, &manifold, nullptr}, {a.data(), b.data(), bias.data()});
+  const double* params[3] = {a.data(), b.data(), bias.data()};
+  Vector6d r;
+  f->Evaluate(params, r.data(), nullptr);
+  const Vector6d expected = sqrt_information<6>(edge.cov) *
+                            relative_pose_residual(T_world_from, T_world_to, unbiased(edge, bias_rad_per_m).T_from_to);
+  compare_residual(r, expected, "S Log((T B^-1)^-1 T_a^-1 T_b)", &out);
   return out;
 }
 

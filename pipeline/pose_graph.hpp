@@ -146,6 +146,11 @@ struct SolverOptions {
   // is determined [deg].
   double distance_normal_sigma_deg = 1.0;
   bool use_tilts = true;               // the graph's tilt priors (Graph::tilts) in the solve
+  // > 0: the odometry edges' constant roll and pitch rate bias per metre
+  // (pose_graph.cpp BiasedRelativePoseFactor) is estimated with a zero-mean
+  // prior of this 1σ, when the graph has tilt priors; the solved graph's
+  // odometry edges come without it. 0: none. Beyond the paper [deg/m].
+  double tilt_rate_bias_sigma_deg_per_m = 0.0;
   int threads = 1;
 };
 
@@ -187,6 +192,8 @@ struct SolveResult {
   std::string plane_residual;     // the options' ground factor (cp | distance), for a later re-solve
   double parallel_floors_sigma_deg = 0.0;  // the options' parallel-floor σ, likewise
   bool distance_normals = false;  // the options' distance_normals, likewise
+  double tilt_rate_bias_sigma_deg_per_m = 0.0;  // the bias prior solved with (0: not estimated), likewise
+  Eigen::Vector2d tilt_rate_bias_deg_per_m = Eigen::Vector2d::Zero();  // the odometry's roll, pitch rate bias solved [deg/m]
   int world_landmarks = 0;        // landmarks solved as Π^w (landmark_frame world)
   int anchored_landmarks = 0;     // ... as Π^a (landmark_frame anchor, or the ‖Π^w‖ fallback)
   int fixed_keyframe = 0;
@@ -256,6 +263,11 @@ JacobianCheck check_plane_factor(const Eigen::Vector3d& cp_anchor, const Eigen::
 // The relative-pose factor (autodiff) with the manifold.
 JacobianCheck check_relative_pose_factor(const Eigen::Isometry3d& T_world_from,
                                          const Eigen::Isometry3d& T_world_to, const RelativeEdge& edge);
+// The odometry edge with the tilt-rate bias b [rad/m] (autodiff), likewise:
+// its residual is that of the edge with the bias taken out, T̃ B⁻¹.
+JacobianCheck check_biased_relative_pose_factor(const Eigen::Isometry3d& T_world_from,
+                                                const Eigen::Isometry3d& T_world_to, const RelativeEdge& edge,
+                                                const Eigen::Vector2d& bias_rad_per_m);
 // The tilt prior (autodiff) with the manifold; also its residual against tilt_residual / σ.
 JacobianCheck check_tilt_factor(const Eigen::Isometry3d& T_world_kf, const TiltObservation& observation);
 // Plus/Minus/PlusJacobian/MinusJacobian of the SE(3) manifold at T against

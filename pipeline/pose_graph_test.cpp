@@ -70,6 +70,17 @@ TEST(PoseGraph, RelativePoseFactorJacobiansAndResidual) {
   EXPECT_NEAR(r[0], -0.02, 1e-3);
 }
 
+TEST(PoseGraph, BiasedRelativePoseFactorJacobiansAndResidual) {
+  const Eigen::Isometry3d A = pose(1.0, 2.0, 0.3, 0.05, -0.02, 0.7);
+  const Eigen::Isometry3d B = pose(4.0, 2.5, 0.4, -0.03, 0.04, 1.1);
+  RelativeEdge e;
+  e.T_from_to = A.inverse() * B * se3_exp((Vector6d() << 0.02, -0.01, 0.03, 0.1, -0.2, 0.05).finished());
+  e.cov = edge_cov(0.01, 0.05);
+  const JacobianCheck c = check_biased_relative_pose_factor(A, B, e, Eigen::Vector2d(0.003, -0.002));
+  EXPECT_TRUE(c.ok) << c.message;
+  EXPECT_LT(c.max_abs_error, 1e-4);
+}
+
 TEST(PoseGraph, PlaneFactorAnalyticJacobianMatchesNumeric) {
   // A level floor 1.8 m below a LiDAR; the anchor and the observer tilted and apart.
   const Eigen::Isometry3d T_wa = pose(0.0, 0.0, 1.8, 0.02, -0.03, 0.3);
@@ -418,6 +429,55 @@ TEST(PoseGraph, TiltPriorsLevelAPitchingOdometry) {
   SolverOptions no_tilts = opt;
   no_tilts.use_tilts = false;
   EXPECT_EQ(optimize(s.graph, no_tilts).tilt_factors, 0);
+}
+
+// The odometry's tilt-rate bias (beyond the paper): every 2 m edge of a
+// drive around a slope pitches by the same 0.0115° (0.0057°/m). Tilt priors
+// alone spread the correction over the edges as each one's cheapest rotation
+// which, the body tilted by the slope, has a yaw part: the heading errs.
+// With the bias in the graph the priors solve it instead, and the edges stay
+// as they were measured.
+TEST(PoseGraph, TiltRateBiasOfTheOdometryIsSolvedNotSpreadOverTheEdges) {
+  const double bias_rad_per_m = 1e-4;
+  // A circle of 40 m radius on ground tilted 5° about x: the body is rolled
+  // and pitched by the slope as it turns. Edge σ as the ICP's: yaw not much
+  // tighter than roll and pitch.
+  DriftScene s;
+  const Eigen::Matrix3d R_slope = Eigen::AngleAxisd(5 * M_PI / 180, Eigen::Vector3d::UnitX()).toRotationMatrix();
+  for (int k = 0; k < 100; ++k) {
+    const double psi = 0.05 * k;
+    Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+    T.linear() = R_slope * Eigen::AngleAxisd(psi, Eigen::Vector3d::UnitZ()).toRotationMatrix();
+    T.translation() = R_slope * Eigen::Vector3d(40 * std::sin(psi), 40 * (1 - std::cos(psi)), 1.8);
+    s.truth.push_back(T);
+  }
+  Matrix6d cov = edge_cov(0.015 * M_PI / 180, 0.005);
+  cov(2, 2) = std::pow(0.009 * M_PI / 180, 2);
+  chain_odometry(
+      s.truth, [&](size_t) { return (Vector6d() << 0, 2.0 * bias_rad_per_m, 0, 0, 0, 0).finished(); }, cov, &s.graph);
+  s.graph.tilts = true_tilts(s.truth, 0.1);
+  SolverOptions spread;
+  spread.use_planes = false;
+  SolverOptions solved = spread;
+  solved.tilt_rate_bias_sigma_deg_per_m = 0.05;
+  const SolveResult a = optimize(s.graph, spread), b = optimize(s.graph, solved);
+  ASSERT_TRUE(a.usable && b.usable);
+  EXPECT_EQ(a.tilt_rate_bias_deg_per_m, Eigen::Vector2d::Zero());
+  EXPECT_NEAR(b.tilt_rate_bias_deg_per_m.y(), bias_rad_per_m * 180 / M_PI, 0.1 * bias_rad_per_m * 180 / M_PI);
+  EXPECT_NEAR(b.tilt_rate_bias_deg_per_m.x(), 0.0, 0.1 * bias_rad_per_m * 180 / M_PI);
+  const auto heading_error_deg = [&](const Graph& g) {
+    double worst = 0;
+    for (size_t k = 0; k < s.truth.size(); ++k) {
+      const Eigen::Matrix3d E = g.T_world_kf[k].linear() * s.truth[k].linear().transpose();
+      worst = std::max(worst, std::abs(std::atan2(E(1, 0), E(0, 0))) * 180 / M_PI);
+    }
+    return worst;
+  };
+  // Measured: the odometry 0.019°, spread 0.0084°, solved 2e-6°.
+  EXPECT_GT(heading_error_deg(s.graph), 0.01);
+  EXPECT_GT(heading_error_deg(a.graph), 0.005);
+  EXPECT_LT(heading_error_deg(b.graph), 0.001);
+  EXPECT_LT(b.after.odometry.chi2_mean, 1e-3 * a.after.odometry.chi2_mean);
 }
 
 // Two floors 3 m apart joined by a ramp the odometry pitches on: without a

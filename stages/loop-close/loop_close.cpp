@@ -233,6 +233,7 @@ Result run(const LoopCloseConfig& config, StageContext& ctx) {
   std::string plane_residual = "cp";  // the ground factors as optimize solved them
   double parallel_floors_sigma_deg = 0.0;
   bool distance_normals = false;
+  double tilt_rate_bias_sigma_deg_per_m = 0.0;
   try {
     graph = pose_graph::graph_from_json(opt.at("graph"), opt_file);
     ground = opt.at("ground").get<bool>();
@@ -240,6 +241,7 @@ Result run(const LoopCloseConfig& config, StageContext& ctx) {
     plane_residual = solver.value("plane_residual", plane_residual);
     parallel_floors_sigma_deg = solver.value("parallel_floors_sigma_deg", parallel_floors_sigma_deg);
     distance_normals = solver.value("distance_normals", distance_normals);
+    tilt_rate_bias_sigma_deg_per_m = solver.value("tilt_rate_bias_sigma_deg_per_m", tilt_rate_bias_sigma_deg_per_m);
   } catch (const json::exception& e) {
     throw InputError(opt_file, std::string("malformed: ") + e.what());
   }
@@ -311,6 +313,9 @@ Result run(const LoopCloseConfig& config, StageContext& ctx) {
     so.plane_residual = plane_residual;
     so.parallel_floors_sigma_deg = parallel_floors_sigma_deg;
     so.distance_normals = distance_normals;
+    // The graph's odometry edges come without the bias optimize solved; what
+    // the loops reveal of it is solved again, with the same prior.
+    so.tilt_rate_bias_sigma_deg_per_m = tilt_rate_bias_sigma_deg_per_m;
     so.threads = ctx.threads;
     result.solve = pose_graph::optimize(graph, so);
     if (!result.solve.usable) throw std::runtime_error("Ceres returned no usable solution: " + result.solve.termination);

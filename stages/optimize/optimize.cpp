@@ -26,6 +26,7 @@ void OptimizeConfig::validate() const {
   if (plane_covariance_updates < 0) throw ConfigError("optimize.plane_covariance_updates must be >= 0");
   if (!(tilt_sigma_deg > 0)) throw ConfigError("optimize.tilt_sigma_deg must be > 0");
   if (!(parallel_floors_sigma_deg >= 0)) throw ConfigError("optimize.parallel_floors_sigma_deg must be >= 0");
+  if (!(tilt_rate_bias_sigma_deg_per_m >= 0)) throw ConfigError("optimize.tilt_rate_bias_sigma_deg_per_m must be >= 0");
 }
 
 
@@ -151,6 +152,7 @@ pose_graph::SolverOptions solver_options(const OptimizeConfig& config, int threa
   o.plane_covariance_updates = config.plane_covariance_updates;
   o.parallel_floors_sigma_deg = config.parallel_floors_sigma_deg;
   o.distance_normals = config.distance_normals;
+  o.tilt_rate_bias_sigma_deg_per_m = config.tilt_rate_bias_sigma_deg_per_m;
   o.use_tilts = config.tilt_prior;
   o.plane_residual = config.plane_residual == "distance" ? "distance" : "cp";
   o.threads = threads;
@@ -213,6 +215,8 @@ json keyframes_optimized_json(const io::Keyframes& keyframes, const pose_graph::
                    {"plane_residual", r.plane_residual},
                    {"parallel_floors_sigma_deg", r.parallel_floors_sigma_deg},
                    {"distance_normals", r.distance_normals},
+                   {"tilt_rate_bias_sigma_deg_per_m", r.tilt_rate_bias_sigma_deg_per_m},
+                   {"tilt_rate_bias_deg_per_m", {r.tilt_rate_bias_deg_per_m.x(), r.tilt_rate_bias_deg_per_m.y()}},
                    {"tilt_factors", r.tilt_factors},
                    {"parallel_floor_factors", r.parallel_factors},
                    {"cost_initial", r.cost_initial},

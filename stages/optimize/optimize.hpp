@@ -56,6 +56,11 @@ struct OptimizeConfig {
   // (garage Ground-Odom z 0.052 -> 0.040 m, floors 3.065 / 3.040 -> 3.046 /
   // 3.029 m apart, rot 0.130 -> 0.159 deg); false: a weak prior per landmark.
   bool distance_normals = true;
+  // The ICP pitches systematically (campus −0.011°, garage −0.015° per
+  // key-frame edge): a constant roll/pitch rate per metre is estimated with
+  // the poses, so the tilt priors do not bend every edge to remove it (which
+  // turned the heading: campus Ground-Odom yaw error 0.19° at the end).
+  double tilt_rate_bias_sigma_deg_per_m = 0.05;  // > 0: the odometry's roll/pitch rate bias estimated, zero-mean prior of this 1σ; 0: none [deg/m]
   template <class V>
   void visit(V& v) {
     v("ground", ground, "SE3-plane factors of eq. (19); false: odometry edges only (ICP-Odom)");
@@ -80,6 +85,9 @@ struct OptimizeConfig {
     v("distance_normals", distance_normals,
       "plane_residual distance: each observation's normal as its own residual with the sigma of its fit "
       "(the height factor alone leaves it to a weak prior per landmark); beyond the paper");
+    v("tilt_rate_bias_sigma_deg_per_m", tilt_rate_bias_sigma_deg_per_m,
+      "> 0: a constant roll and pitch rate bias of the odometry edges per metre is estimated with a "
+      "zero-mean prior of this 1 sigma (the ICP's systematic pitch); 0: none; beyond the paper [deg/m]");
     v("parallel_floors_sigma_deg", parallel_floors_sigma_deg,
       "> 0: every floor landmark held parallel to the first floor with this 1 sigma; 0: off; beyond the paper [deg]");
   }
