@@ -171,7 +171,7 @@ struct GraphStats {
   FactorStats odometry, loops, planes;
   FactorStats tilts;     // rms_rotation_deg: RMS tilt disagreement with the priors [deg]
   FactorStats parallel;  // rms_rotation_deg: RMS angle of the floors to the first floor [deg]
-  double total_chi2 = 0.0;  // F(x) of eq. (18), without the robust losses
+  double total_chi2 = 0.0;  // F(x) of eq. (18), without the robust losses (and the tilt-rate bias prior; after the solve the edges come without the bias)
 };
 
 struct SolveResult {

@@ -478,6 +478,12 @@ TEST(PoseGraph, TiltRateBiasOfTheOdometryIsSolvedNotSpreadOverTheEdges) {
   EXPECT_GT(heading_error_deg(a.graph), 0.005);
   EXPECT_LT(heading_error_deg(b.graph), 0.001);
   EXPECT_LT(b.after.odometry.chi2_mean, 1e-3 * a.after.odometry.chi2_mean);
+  // Without tilt priors there is nothing to solve it against: not estimated.
+  Graph no_tilts = s.graph;
+  no_tilts.tilts.clear();
+  const SolveResult c = optimize(no_tilts, solved);
+  EXPECT_EQ(c.tilt_rate_bias_sigma_deg_per_m, 0.0);
+  EXPECT_EQ(c.tilt_rate_bias_deg_per_m, Eigen::Vector2d::Zero());
 }
 
 // Two floors 3 m apart joined by a ramp the odometry pitches on: without a

@@ -396,7 +396,7 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
       for (int k : f.at("keyframes").get<std::vector<int>>())
         if (k >= 0 && size_t(k) < kf_floor.size()) kf_floor[size_t(k)] = f.at("id").get<int>();
       if (ctx.floor && f.at("id").get<int>() == *ctx.floor)
-        floor_plane = {{"normal", f.at("normal")}, {"offset_m", f.at("height_m")}, {"from", "floors.json (odometry)"}};
+        floor_plane = {{"normal", f.at("normal")}, {"offset_m", f.at("height_m")}, {"from", "floors.json (associate)"}};
     }
     size_t k = 0;
     for (size_t s = 0; s < n_scans && !kfs.keyframes.empty(); ++s) {

@@ -51,6 +51,7 @@ void AssociateConfig::validate() const {
   require(floor_merge_min_m >= 0 && floor_merge_max_m >= floor_merge_min_m,
           "floor_merge_min_m must be >= 0 and <= floor_merge_max_m");
   require(floor_merge_max_angle_deg > 0, "floor_merge_max_angle_deg must be > 0");
+  require(tilt_rate_bias_sigma_deg_per_m >= 0, "tilt_rate_bias_sigma_deg_per_m must be >= 0");
 }
 
 Matrix6d compose_covariance(const Matrix6d& cov_ab, const Eigen::Isometry3d& T_b_c, const Matrix6d& cov_bc) {
@@ -126,7 +127,7 @@ void place_and_merge(const io::Keyframes& kfs, const AssociateConfig& config, As
   };
   auto T_rel = [&](int a, int b) { return K[size_t(a)].T_world_kf.inverse() * K[size_t(b)].T_world_kf; };
 
-  // World planes under the odometry, levels.
+  // World planes under the key-frame poses given, levels.
   const Eigen::Vector3d up = out.up_world;
   for (Landmark& L : out.landmarks) {
     const Eigen::Isometry3d& T_w_a = K[size_t(L.estimate.anchor)].T_world_kf;
@@ -369,8 +370,9 @@ io::Keyframes level_keyframes(const io::Keyframes& keyframes, const std::vector<
   return out;
 }
 
-io::Keyframes ground_keyframes(const io::Keyframes& keyframes, const std::vector<pose_graph::TiltObservation>& tilts,
-                               const Association& a) {
+std::optional<io::Keyframes> ground_keyframes(const io::Keyframes& keyframes,
+                                              const std::vector<pose_graph::TiltObservation>& tilts,
+                                              const Association& a, double tilt_rate_bias_sigma_deg_per_m) {
   pose_graph::Graph g;
   for (const io::Keyframe& k : keyframes.keyframes) g.T_world_kf.push_back(k.T_world_kf);
   for (const io::KeyframeEdge& e : keyframes.edges) g.odometry.push_back({e.from, e.to, e.T_from_to, e.cov});
@@ -386,9 +388,15 @@ io::Keyframes ground_keyframes(const io::Keyframes& keyframes, const std::vector
   pose_graph::SolverOptions so;  // optimize's defaults
   so.plane_loss = "cauchy";
   so.plane_residual = tilts.empty() ? "cp" : "distance";
-  const pose_graph::SolveResult r = pose_graph::optimize(g, so);
+  so.tilt_rate_bias_sigma_deg_per_m = tilt_rate_bias_sigma_deg_per_m;
+  pose_graph::SolveResult r;
+  try {
+    r = pose_graph::optimize(g, so);
+  } catch (const std::invalid_argument&) {
+    return std::nullopt;
+  }
+  if (!r.usable) return std::nullopt;
   io::Keyframes out = keyframes;
-  if (!r.usable) return out;
   for (size_t k = 0; k < out.keyframes.size(); ++k) out.keyframes[k].T_world_kf = r.graph.T_world_kf[k];
   return out;
 }
@@ -419,8 +427,18 @@ Association run(const AssociateConfig& config, StageContext& ctx) {
     up_lidar = session.meta.T_base_lidar.linear().transpose() * Eigen::Vector3d::UnitZ();
   }
   Association a = associate(kfs, obs, up_lidar, config);
-  if (config.level_with_ground && !a.landmarks.empty()) place_and_merge(ground_keyframes(kfs, tilts, a), config, &a);
-  ctx.qa.quality()["levelled_with_ground"] = config.level_with_ground && !a.landmarks.empty();
+  bool grounded = false;
+  if (config.level_with_ground && !a.landmarks.empty()) {
+    if (const auto solved = ground_keyframes(kfs, tilts, a, config.tilt_rate_bias_sigma_deg_per_m)) {
+      place_and_merge(*solved, config, &a);
+      grounded = true;
+    } else {
+      ctx.qa.warn("the solve with the landmarks' ground factors failed: floors merged under the odometry");
+    }
+  }
+  ctx.qa.quality()["levelled_with_ground"] = grounded;
+  log::info(grounded ? "floors merged under the key-frames solved with the ground factors"
+                     : "floors merged under the odometry");
 
   const fs::path lm = ctx.out / "landmarks.json", fl = ctx.out / "floors.json";
   io::write_artifact(lm, landmarks_json(a, config), "groundslam.landmarks", 1);

@@ -19,7 +19,8 @@
 // Floors: a landmark whose world normal is within level_max_angle_deg of up
 // and that spans floor_min_keyframes or more is a floor candidate; others
 // (ramps, short pieces) are never floors. Candidates merge into one floor by
-// world height under the odometry, within floor_merge_sigma of the
+// world height under the key-frames solved with the landmarks' ground
+// factors (level_with_ground; else under the odometry), within floor_merge_sigma of the
 // drift-grown uncertainty (clamped to [floor_merge_min_m, floor_merge_max_m]),
 // and by normal angle.
 #pragma once
@@ -58,6 +59,7 @@ struct AssociateConfig {
   // the key-frames solved with every landmark's ground factors (each its own
   // plane, as optimize's; no floor yet), where the height follows the ground.
   bool level_with_ground = true;         // merge floors by heights under the odometry solved with the landmarks' ground factors
+  double tilt_rate_bias_sigma_deg_per_m = 0.05;  // that solve's odometry tilt-rate bias prior, as optimize's [deg/m]
   template <class V>
   void visit(V& v) {
     v("probability", probability, "chi-square test probability (3 dof) for the same plane");
@@ -80,6 +82,8 @@ struct AssociateConfig {
     v("level_with_ground", level_with_ground,
       "floors merged by heights under the key-frames solved with the landmarks' ground factors (each "
       "landmark its own plane) instead of under the odometry, whose height drifts; beyond the paper");
+    v("tilt_rate_bias_sigma_deg_per_m", tilt_rate_bias_sigma_deg_per_m,
+      "level_with_ground: the solve's prior on the odometry's roll/pitch rate bias, as optimize's (0: none) [deg/m]");
   }
   void validate() const;  // ConfigError when a value is out of range
 };
@@ -133,7 +137,7 @@ struct Landmark {
   LandmarkEstimate estimate;
   std::vector<Observation> observations;
   std::vector<double> chi2_consecutive, chi2_running;  // per observation (NaN for the first)
-  Eigen::Vector3d cp_world = Eigen::Vector3d::Zero();     // under the odometry
+  Eigen::Vector3d cp_world = Eigen::Vector3d::Zero();     // under the key-frame poses placed with
   Eigen::Vector3d normal_world = Eigen::Vector3d::UnitZ();  // oriented up
   double height_m = 0.0;   // mean height of the plane under its key-frames [m]
   double height_sigma_m = 0.0;  // σ of the height from the anchor's estimate [m]
@@ -179,9 +183,13 @@ io::Keyframes level_keyframes(const io::Keyframes& keyframes, const std::vector<
 
 // The key-frame poses solved with the odometry edges, the tilt priors (may
 // be empty) and every landmark's ground factors, each landmark its own
-// plane (optimize's factors and loss). Unchanged when the solve fails.
-io::Keyframes ground_keyframes(const io::Keyframes& keyframes, const std::vector<pose_graph::TiltObservation>& tilts,
-                               const Association& a);
+// plane (optimize's default factors and loss, the tilt-rate bias with the
+// prior given); nullopt when the solve fails. The merge tolerance stays the
+// odometry chain's (an upper bound on the drift left, clamped to
+// floor_merge_max_m, below a storey).
+std::optional<io::Keyframes> ground_keyframes(const io::Keyframes& keyframes,
+                                              const std::vector<pose_graph::TiltObservation>& tilts,
+                                              const Association& a, double tilt_rate_bias_sigma_deg_per_m);
 
 // The stage: reads keyframe-export/keyframes.json, ground-fit/planes.json and
 // the session's mounting; writes associate/landmarks.json and floors.json.

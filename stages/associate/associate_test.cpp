@@ -259,11 +259,18 @@ TEST(Associate, MergesALevelRevisitedAcrossAHillUnderTheGround) {
 
   Association a = associate(c.kfs, c.obs, kUp, AssociateConfig{});
   EXPECT_EQ(a.floors.size(), 3u);  // under the odometry: the level's two visits, 0.5 m apart, and the top
-  place_and_merge(ground_keyframes(c.kfs, tilts, a), AssociateConfig{}, &a);
+  const auto solved = ground_keyframes(c.kfs, tilts, a, AssociateConfig{}.tilt_rate_bias_sigma_deg_per_m);
+  ASSERT_TRUE(solved.has_value());
+  place_and_merge(*solved, AssociateConfig{}, &a);
   ASSERT_EQ(a.floors.size(), 2u);
   EXPECT_EQ(a.floors[0].landmarks.size(), 2u);  // the level, driven before and after the hill
   EXPECT_EQ(a.floors[1].landmarks.size(), 1u);  // the top
   EXPECT_NEAR(a.floors[1].height_m - a.floors[0].height_m, 3.0, 0.1);
+  for (const Floor& f : a.floors)  // the landmarks carry the floors they were merged into, and only those
+    for (int id : f.landmarks) EXPECT_EQ(a.landmarks[size_t(id)].floor, f.id);
+  int on_floors = 0;
+  for (const Landmark& L : a.landmarks) on_floors += L.floor >= 0;
+  EXPECT_EQ(on_floors, 3);
 }
 
 TEST(Associate, StageWritesValidArtifacts) {

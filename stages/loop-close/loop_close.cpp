@@ -233,7 +233,6 @@ Result run(const LoopCloseConfig& config, StageContext& ctx) {
   std::string plane_residual = "cp";  // the ground factors as optimize solved them
   double parallel_floors_sigma_deg = 0.0;
   bool distance_normals = false;
-  double tilt_rate_bias_sigma_deg_per_m = 0.0;
   try {
     graph = pose_graph::graph_from_json(opt.at("graph"), opt_file);
     ground = opt.at("ground").get<bool>();
@@ -241,7 +240,6 @@ Result run(const LoopCloseConfig& config, StageContext& ctx) {
     plane_residual = solver.value("plane_residual", plane_residual);
     parallel_floors_sigma_deg = solver.value("parallel_floors_sigma_deg", parallel_floors_sigma_deg);
     distance_normals = solver.value("distance_normals", distance_normals);
-    tilt_rate_bias_sigma_deg_per_m = solver.value("tilt_rate_bias_sigma_deg_per_m", tilt_rate_bias_sigma_deg_per_m);
   } catch (const json::exception& e) {
     throw InputError(opt_file, std::string("malformed: ") + e.what());
   }
@@ -313,9 +311,10 @@ Result run(const LoopCloseConfig& config, StageContext& ctx) {
     so.plane_residual = plane_residual;
     so.parallel_floors_sigma_deg = parallel_floors_sigma_deg;
     so.distance_normals = distance_normals;
-    // The graph's odometry edges come without the bias optimize solved; what
-    // the loops reveal of it is solved again, with the same prior.
-    so.tilt_rate_bias_sigma_deg_per_m = tilt_rate_bias_sigma_deg_per_m;
+    // The graph's odometry edges come without the tilt-rate bias optimize
+    // solved against the tilt priors; it is not solved again (a zero-mean
+    // prior here would pull the total towards optimize's value, not 0).
+    so.tilt_rate_bias_sigma_deg_per_m = 0.0;
     so.threads = ctx.threads;
     result.solve = pose_graph::optimize(graph, so);
     if (!result.solve.usable) throw std::runtime_error("Ceres returned no usable solution: " + result.solve.termination);
@@ -362,12 +361,14 @@ Result run(const LoopCloseConfig& config, StageContext& ctx) {
     g["keyframes"][k]["correction_translation_m"] = (T.translation() - T0.translation()).norm();
     g["keyframes"][k]["correction_rotation_deg"] = rotation_angle((T0.inverse() * T).linear()) / kDeg;
   }
+  // The re-solve's figures over optimize's: what it solved with (ground
+  // factor, normals, parallel floors, the tilt-rate bias) stays on record.
   if (result.reoptimized)
-    g["solver"] = {{"converged", result.solve.converged},       {"usable", result.solve.usable},
-                   {"termination", result.solve.termination},   {"iterations", result.solve.iterations},
-                   {"solves", result.solve.solves},             {"plane_factors", result.solve.plane_factors},
-                   {"cost_initial", result.solve.cost_initial}, {"cost_final", result.solve.cost_final},
-                   {"F_initial", result.solve.before.total_chi2}, {"F_final", result.solve.after.total_chi2}};
+    g["solver"].update({{"converged", result.solve.converged},       {"usable", result.solve.usable},
+                        {"termination", result.solve.termination},   {"iterations", result.solve.iterations},
+                        {"solves", result.solve.solves},             {"plane_factors", result.solve.plane_factors},
+                        {"cost_initial", result.solve.cost_initial}, {"cost_final", result.solve.cost_final},
+                        {"F_initial", result.solve.before.total_chi2}, {"F_final", result.solve.after.total_chi2}});
   io::write_artifact(out_graph, g, "groundslam.keyframes_optimized", 1);
   ctx.qa.output(out_graph);
 
