@@ -103,14 +103,20 @@ void range_filter(const PointCloud& cloud, double min_range_m, double max_range_
   }
 }
 
-// The covariance of a failed scan's edge: that of the prediction it keeps.
-Matrix6d failure_covariance(const OdometryConfig& c, bool deskew_prediction) {
+}  // namespace
+
+Matrix6d failure_covariance(const OdometryConfig& c, bool deskew_prediction, double gap) {
   Vector6d var;
   const double sr = (deskew_prediction ? c.failure_sigma_deskew_rotation_deg : c.failure_sigma_rotation_deg) * kDeg;
   const double st = deskew_prediction ? c.failure_sigma_deskew_translation_m : c.failure_sigma_translation_m;
   var << sr * sr, sr * sr, sr * sr, st * st, st * st, st * st;
-  return var.asDiagonal();
+  // Deskew's error grows with the time it integrates over: after dropped
+  // scans (a gap of 1.5 periods or more; jitter below that is not a gap).
+  const double s = deskew_prediction && gap >= 1.5 ? gap : 1.0;
+  return (s * s * var).asDiagonal();
 }
+
+namespace {
 
 // Squared Mahalanobis distance of an estimate from the prediction,
 // ε = Log(T_pred⁻¹ T_est) under the sum of their covariances.
@@ -224,6 +230,14 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
   const bool cv = out.compensation == "constant_velocity";
   log::info("compensation: " + out.compensation);
 
+  // The scan period: the median stamp difference.
+  double nominal_dt = 0;
+  if (n > 1) {
+    std::vector<double> dts;
+    for (size_t k = 1; k < n; ++k) dts.push_back(session.stamps[k] - session.stamps[k - 1]);
+    std::nth_element(dts.begin(), dts.begin() + long(dts.size() / 2), dts.end());
+    nominal_dt = dts[dts.size() / 2];
+  }
   SlidingMap map(config.sliding_map);
   Eigen::Isometry3d T_world_prev = Eigen::Isometry3d::Identity();
   Vector6d twist_prev = Vector6d::Zero();  // Log(T_{k-2,k-1}) / dt, [ω, v] [rad/s, m/s]
@@ -301,6 +315,7 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
       continue;
     }
     const double dt = session.stamps[k] - session.stamps[k - 1];
+    const double gap = nominal_dt > 0 ? dt / nominal_dt : 1.0;  // scans dropped before this one: > 1
 
     // 2. Prediction of T_{k-1,k}.
     const Eigen::Isometry3d T_prev_curr_guess =
@@ -327,12 +342,12 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     // against which they drift (measured on campus, README).
     const bool off_prediction =
         icp.converged && deskew.present() && config.prediction_gate_chi2 > 0 &&
-        prediction_distance2(T_prev_curr_guess, T_prev_curr, failure_covariance(config, true) + cov) >
+        prediction_distance2(T_prev_curr_guess, T_prev_curr, failure_covariance(config, true, gap) + cov) >
             config.prediction_gate_chi2;
     if (!icp.converged || off_prediction) {
       // Keep going with the prediction; the edge carries that prediction's covariance.
       T_prev_curr = T_prev_curr_guess;
-      cov = failure_covariance(config, deskew.present());
+      cov = failure_covariance(config, deskew.present(), gap);
       st.converged = false;
       add_flag(st.flag, off_prediction ? "off_prediction" : "not_converged");
     }

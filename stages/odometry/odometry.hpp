@@ -169,6 +169,11 @@ struct OdometryConfig {
   void validate() const;
 };
 
+// The covariance of a failed scan's edge: that of the prediction it keeps
+// (failure_sigma_*), deskew's grown by `gap`, the time since the previous
+// scan in scan periods (> 1 when scans were dropped).
+Matrix6d failure_covariance(const OdometryConfig& config, bool deskew_prediction, double gap = 1.0);
+
 // One scan's statistics (a row of scans.csv).
 struct ScanStats {
   size_t scan = 0;

@@ -323,3 +323,15 @@ TEST(Odometry, AnEstimateThePredictionRulesOutIsAFailedScan) {
   EXPECT_NEAR((step(gated) - true_step).norm(), 0.15, 0.01);
   EXPECT_LT((step(ungated) - true_step).norm(), 0.01);
 }
+
+// Deskew's prediction over a gap of dropped scans is looser in proportion;
+// the constant-velocity one is already the wipe.
+TEST(Odometry, FailureCovarianceGrowsWithTheGapUnderDeskew) {
+  const gs::odometry::OdometryConfig c;
+  const double one = gs::odometry::failure_covariance(c, true)(3, 3);
+  EXPECT_NEAR(std::sqrt(one), c.failure_sigma_deskew_translation_m, 1e-12);
+  EXPECT_NEAR(gs::odometry::failure_covariance(c, true, 3.0)(3, 3), 9.0 * one, 1e-12);
+  EXPECT_NEAR(gs::odometry::failure_covariance(c, true, 0.5)(3, 3), one, 1e-12);
+  EXPECT_NEAR(gs::odometry::failure_covariance(c, true, 1.2)(3, 3), one, 1e-12);  // jitter, not a gap
+  EXPECT_NEAR(std::sqrt(gs::odometry::failure_covariance(c, false, 3.0)(3, 3)), c.failure_sigma_translation_m, 1e-12);
+}
