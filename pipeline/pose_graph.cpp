@@ -1173,6 +1173,27 @@ std::vector<RelativeEdge> edges_from(const nlohmann::json& a, const std::filesys
 }
 }  // namespace
 
+nlohmann::json landmarks_world_json(const Graph& graph) {
+  const auto vec = [](const Eigen::Vector3d& v) { return nlohmann::json::array({v.x(), v.y(), v.z()}); };
+  nlohmann::json out = nlohmann::json::array();
+  for (const PlaneLandmark& lm : graph.landmarks) {
+    const Eigen::Isometry3d& T_w_a = graph.T_world_kf[size_t(lm.anchor)];
+    const HessePlane h = hesse_from_cp(lm.cp_anchor);
+    Eigen::Vector3d n_w = T_w_a.linear() * h.n;
+    double d_w = h.d + n_w.dot(T_w_a.translation());  // eq. (3), into the world
+    if (n_w.z() < 0) n_w = -n_w, d_w = -d_w;
+    out.push_back({{"id", lm.id},
+                   {"anchor_keyframe", lm.anchor},
+                   {"floor", lm.floor >= 0 ? nlohmann::json(lm.floor) : nlohmann::json()},
+                   {"cp_anchor", vec(lm.cp_anchor)},
+                   {"cp_world", vec(d_w * n_w)},
+                   {"normal_world", vec(n_w)},
+                   {"offset_m", d_w},
+                   {"observations", lm.observations.size()}});
+  }
+  return out;
+}
+
 nlohmann::json graph_to_json(const Graph& graph) {
   nlohmann::json j;
   j["keyframes"] = nlohmann::json::array();

@@ -290,6 +290,11 @@ std::vector<Eigen::Isometry3d> carry_to_scans(const std::vector<Eigen::Isometry3
 // {"keyframes": [[7]...], "odometry": [{from, to, T_from_to, cov}], "loops": [...],
 //  "landmarks": [{id, anchor, floor, cp_anchor, observations: [{keyframe, cp_kf, cov}]}]}.
 nlohmann::json graph_to_json(const Graph& graph);
+// The landmarks' planes in the world under the graph's poses, as
+// keyframes_optimized.json lists them: [{id, anchor_keyframe, floor (or
+// null), cp_anchor, cp_world, normal_world (oriented up), offset_m (n_wᵀ p of
+// its points), observations}].
+nlohmann::json landmarks_world_json(const Graph& graph);
 // InputError naming `file` on a malformed graph.
 Graph graph_from_json(const nlohmann::json& j, const std::filesystem::path& file);
 nlohmann::json stats_to_json(const GraphStats& stats);

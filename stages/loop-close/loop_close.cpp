@@ -352,6 +352,7 @@ Result run(const LoopCloseConfig& config, StageContext& ctx) {
   g.erase("version");
   g["loops"] = true;
   g["graph"] = pose_graph::graph_to_json(result.solve.graph);
+  if (result.reoptimized) g["landmarks"] = pose_graph::landmarks_world_json(result.solve.graph);  // the floors' planes after the loops
   g["residuals"] = {{"before", pose_graph::stats_to_json(result.solve.before)},
                     {"after", pose_graph::stats_to_json(result.solve.after)}};
   for (size_t k = 0; k < g["keyframes"].size() && k < final_poses.size(); ++k) {

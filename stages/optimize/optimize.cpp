@@ -159,20 +159,6 @@ pose_graph::SolverOptions solver_options(const OptimizeConfig& config, int threa
   return o;
 }
 
-namespace {
-json vec(const Eigen::Vector3d& v) { return json::array({v.x(), v.y(), v.z()}); }
-
-// The landmark's plane in the world frame: CP, unit normal oriented up, and
-// the signed offset d_w = n_wᵀ p of its points.
-void landmark_world(const pose_graph::PlaneLandmark& lm, const Eigen::Isometry3d& T_world_anchor, Eigen::Vector3d* cp_w,
-                    Eigen::Vector3d* n_w, double* d_w) {
-  const HessePlane h = hesse_from_cp(lm.cp_anchor);
-  *n_w = T_world_anchor.linear() * h.n;
-  *d_w = h.d + n_w->dot(T_world_anchor.translation());
-  if (n_w->z() < 0) *n_w = -*n_w, *d_w = -*d_w;
-  *cp_w = *d_w * *n_w;
-}
-}  // namespace
 
 json keyframes_optimized_json(const io::Keyframes& keyframes, const pose_graph::SolveResult& r,
                               const OptimizeConfig& config) {
@@ -192,20 +178,7 @@ json keyframes_optimized_json(const io::Keyframes& keyframes, const pose_graph::
                                 {"correction_translation_m", (T.translation() - kf.T_world_kf.translation()).norm()},
                                 {"correction_rotation_deg", rotation_angle(D.linear()) * 180.0 / M_PI}});
   }
-  doc["landmarks"] = json::array();
-  for (const pose_graph::PlaneLandmark& lm : r.graph.landmarks) {
-    Eigen::Vector3d cp_w, n_w;
-    double d_w = 0;
-    landmark_world(lm, r.graph.T_world_kf[size_t(lm.anchor)], &cp_w, &n_w, &d_w);
-    doc["landmarks"].push_back({{"id", lm.id},
-                                {"anchor_keyframe", lm.anchor},
-                                {"floor", lm.floor >= 0 ? json(lm.floor) : json()},
-                                {"cp_anchor", vec(lm.cp_anchor)},
-                                {"cp_world", vec(cp_w)},
-                                {"normal_world", vec(n_w)},
-                                {"offset_m", d_w},
-                                {"observations", lm.observations.size()}});
-  }
+  doc["landmarks"] = pose_graph::landmarks_world_json(r.graph);
   doc["solver"] = {{"converged", r.converged},
                    {"usable", r.usable},
                    {"termination", r.termination},
