@@ -146,15 +146,21 @@ struct RelativePoseFactor {
 
   template <class T>
   bool operator()(const T* a, const T* b, T* residual) const {
-    using Vec3 = Eigen::Matrix<T, 3, 1>;
-    const Eigen::Map<const Vec3> t_a(a), t_b(b);
-    const Eigen::Quaternion<T> q_a(a[6], a[3], a[4], a[5]);
-    const Eigen::Quaternion<T> q_b(b[6], b[3], b[4], b[5]);
-    const Eigen::Quaternion<T> q_a_inv = q_a.conjugate();
-    const Eigen::Quaternion<T> q_ab = q_a_inv * q_b;
-    const Vec3 t_ab = q_a_inv * (t_b - t_a);
+    Eigen::Quaternion<T> q_ab;
+    Eigen::Matrix<T, 3, 1> t_ab;
+    relative(a, b, &q_ab, &t_ab);
     const Eigen::Quaternion<T> q_m_inv = q_inv.template cast<T>();
     return whitened(q_m_inv * q_ab, q_m_inv * (t_ab - t.template cast<T>()), residual);
+  }
+
+  // T_wa⁻¹ T_wb of two pose blocks [t, q_xyzw].
+  template <class T>
+  static void relative(const T* a, const T* b, Eigen::Quaternion<T>* q_ab, Eigen::Matrix<T, 3, 1>* t_ab) {
+    using Vec3 = Eigen::Matrix<T, 3, 1>;
+    const Eigen::Map<const Vec3> t_a(a), t_b(b);
+    const Eigen::Quaternion<T> q_a_inv = Eigen::Quaternion<T>(a[6], a[3], a[4], a[5]).conjugate();
+    *q_ab = q_a_inv * Eigen::Quaternion<T>(b[6], b[3], b[4], b[5]);
+    *t_ab = q_a_inv * (t_b - t_a);
   }
 
   // S Log(E) for E = (q_e, t_e).
@@ -209,13 +215,9 @@ struct BiasedRelativePoseFactor {
 
   template <class T>
   bool operator()(const T* a, const T* b, const T* bias, T* residual) const {
-    using Vec3 = Eigen::Matrix<T, 3, 1>;
-    const Eigen::Map<const Vec3> t_a(a), t_b(b);
-    const Eigen::Quaternion<T> q_a(a[6], a[3], a[4], a[5]);
-    const Eigen::Quaternion<T> q_b(b[6], b[3], b[4], b[5]);
-    const Eigen::Quaternion<T> q_a_inv = q_a.conjugate();
-    const Eigen::Quaternion<T> q_ab = q_a_inv * q_b;
-    const Vec3 t_ab = q_a_inv * (t_b - t_a);
+    Eigen::Quaternion<T> q_ab;
+    Eigen::Matrix<T, 3, 1> t_ab;
+    RelativePoseFactor::relative(a, b, &q_ab, &t_ab);
     const T aa[3] = {bias[0] * T(length_m), bias[1] * T(length_m), T(0)};
     T qb[4];
     ceres::AngleAxisToQuaternion(aa, qb);

@@ -31,9 +31,19 @@ Matrix6d inverse_covariance(const Eigen::Isometry3d& T, const Matrix6d& cov) {
 
 // Relative pose covariance along the odometry chain, key-frames a < b.
 struct Chain {
+  explicit Chain(const io::Keyframes& kfs) : next(kfs.keyframes.size(), nullptr) {
+    for (const io::KeyframeEdge& e : kfs.edges)
+      if (e.to == e.from + 1) next[size_t(e.from)] = &e;
+  }
   std::vector<const io::KeyframeEdge*> next;  // next[k]: the edge k → k+1
-  Matrix6d cov(int a, int b) const {
+  // Covariance of T_a_b composed along the edges a → b; zero when the
+  // odometry's uncertainty is neglected (`with` false, as the paper does).
+  Matrix6d cov(int a, int b, bool with = true) const {
     Matrix6d c = Matrix6d::Zero();
+    if (!with || a == b) return c;
+    for (int k = a; k < b; ++k)
+      if (!next[size_t(k)])
+        throw InputError(strf("keyframes.json has no edge %d -> %d (needed for the association's pose covariance)", k, k + 1));
     for (int k = a; k < b; ++k) c = compose_covariance(c, next[size_t(k)]->T_from_to, next[size_t(k)]->cov);
     return c;
   }
@@ -114,17 +124,8 @@ void place_and_merge(const io::Keyframes& kfs, const AssociateConfig& config, As
   out.floors.clear();
   for (Landmark& L : out.landmarks) L.floor = -1;
   const auto& K = kfs.keyframes;
-  Chain chain;
-  chain.next.assign(K.size(), nullptr);
-  for (const io::KeyframeEdge& e : kfs.edges)
-    if (e.to == e.from + 1) chain.next[size_t(e.from)] = &e;
-  auto rel_cov = [&](int a, int b) -> Matrix6d {
-    if (!config.pose_covariance || a == b) return Matrix6d::Zero();
-    for (int k = a; k < b; ++k)
-      if (!chain.next[size_t(k)])
-        throw InputError(strf("keyframes.json has no edge %d -> %d (needed for the association's pose covariance)", k, k + 1));
-    return chain.cov(a, b);
-  };
+  const Chain chain(kfs);
+  auto rel_cov = [&](int a, int b) { return chain.cov(a, b, config.pose_covariance); };
   auto T_rel = [&](int a, int b) { return K[size_t(a)].T_world_kf.inverse() * K[size_t(b)].T_world_kf; };
 
   // World planes under the key-frame poses given, levels.
@@ -213,17 +214,8 @@ Association associate(const io::Keyframes& kfs, const std::vector<Observation>& 
   out.threshold = chi2_quantile(3, config.probability);
   const auto& K = kfs.keyframes;
   if (!K.empty()) out.up_world = (K.front().T_world_kf.linear() * up_lidar).normalized();
-  Chain chain;
-  chain.next.assign(K.size(), nullptr);
-  for (const io::KeyframeEdge& e : kfs.edges)
-    if (e.to == e.from + 1) chain.next[size_t(e.from)] = &e;
-  auto rel_cov = [&](int a, int b) -> Matrix6d {
-    if (!config.pose_covariance || a == b) return Matrix6d::Zero();
-    for (int k = a; k < b; ++k)
-      if (!chain.next[size_t(k)])
-        throw InputError(strf("keyframes.json has no edge %d -> %d (needed for the association's pose covariance)", k, k + 1));
-    return chain.cov(a, b);
-  };
+  const Chain chain(kfs);
+  auto rel_cov = [&](int a, int b) { return chain.cov(a, b, config.pose_covariance); };
   auto T_rel = [&](int a, int b) { return K[size_t(a)].T_world_kf.inverse() * K[size_t(b)].T_world_kf; };
 
   auto start = [&](const Observation& o) {

@@ -124,23 +124,28 @@ TEST(Associate, OneLandmarkAlongAFlatFloor) {
 
 // Level 0, a ramp up 3 m, level 1, a ramp down, level 0 again: splits at each
 // junction; two floors, level 0's two landmarks merged; ramps are not floors.
-TEST(Associate, SplitsAtFloorJunctionsAndMergesARevisitedLevel) {
+// Level 0 for 20 m, an 8° ramp up 3 m, level 1 for `top_m`, the ramp down,
+// level 0 again; *end: where the second ramp ends.
+Profile up_and_down(double top_m, double* end) {
   const double s = std::tan(8 * kDeg), len = 3.0 / s;
-  const double a0 = 20, a1 = a0 + len, b0 = a1 + 30, b1 = b0 + len;
-  Profile garage{[=](double x) {
-                   if (x < a0) return 0.0;
-                   if (x < a1) return (x - a0) * s;
-                   if (x < b0) return 3.0;
-                   if (x < b1) return 3.0 - (x - b0) * s;
-                   return 0.0;
-                 },
-                 [=](double x) {
-                   if (x < a0) return 0.0;
-                   if (x < a1) return s;
-                   if (x < b0) return 0.0;
-                   if (x < b1) return -s;
-                   return 0.0;
-                 }};
+  const double a0 = 20, a1 = a0 + len, b0 = a1 + top_m, b1 = b0 + len;
+  *end = b1;
+  return {[=](double x) {
+            if (x < a0) return 0.0;
+            if (x < a1) return (x - a0) * s;
+            if (x < b0) return 3.0;
+            if (x < b1) return 3.0 - (x - b0) * s;
+            return 0.0;
+          },
+          [=](double x) {
+            if (x < a0 || (x >= a1 && x < b0) || x >= b1) return 0.0;
+            return x < a1 ? s : -s;
+          }};
+}
+
+TEST(Associate, SplitsAtFloorJunctionsAndMergesARevisitedLevel) {
+  double b1 = 0;
+  const Profile garage = up_and_down(30, &b1);
   const Chain c = make_chain(garage, 0, b1 + 25, 1.0, 2);
   const Association a = associate(c.kfs, c.obs, kUp, AssociateConfig{});
   ASSERT_EQ(a.landmarks.size(), 5u);
@@ -225,19 +230,8 @@ TEST(Associate, LevelKeyframesWithTiltPriors) {
 // of the chain, with its tilt right. Under the key-frames solved with the landmarks' ground factors the
 // level's two landmarks agree again and merge; the hill top stays a floor.
 TEST(Associate, MergesALevelRevisitedAcrossAHillUnderTheGround) {
-  const double s = std::tan(8 * kDeg), len = 3.0 / s;
-  const double a0 = 20, a1 = a0 + len, b0 = a1 + 15, b1 = b0 + len;
-  Profile hill{[=](double x) {
-                 if (x < a0) return 0.0;
-                 if (x < a1) return (x - a0) * s;
-                 if (x < b0) return 3.0;
-                 if (x < b1) return 3.0 - (x - b0) * s;
-                 return 0.0;
-               },
-               [=](double x) {
-                 if (x < a0 || (x >= a1 && x < b0) || x >= b1) return 0.0;
-                 return x < a1 ? s : -s;
-               }};
+  double b1 = 0;
+  const Profile hill = up_and_down(15, &b1);
   Chain c = make_chain(hill, 0, b1 + 20, 1.0, 4);
   // The odometry: each edge rises 6 mm along its own z, with a σ of 1 cm.
   std::vector<pose_graph::TiltObservation> tilts;
