@@ -10,3 +10,5 @@ odometry:
     kernel_scale_m: 0.1  # real HDL-64E noise: the default's narrow 0.03 m kernel drops good points (worst frame error 2.1 cm vs 1.7 cm on kitti-05-head)
   sliding_map:
     range_cutoff_m: 80.0  # the paper's KITTI cut-off for the range-based map (ICP-Odom*, maintenance: range)
+ground-fit:
+  lidar_height_m: 1.73  # KITTI's Velodyne is 1.73 m above the road (the KITTI setup); its calib has no base frame, so the session's T_base_lidar puts it at 0

@@ -429,8 +429,9 @@ Association run(const AssociateConfig& config, StageContext& ctx) {
     }
   }
   ctx.qa.quality()["levelled_with_ground"] = grounded;
-  log::info(grounded ? "floors merged under the key-frames solved with the ground factors"
-                     : "floors merged under the odometry");
+  if (!a.landmarks.empty())
+    log::info(grounded ? "floors merged under the key-frames solved with the ground factors"
+                       : "floors merged under the odometry");
 
   const fs::path lm = ctx.out / "landmarks.json", fl = ctx.out / "floors.json";
   io::write_artifact(lm, landmarks_json(a, config), "groundslam.landmarks", 1);
