@@ -94,6 +94,7 @@ odometry:
   failure_sigma_rotation_deg: 2.0  # 1-sigma per axis of the rotation of such an edge [deg]
   failure_sigma_deskew_translation_m: 0.02  # 1-sigma per axis of a failed scan's edge when the prediction is deskew's IMU + wheel motion [m]
   failure_sigma_deskew_rotation_deg: 0.1  # ... and of its rotation [deg]
+  prediction_tilt_sigma_deg: 0.0  # > 0: each registration is fused with deskew's roll and pitch increment over the scan, of this 1 sigma (the EKF's is ~0.004 deg per scan on garage against the ICP's 0.01-0.016); 0: off [deg]
   prediction_gate_chi2: 27.86  # with deskew's prediction: an ICP estimate whose squared Mahalanobis distance from it (the prediction's and the ICP's covariance) is beyond this is a failed scan, flagged off_prediction (chi-square, 6 dof: 27.86 is p = 1e-4; 0: no gate)
   min_overlap: 0.3  # share of registered points matched to the map below this: flagged low_overlap
   min_inliers: 200  # fewer ICP inliers: flagged few_inliers

@@ -105,6 +105,17 @@ void range_filter(const PointCloud& cloud, double min_range_m, double max_range_
 
 }  // namespace
 
+void fuse_prediction_tilt(const Eigen::Isometry3d& T_pred, double sigma_rad, Eigen::Isometry3d* T_est, Matrix6d* cov) {
+  const Vector6d d = se3_log(T_pred.inverse() * *T_est);
+  const Matrix6d info_est = cov->inverse();
+  Matrix6d info = info_est;
+  info(0, 0) += 1.0 / (sigma_rad * sigma_rad);
+  info(1, 1) += 1.0 / (sigma_rad * sigma_rad);
+  const Matrix6d fused = info.inverse();
+  *T_est = T_pred * se3_exp(fused * info_est * d);
+  *cov = 0.5 * (fused + fused.transpose());
+}
+
 Matrix6d failure_covariance(const OdometryConfig& c, bool deskew_prediction, double gap) {
   Vector6d var;
   const double sr = (deskew_prediction ? c.failure_sigma_deskew_rotation_deg : c.failure_sigma_rotation_deg) * kDeg;
@@ -350,6 +361,8 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
       cov = failure_covariance(config, deskew.present(), gap);
       st.converged = false;
       add_flag(st.flag, off_prediction ? "off_prediction" : "not_converged");
+    } else if (deskew.present() && config.prediction_tilt_sigma_deg > 0) {
+      fuse_prediction_tilt(T_prev_curr_guess, config.prediction_tilt_sigma_deg * kDeg, &T_prev_curr, &cov);
     }
     if (icp.settled) add_flag(st.flag, "settled");
     if (icp.inliers < config.min_inliers) add_flag(st.flag, "few_inliers");

@@ -124,6 +124,7 @@ struct OdometryConfig {
   // An ICP estimate that deskew's prediction rules out is a failure: in a
   // tunnel the registration can converge 0.4 m along the axis (garage's ramps),
   // and the map it then moves holds every later scan to the wrong position.
+  double prediction_tilt_sigma_deg = 0.0;      // > 0: each registration fused with deskew's roll and pitch increment of this 1σ (0: off) [deg]
   double prediction_gate_chi2 = 27.86;         // Mahalanobis² of ICP − deskew prediction beyond this (chi², 6 dof, p = 1e-4): failed, flagged off_prediction (0: off)
   double min_overlap = 0.3;                    // fewer source points matched to the map: flagged low_overlap
   int min_inliers = 200;                       // fewer ICP inliers: flagged few_inliers
@@ -150,6 +151,9 @@ struct OdometryConfig {
     v("failure_sigma_deskew_translation_m", failure_sigma_deskew_translation_m,
       "1-sigma per axis of a failed scan's edge when the prediction is deskew's IMU + wheel motion [m]");
     v("failure_sigma_deskew_rotation_deg", failure_sigma_deskew_rotation_deg, "... and of its rotation [deg]");
+    v("prediction_tilt_sigma_deg", prediction_tilt_sigma_deg,
+      "> 0: each registration is fused with deskew's roll and pitch increment over the scan, of this "
+      "1 sigma (the EKF's is ~0.004 deg per scan on garage against the ICP's 0.01-0.016); 0: off [deg]");
     v("prediction_gate_chi2", prediction_gate_chi2,
       "with deskew's prediction: an ICP estimate whose squared Mahalanobis distance from it (the "
       "prediction's and the ICP's covariance) is beyond this is a failed scan, flagged "
@@ -173,6 +177,12 @@ struct OdometryConfig {
 // (failure_sigma_*), deskew's grown by `gap`, the time since the previous
 // scan in scan periods (> 1 when scans were dropped).
 Matrix6d failure_covariance(const OdometryConfig& config, bool deskew_prediction, double gap = 1.0);
+
+// The ICP estimate T_est (covariance cov, right perturbation [ω, v]) fused
+// with the prediction's roll and pitch increment (ω_x, ω_y of
+// Log(T_pred⁻¹ T_est) held to 0 with σ): information form in the
+// prediction's tangent space; yaw and translation are the ICP's alone.
+void fuse_prediction_tilt(const Eigen::Isometry3d& T_pred, double sigma_rad, Eigen::Isometry3d* T_est, Matrix6d* cov);
 
 // One scan's statistics (a row of scans.csv).
 struct ScanStats {

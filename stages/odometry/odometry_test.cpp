@@ -335,3 +335,21 @@ TEST(Odometry, FailureCovarianceGrowsWithTheGapUnderDeskew) {
   EXPECT_NEAR(gs::odometry::failure_covariance(c, true, 1.2)(3, 3), one, 1e-12);  // jitter, not a gap
   EXPECT_NEAR(std::sqrt(gs::odometry::failure_covariance(c, false, 3.0)(3, 3)), c.failure_sigma_translation_m, 1e-12);
 }
+
+// Fused with the prediction's roll and pitch: an estimate 0.02° off in roll
+// with σ 0.01° meets a prediction of σ 0.01° halfway; its yaw and
+// translation, which the prediction does not hold, stay.
+TEST(Odometry, FusingThePredictionsTiltMovesOnlyRollAndPitch) {
+  const Eigen::Isometry3d T_pred = gs::se3_exp((gs::Vector6d() << 0.001, -0.002, 0.03, 0.5, 0.01, 0.0).finished());
+  const gs::Vector6d d = (gs::Vector6d() << 0.02 * kDeg, -0.04 * kDeg, 0.01 * kDeg, 0.003, 0.002, -0.001).finished();
+  Eigen::Isometry3d T = T_pred * gs::se3_exp(d);
+  gs::Matrix6d cov = gs::Matrix6d::Zero();
+  cov.diagonal() << std::pow(0.01 * kDeg, 2), std::pow(0.01 * kDeg, 2), std::pow(0.01 * kDeg, 2), 1e-6, 1e-6, 1e-6;
+  gs::odometry::fuse_prediction_tilt(T_pred, 0.01 * kDeg, &T, &cov);
+  const gs::Vector6d f = gs::se3_log(T_pred.inverse() * T);
+  EXPECT_NEAR(f[0], 0.5 * d[0], 1e-9);
+  EXPECT_NEAR(f[1], 0.5 * d[1], 1e-9);
+  for (int i = 2; i < 6; ++i) EXPECT_NEAR(f[i], d[i], 1e-9) << i;
+  EXPECT_NEAR(std::sqrt(cov(0, 0)), 0.01 * kDeg / std::sqrt(2.0), 1e-12);
+  EXPECT_NEAR(cov(3, 3), 1e-6, 1e-15);
+}
