@@ -255,10 +255,8 @@ struct BiasPriorFactor {
 RelativeEdge unbiased(const RelativeEdge& e, const Eigen::Vector2d& bias_rad_per_m) {
   RelativeEdge out = e;
   const double L = e.T_from_to.translation().norm();
-  const Eigen::Vector3d w(bias_rad_per_m.x() * L, bias_rad_per_m.y() * L, 0.0);
-  Eigen::Isometry3d B = Eigen::Isometry3d::Identity();
-  if (w.norm() > 0) B.linear() = Eigen::AngleAxisd(w.norm(), w.normalized()).toRotationMatrix();
-  out.T_from_to = e.T_from_to * B.inverse();
+  const Vector6d b = (Vector6d() << bias_rad_per_m * L, 0.0, 0.0, 0.0, 0.0).finished();
+  out.T_from_to = e.T_from_to * se3_exp(-b);
   return out;
 }
 

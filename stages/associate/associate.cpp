@@ -348,49 +348,54 @@ std::vector<Observation> read_planes(const fs::path& file) {
   return out;
 }
 
-io::Keyframes level_keyframes(const io::Keyframes& keyframes, const std::vector<pose_graph::TiltObservation>& tilts) {
+namespace {
+// The key-frames' odometry graph with the tilt priors and `landmarks`,
+// solved; nullopt when the solve fails (std::invalid_argument when the
+// graph is inconsistent).
+std::optional<io::Keyframes> solve_keyframes(const io::Keyframes& keyframes,
+                                             const std::vector<pose_graph::TiltObservation>& tilts,
+                                             std::vector<pose_graph::PlaneLandmark> landmarks,
+                                             const pose_graph::SolverOptions& options) {
   pose_graph::Graph g;
   for (const io::Keyframe& k : keyframes.keyframes) g.T_world_kf.push_back(k.T_world_kf);
   for (const io::KeyframeEdge& e : keyframes.edges) g.odometry.push_back({e.from, e.to, e.T_from_to, e.cov});
   g.tilts = tilts;
-  pose_graph::SolverOptions so;
-  so.use_planes = false;
-  const pose_graph::SolveResult r = pose_graph::optimize(g, so);
+  g.landmarks = std::move(landmarks);
+  const pose_graph::SolveResult r = pose_graph::optimize(g, options);
+  if (!r.usable) return std::nullopt;
   io::Keyframes out = keyframes;
-  if (!r.usable) return out;
   for (size_t k = 0; k < out.keyframes.size(); ++k) out.keyframes[k].T_world_kf = r.graph.T_world_kf[k];
   return out;
+}
+}  // namespace
+
+io::Keyframes level_keyframes(const io::Keyframes& keyframes, const std::vector<pose_graph::TiltObservation>& tilts) {
+  pose_graph::SolverOptions so;
+  so.use_planes = false;
+  return solve_keyframes(keyframes, tilts, {}, so).value_or(keyframes);
 }
 
 std::optional<io::Keyframes> ground_keyframes(const io::Keyframes& keyframes,
                                               const std::vector<pose_graph::TiltObservation>& tilts,
                                               const Association& a, double tilt_rate_bias_sigma_deg_per_m) {
-  pose_graph::Graph g;
-  for (const io::Keyframe& k : keyframes.keyframes) g.T_world_kf.push_back(k.T_world_kf);
-  for (const io::KeyframeEdge& e : keyframes.edges) g.odometry.push_back({e.from, e.to, e.T_from_to, e.cov});
-  g.tilts = tilts;
+  std::vector<pose_graph::PlaneLandmark> landmarks;
   for (const Landmark& L : a.landmarks) {
     pose_graph::PlaneLandmark lm;
     lm.id = L.id;
     lm.anchor = L.estimate.anchor;
     lm.cp_anchor = L.estimate.cp_anchor;
     for (const Observation& o : L.observations) lm.observations.push_back({o.keyframe, o.cp_kf, o.cov});
-    g.landmarks.push_back(lm);
+    landmarks.push_back(lm);
   }
   pose_graph::SolverOptions so;  // optimize's defaults
   so.plane_loss = "cauchy";
   so.plane_residual = tilts.empty() ? "cp" : "distance";
   so.tilt_rate_bias_sigma_deg_per_m = tilt_rate_bias_sigma_deg_per_m;
-  pose_graph::SolveResult r;
   try {
-    r = pose_graph::optimize(g, so);
+    return solve_keyframes(keyframes, tilts, std::move(landmarks), so);
   } catch (const std::invalid_argument&) {
     return std::nullopt;
   }
-  if (!r.usable) return std::nullopt;
-  io::Keyframes out = keyframes;
-  for (size_t k = 0; k < out.keyframes.size(); ++k) out.keyframes[k].T_world_kf = r.graph.T_world_kf[k];
-  return out;
 }
 
 Association run(const AssociateConfig& config, StageContext& ctx) {

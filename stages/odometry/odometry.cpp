@@ -517,7 +517,7 @@ void run(const OdometryConfig& config, StageContext& ctx) {
 
   // QA: counts, the paper's Table I–II columns, flags, NEES.
   std::vector<double> map_sizes, ms, ms_read, ms_icp, ms_map, iterations, residuals;
-  size_t not_converged = 0, off_prediction = 0, flagged = 0;
+  size_t not_converged = 0, flagged = 0;
   nlohmann::json flagged_list = nlohmann::json::array();
   std::map<std::string, int> flag_counts;
   for (const ScanStats& s : r.scans) {
@@ -531,7 +531,6 @@ void run(const OdometryConfig& config, StageContext& ctx) {
       residuals.push_back(s.residual_m);
     }
     if (!s.converged) ++not_converged;
-    if (s.flag.find("off_prediction") != std::string::npos) ++off_prediction;
     if (s.flag.empty()) continue;
     ++flagged;
     std::stringstream fl(s.flag);
@@ -546,7 +545,7 @@ void run(const OdometryConfig& config, StageContext& ctx) {
   ctx.qa.count("edges", double(r.edges.size()));
   ctx.qa.count("flagged_scans", double(flagged));
   ctx.qa.count("not_converged_scans", double(not_converged));  // off_prediction ones included
-  ctx.qa.count("off_prediction_scans", double(off_prediction));
+  ctx.qa.count("off_prediction_scans", double(flag_counts["off_prediction"]));
   nlohmann::json& q = ctx.qa.quality();
   q["compensation"] = r.compensation;
   q["maintenance"] = config.sliding_map.maintenance;
