@@ -9,7 +9,7 @@ BIN := $(abspath $(BUILD))/bin
 ROOT := $(abspath .)
 DEMO ?= $(ROOT)/demo
 
-.PHONY: all deps build test demo map maps maps-only bench ablation clean
+.PHONY: all deps build test demo map maps maps-only bench ablation matrix clean
 
 all: build
 
@@ -57,6 +57,12 @@ bench: build
 ablation: build
 	@test -n "$(SESSION)" -a -n "$(WORK)" || { echo "usage: make ablation SESSION=DIR WORK=DIR [CONFIG=FILE]"; exit 2; }
 	@scripts/ablation "$(SESSION)" "$(WORK)" "$(CONFIG)" "$(BIN)"
+
+# The scenario matrix (scripts/matrix): MATRIX_CASES="a b" for a subset,
+# MATRIX_OUT=DIR for matrix.md/json (default bench/), MATRIX_SET="k=v …" for
+# a variant over every case. Sessions are cached under $(BUILD)/matrix-cache.
+matrix: build
+	@scripts/matrix $(BIN) $(abspath $(BUILD))/matrix-cache
 
 clean:
 	rm -rf $(BUILD)

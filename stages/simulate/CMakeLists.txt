@@ -5,4 +5,4 @@ target_link_libraries(groundslam_simulate PUBLIC groundslam_io groundslam_pipeli
 groundslam_warnings(groundslam_simulate)
 
 groundslam_stage(simulate SOURCES main.cpp LIBS groundslam_simulate CLI11::CLI11)
-groundslam_test(simulate_test SOURCES simulate_test.cpp LIBS groundslam_simulate)
+groundslam_test(simulate_test SOURCES simulate_test.cpp simulate_options_test.cpp LIBS groundslam_simulate)

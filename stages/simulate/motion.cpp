@@ -80,6 +80,40 @@ Eigen::Matrix3d Motion::rotation(const Eigen::Vector3d& v, double t) const {
 }
 
 MotionState Motion::state(double t) const {
+  MotionState s = path_state(t);
+  if (!body_.active()) return s;
+  // R = R_path · R_body: ω_base = R_bodyᵀ ω_path + ω_body, the latter by a
+  // central difference of R_body (smooth, so h² error only).
+  const Eigen::Matrix3d R_body = body_rotation(t);
+  const double h = 1e-5;
+  const Eigen::AngleAxisd d(body_rotation(t - h).transpose() * body_rotation(t + h));
+  const Eigen::Vector3d omega_body = d.axis() * d.angle() / (2 * h);
+  s.omega_base = R_body.transpose() * s.omega_base + omega_body;
+  s.T_site_base.linear() = s.T_site_base.linear() * R_body;
+  return s;
+}
+
+Eigen::Matrix3d Motion::body_rotation(double t) const {
+  double angle[2] = {0.0, 0.0};  // roll, pitch [rad]
+  if (body_.vibration_rad > 0) {
+    // Three harmonics of equal amplitude a: RMS a·√(3/2) per axis.
+    const double a = body_.vibration_rad / std::sqrt(1.5);
+    const double f[3] = {1.0, 1.37, 2.11};
+    for (int axis = 0; axis < 2; ++axis)
+      for (int k = 0; k < 3; ++k)
+        angle[axis] += a * std::sin(2 * M_PI * body_.vibration_hz * f[k] * t + body_.phase[axis][k]);
+  }
+  if (body_.suspension_rad_per_mps2 > 0) {
+    const MotionState p = path_state(t);
+    const Eigen::Vector3d a_base = p.T_site_base.linear().transpose() * p.a_site;
+    angle[0] += body_.suspension_rad_per_mps2 * a_base.y();
+    angle[1] -= body_.suspension_rad_per_mps2 * a_base.x();
+  }
+  return (Eigen::AngleAxisd(angle[0], Eigen::Vector3d::UnitX()) * Eigen::AngleAxisd(angle[1], Eigen::Vector3d::UnitY()))
+      .toRotationMatrix();
+}
+
+MotionState Motion::path_state(double t) const {
   MotionState s;
   s.v_site = derivative(t, 1);
   s.a_site = derivative(t, 2);
@@ -126,10 +160,10 @@ ImuTruth imu_truth(const Motion& motion, double t, const Eigen::Isometry3d& T_ba
 }
 
 std::vector<Eigen::Vector3d> control_points(const std::vector<Eigen::Vector3d>& wp,
-                                            const std::vector<double>& speed_mps, double knot_s,
-                                            double still_s, double accel, double corner_speed) {
+                                            const std::vector<double>& speed_mps, const RouteTiming& timing) {
   std::vector<Eigen::Vector3d> out;
   if (wp.empty()) return out;
+  const double knot_s = timing.knot_s, accel = timing.accel_mps2, corner_speed = timing.corner_speed;
   // Cumulative arc length at each waypoint, and the corner speeds.
   std::vector<double> s_wp(wp.size(), 0.0);
   for (size_t i = 1; i < wp.size(); ++i) s_wp[i] = s_wp[i - 1] + (wp[i] - wp[i - 1]).norm();
@@ -153,24 +187,59 @@ std::vector<Eigen::Vector3d> control_points(const std::vector<Eigen::Vector3d>& 
     const double v_seg = std::min(speed_mps[i - 1], speed_mps[i]);
     corners.emplace_back(s_wp[i], v_seg * (1.0 - (1.0 - corner_speed) * std::min(1.0, turn / (M_PI / 2))));
   }
+  // Stops in the middle of the longest level segments, in the order driven.
+  std::vector<double> stops;
+  {
+    std::vector<std::pair<double, size_t>> level;  // (length, segment)
+    for (size_t i = 0; i + 1 < wp.size(); ++i)
+      if (std::abs(wp[i + 1].z() - wp[i].z()) < 1e-6) level.emplace_back(s_wp[i + 1] - s_wp[i], i);
+    std::sort(level.rbegin(), level.rend());
+    for (int k = 0; k < timing.stops && k < static_cast<int>(level.size()); ++k)
+      stops.push_back(0.5 * (s_wp[level[k].second] + s_wp[level[k].second + 1]));
+    std::sort(stops.begin(), stops.end());
+    for (double s_stop : stops) corners.emplace_back(s_stop, 0.0);
+  }
+  const int stop_knots = static_cast<int>(std::ceil(timing.stop_s / knot_s));
 
-  const int still = 3 + static_cast<int>(std::ceil(still_s / knot_s));
-  for (int i = 0; i < still; ++i) out.push_back(wp.front());
+  double s = 0.0, v = 0.0;
+  auto target_speed = [&](double at) {
+    double target = speed_mps[std::min(segment_of(at), speed_mps.size() - 1)];
+    target = std::min(target, std::sqrt(2.0 * accel * std::max(0.0, length - at)));
+    for (const auto& [s_c, v_c] : corners)
+      if (s_c > at) target = std::min(target, std::sqrt(v_c * v_c + 2.0 * accel * (s_c - at)));
+    return target;
+  };
+  if (timing.start_still_s == 0.0) {
+    // Already moving: a control point one knot behind the start on the first
+    // segment's line gives the spline the cruise speed at its first instant.
+    v = target_speed(0.0);
+    const Eigen::Vector3d dir = (wp.size() > 1 ? (wp[1] - wp[0]).normalized() : Eigen::Vector3d::UnitX().eval());
+    out.push_back(wp.front() - v * knot_s * dir);
+    out.push_back(wp.front());
+  } else {
+    const double still_start = timing.start_still_s > 0 ? timing.start_still_s : timing.still_s;
+    const int still = 3 + static_cast<int>(std::ceil(still_start / knot_s));
+    for (int i = 0; i < still; ++i) out.push_back(wp.front());
+  }
   // Walk the polyline in time steps of one knot; the speed follows the
   // segment's speed, limited by the acceleration, by braking distance to the
-  // next corners and to the end.
-  double s = 0.0, v = 0.0;
+  // next corners, stops and the end.
+  size_t next_stop = 0;
   while (length - s > 1e-6) {
-    double target = speed_mps[std::min(segment_of(s), speed_mps.size() - 1)];
-    target = std::min(target, std::sqrt(2.0 * accel * std::max(0.0, length - s)));
-    for (const auto& [s_c, v_c] : corners)
-      if (s_c > s) target = std::min(target, std::sqrt(v_c * v_c + 2.0 * accel * (s_c - s)));
-    v = std::clamp(target, v - accel * knot_s, v + accel * knot_s);
+    v = std::clamp(target_speed(s), v - accel * knot_s, v + accel * knot_s);
     v = std::max(v, 0.25);  // always progress
+    if (next_stop < stops.size() && s + v * knot_s >= stops[next_stop]) {
+      // Reach the stop and stand there: repeated control points hold the spline at rest.
+      s = stops[next_stop++];
+      for (int i = 0; i < 3 + stop_knots; ++i) out.push_back(point_at(s));
+      v = 0.0;
+      continue;
+    }
     s = std::min(length, s + v * knot_s);
     out.push_back(point_at(s));
   }
-  for (int i = 0; i < still; ++i) out.push_back(wp.back());
+  const int still_end = 3 + static_cast<int>(std::ceil(timing.still_s / knot_s));
+  for (int i = 0; i < still_end; ++i) out.push_back(wp.back());
   return out;
 }
 

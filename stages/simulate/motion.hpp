@@ -18,6 +18,19 @@ struct MotionState {
   Eigen::Vector3d omega_base = Eigen::Vector3d::Zero();  // angular velocity in the base frame [rad/s]
 };
 
+// The body's roll and pitch on its suspension, on top of the path's attitude:
+// vibration (three sinusoids per axis at f, 1.37 f and 2.11 f with seeded
+// phases, RMS `vibration_rad` per axis) and the suspension's response to
+// acceleration (pitch −k·a_forward: the nose rises when accelerating; roll
+// +k·a_left: the body leans out of a turn).
+struct BodyMotion {
+  double vibration_rad = 0.0;    // RMS per axis [rad]
+  double vibration_hz = 12.0;    // main frequency [Hz]
+  double suspension_rad_per_mps2 = 0.0;
+  double phase[2][3] = {{0, 0, 0}, {0, 0, 0}};  // per axis (roll, pitch) and harmonic [rad]
+  bool active() const { return vibration_rad > 0 || suspension_rad_per_mps2 > 0; }
+};
+
 class Motion {
  public:
   Motion() = default;
@@ -33,9 +46,13 @@ class Motion {
   Eigen::Isometry3d T_site_base(double t) const { return state(t).T_site_base; }
   // d^k p / dt^k at t, k ∈ {0, 1, 2}.
   Eigen::Vector3d derivative(double t, int k) const;
+  void set_body(const BodyMotion& body) { body_ = body; }
 
  private:
   Eigen::Matrix3d rotation(const Eigen::Vector3d& v, double t) const;
+  MotionState path_state(double t) const;
+  Eigen::Matrix3d body_rotation(double t) const;
+  BodyMotion body_;
   std::vector<Eigen::Vector3d> ctrl_;
   std::vector<double> rest_yaw_;  // heading to use while at rest, per segment
   double knot_ = 1.0, t0_ = 0.0;
@@ -50,14 +67,25 @@ struct ImuTruth {
 constexpr double kGravity = 9.80665;  // [m/s²]
 ImuTruth imu_truth(const Motion& motion, double t, const Eigen::Isometry3d& T_base_imu);
 
+// How a route is driven in time.
+struct RouteTiming {
+  double knot_s = 1.5;          // B-spline knot interval [s]
+  double still_s = 2.0;         // at rest at the end, and at the start unless start_still_s >= 0 [s]
+  double start_still_s = -1.0;  // at rest at the start [s]; -1: still_s; 0: already at cruise speed
+  double accel_mps2 = 0.8;      // speed changes at most this fast [m/s²]
+  double corner_speed = 0.5;    // speed through a 90° turn, relative to the segment's
+  int stops = 0;                // stops on the way, in the middle of the longest level segments
+  double stop_s = 6.0;          // length of each stop [s]
+};
+
 // Control points from a polyline of waypoints (site frame), walked at
 // `speed_mps[i]` on segment i: one control point per knot interval at the
 // distance driven in it, so straight stretches stay straight and the spline
 // rounds the corners. The speed changes at most `accel_mps2`, slows to
 // `corner_speed`·speed through a 90° turn (less for gentler turns), and the
-// vehicle is at rest for `still_s` at both ends.
+// vehicle is at rest for `still_s` at the end and as `timing` says at the
+// start and on the way.
 std::vector<Eigen::Vector3d> control_points(const std::vector<Eigen::Vector3d>& waypoints_site,
-                                            const std::vector<double>& speed_mps, double knot_s,
-                                            double still_s, double accel_mps2, double corner_speed);
+                                            const std::vector<double>& speed_mps, const RouteTiming& timing);
 
 }  // namespace gs::sim

@@ -108,6 +108,59 @@ void validate(const SimulateConfig& c) {
   need(c.trajectory.knot_s > 0.1, "trajectory.knot_s must exceed 0.1 s");
   need(c.trajectory.max_scans >= 0, "trajectory.max_scans must be >= 0");
   need(c.imu.rate_hz > 0 && c.wheel.rate_hz > 0, "imu/wheel rate_hz must be positive");
+  need(c.sensor.layout == "uniform" || (c.sensor.beams == 64 && c.sensor.vertical_angles_deg.empty()),
+       "sensor.layout hdl64 needs sensor.beams: 64 and no vertical_angles_deg");
+  for (double h : c.world.level_heights_m) need(h > 2.5, "world.level_heights_m: every height must exceed 2.5 m");
+  need(c.world.level_heights_m.empty() ||
+           static_cast<int>(c.world.level_heights_m.size()) == c.world.levels - 1,
+       "world.level_heights_m must be empty or hold world.levels - 1 heights");
+  need(c.world.level_heights_m.empty() || c.world.site == "garage-helix",
+       "world.level_heights_m is only for site garage-helix (the straight ramps share one lane)");
+  need(c.world.warehouse_split_m > 0.3 && c.world.warehouse_split_m < 3.0,
+       "world.warehouse_split_m must be in (0.3, 3) m");
+  need(c.trajectory.start_still_s == -1.0 || c.trajectory.start_still_s >= 0,
+       "trajectory.start_still_s must be -1 (still_s) or >= 0");
+  need(c.trajectory.stops >= 0 && c.trajectory.stop_s > 0, "trajectory: stops must be >= 0 and stop_s > 0");
+  need(c.errors.dropout_random >= 0 && c.errors.dropout_random < 1, "errors.dropout_random must be in [0, 1)");
+  need(c.errors.azimuth_spread_deg >= 0, "errors.azimuth_spread_deg must be >= 0");
+  need(c.imu.gyro_bias_walk >= 0 && c.imu.accel_bias_walk >= 0 && c.imu.scale_factor_sigma >= 0 &&
+           c.imu.misalignment_sigma_deg >= 0 && c.imu.g_sensitivity >= 0,
+       "imu: error terms must be >= 0");
+  need(std::abs(c.imu.time_offset_s) < 1.0, "imu.time_offset_s must be within (-1, 1) s");
+  need(c.wheel.slip_events >= 0 && c.wheel.slip_s > 0 && c.wheel.slip_ratio > -1 && c.wheel.quantum_mps >= 0,
+       "wheel: slip_events >= 0, slip_s > 0, slip_ratio > -1, quantum_mps >= 0");
+  need(c.vehicle.vibration_deg >= 0 && c.vehicle.vibration_deg < 5 && c.vehicle.vibration_hz > 0 &&
+           c.vehicle.suspension_deg_per_mps2 >= 0 && c.vehicle.suspension_deg_per_mps2 < 5,
+       "vehicle: vibration_deg in [0, 5), vibration_hz > 0, suspension_deg_per_mps2 in [0, 5)");
+}
+
+// Datasheet-class values per grade (README: which sensors each stands for).
+// Noise densities become per-sample σ at the configured rate: σ = density·√rate.
+ImuErrors imu_errors(const ImuConfig& imu) {
+  ImuErrors e;
+  if (imu.grade == "custom") {
+    e.gyro_noise = imu.gyro_noise, e.accel_noise = imu.accel_noise;
+    e.gyro_bias = imu.gyro_bias, e.accel_bias = imu.accel_bias;
+    e.gyro_bias_walk = imu.gyro_bias_walk, e.accel_bias_walk = imu.accel_bias_walk;
+    e.scale_factor_sigma = imu.scale_factor_sigma, e.misalignment_sigma_deg = imu.misalignment_sigma_deg;
+    e.g_sensitivity = imu.g_sensitivity;
+    return e;
+  }
+  if (imu.grade == "ideal") return e;
+  struct Grade {
+    double gyro_density, accel_density, gyro_bias, accel_bias, gyro_walk, accel_walk, scale, misalign_deg, g_sens;
+  };
+  // gyro [rad/s/√Hz], accel [m/s²/√Hz], turn-on biases [rad/s], [m/s²], walks per √s, scale, [deg], [rad/s per m/s²]
+  static const Grade tactical{3.6e-5, 1.1e-4, 5e-6, 0.01, 1e-6, 1e-5, 1.5e-4, 0.01, 0.0};
+  static const Grade industrial{1.2e-4, 6e-4, 1e-3, 0.02, 2e-5, 2e-4, 5e-4, 0.05, 1e-4};
+  static const Grade consumer{5e-4, 2.5e-3, 0.01, 0.1, 1e-4, 1e-3, 0.01, 0.5, 1e-3};
+  const Grade& g = imu.grade == "tactical" ? tactical : imu.grade == "industrial" ? industrial : consumer;
+  const double sqrt_rate = std::sqrt(imu.rate_hz);
+  e.gyro_noise = g.gyro_density * sqrt_rate, e.accel_noise = g.accel_density * sqrt_rate;
+  e.gyro_bias = g.gyro_bias, e.accel_bias = g.accel_bias;
+  e.gyro_bias_walk = g.gyro_walk, e.accel_bias_walk = g.accel_walk;
+  e.scale_factor_sigma = g.scale, e.misalignment_sigma_deg = g.misalign_deg, e.g_sensitivity = g.g_sens;
+  return e;
 }
 
 static Eigen::Isometry3d mount(const std::vector<double>& xyz, const std::vector<double>& rpy_deg) {
@@ -125,6 +178,11 @@ Eigen::Isometry3d T_base_imu(const SimulateConfig& c) { return mount(c.imu.mount
 std::vector<double> nominal_elevations_deg(const SensorConfig& s) {
   if (!s.vertical_angles_deg.empty()) return s.vertical_angles_deg;
   std::vector<double> a(s.beams);
+  if (s.layout == "hdl64") {
+    // Two blocks of 32 as the HDL-64E: lower −24.33° .. −8.83° (0.5° apart), upper −8.33° .. +2° (1/3° apart).
+    for (int b = 0; b < 32; ++b) a[b] = -24.33 + 0.5 * b, a[32 + b] = -8.33 + (10.33 / 31.0) * b;
+    return a;
+  }
   // Ring 0 is the lowest beam.
   for (int b = 0; b < s.beams; ++b)
     a[b] = s.beams == 1 ? s.fov_down_deg : s.fov_down_deg + (s.fov_up_deg - s.fov_down_deg) * b / (s.beams - 1);
@@ -194,10 +252,23 @@ static Eigen::Vector3d beam_dir(double elevation_rad, double azimuth_rad) {
   return {ce * std::cos(azimuth_rad), ce * std::sin(azimuth_rad), std::sin(elevation_rad)};
 }
 
+std::vector<double> azimuth_errors_deg(const SimulateConfig& c) {
+  std::vector<double> a(c.sensor.beams, 0.0);
+  if (c.errors.azimuth_spread_deg <= 0) return a;
+  std::mt19937_64 rng(scan_seed(c.seed, 0xA213u));
+  std::normal_distribution<double> n(0.0, 1.0);
+  for (double& e : a) e = c.errors.azimuth_spread_deg * n(rng);
+  return a;
+}
+
 PointCloud simulate_scan(const SimulateConfig& c, const Site& site, double stamp, uint64_t rng_seed) {
   const SensorConfig& s = c.sensor;
   const ErrorsConfig& e = c.errors;
   const std::vector<double> nominal = nominal_elevations_deg(s), truth = true_elevations_deg(c);
+  const std::vector<double> azimuth_error = azimuth_errors_deg(c);
+  // Extra draws of the new error terms come from a stream of their own, so
+  // that with them off every scan is the same bytes as before they existed.
+  std::mt19937_64 extra_rng(rng_seed ^ 0x5EEDE77A5ull);
   const Eigen::Isometry3d T_bl = T_base_lidar(c);
   std::mt19937_64 rng(rng_seed);
   std::normal_distribution<double> normal(0.0, 1.0);
@@ -230,9 +301,10 @@ PointCloud simulate_scan(const SimulateConfig& c, const Site& site, double stamp
       // The ray leaves along the TRUE elevation; the point is reported along
       // the NOMINAL one at the measured range: a calibration error bends the far ground.
       Eigen::Vector3d dir_lidar(cs_true[b].x() * ca, cs_true[b].x() * sa, cs_true[b].y());
+      if (azimuth_error[b] != 0.0) dir_lidar = beam_dir(truth[b] * kDeg, azimuth + azimuth_error[b] * kDeg);
       if (e.angle_noise_deg > 0)
         dir_lidar = beam_dir(truth[b] * kDeg + e.angle_noise_deg * kDeg * normal(rng),
-                             azimuth + e.angle_noise_deg * kDeg * normal(rng));
+                             azimuth + azimuth_error[b] * kDeg + e.angle_noise_deg * kDeg * normal(rng));
       const Eigen::Vector3d dir_site = R * dir_lidar;
       Hit hit;
       if (!site.scene.cast(origin, dir_site, s.max_range_m, &hit)) continue;
@@ -242,12 +314,13 @@ PointCloud simulate_scan(const SimulateConfig& c, const Site& site, double stamp
         const double p_drop = e.dropout_grazing * std::pow(incidence / (M_PI / 2), e.dropout_power);
         if (uniform(rng) < p_drop) continue;
       }
+      if (e.dropout_random > 0 && uniform(extra_rng) < e.dropout_random) continue;
       double range = hit.range_m + range_bias_m(e, incidence);
       if (e.range_noise_m > 0) range += e.range_noise_m * normal(rng);
       if (range < s.min_range_m || range > s.max_range_m) continue;
       const Eigen::Vector3d dir_reported(cs_nominal[b].x() * ca, cs_nominal[b].x() * sa, cs_nominal[b].y());
       cloud.xyz.push_back((range * dir_reported).cast<float>());
-      cloud.time_s.push_back(static_cast<float>(t_rel));
+      if (s.point_time) cloud.time_s.push_back(static_cast<float>(t_rel));
       // Intensity: reflectivity, Lambertian falloff with incidence, weaker with range.
       const double intensity = 255.0 * hit.reflectivity * (0.2 + 0.8 * cos_incidence) /
                                    (1.0 + (range / 60.0) * (range / 60.0)) + 2.0 * normal(rng);
@@ -260,35 +333,78 @@ PointCloud simulate_scan(const SimulateConfig& c, const Site& site, double stamp
 
 std::vector<io::ImuSample> simulate_imu(const SimulateConfig& c, const Motion& motion) {
   std::vector<io::ImuSample> out;
+  const ImuErrors err = imu_errors(c.imu);
   std::mt19937_64 rng(scan_seed(c.seed, 0x1A10u));
   std::normal_distribution<double> n(0.0, 1.0);
-  const Eigen::Vector3d gyro_bias = c.imu.gyro_bias * Eigen::Vector3d(n(rng), n(rng), n(rng));
-  const Eigen::Vector3d accel_bias = c.imu.accel_bias * Eigen::Vector3d(n(rng), n(rng), n(rng));
+  auto noise3 = [&](std::mt19937_64& r) { return Eigen::Vector3d(n(r), n(r), n(r)); };
+  Eigen::Vector3d gyro_bias = err.gyro_bias * noise3(rng);
+  Eigen::Vector3d accel_bias = err.accel_bias * noise3(rng);
+  // Scale factor and misalignment: measured = (I + S + M)·true, S diagonal,
+  // M off-diagonal (small-angle axis tilts); from their own stream.
+  std::mt19937_64 sensor_rng(scan_seed(c.seed, 0x1A11u));
+  auto axes_error = [&] {
+    Eigen::Matrix3d A = Eigen::Matrix3d::Identity();
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j)
+        A(i, j) += i == j ? err.scale_factor_sigma * n(sensor_rng) : err.misalignment_sigma_deg * kDeg * n(sensor_rng);
+    return A;
+  };
+  const Eigen::Matrix3d gyro_axes = axes_error(), accel_axes = axes_error();
+  std::mt19937_64 walk_rng(scan_seed(c.seed, 0x1A12u));
+  const double dt = 1.0 / c.imu.rate_hz;
+  const bool model_axes = err.scale_factor_sigma > 0 || err.misalignment_sigma_deg > 0;
   const Eigen::Isometry3d T_bi = T_base_imu(c);
   for (size_t k = 0;; ++k) {
     const double t = motion.t_begin() + static_cast<double>(k) / c.imu.rate_hz;
     if (t > motion.t_end() + 1e-9) break;
     const ImuTruth truth = imu_truth(motion, t, T_bi);
     io::ImuSample s;
-    s.t = t;
-    s.gyro = truth.gyro_imu + gyro_bias + c.imu.gyro_noise * Eigen::Vector3d(n(rng), n(rng), n(rng));
-    s.accel = truth.accel_imu + accel_bias + c.imu.accel_noise * Eigen::Vector3d(n(rng), n(rng), n(rng));
+    s.t = t + c.imu.time_offset_s;
+    const Eigen::Vector3d gyro_true = model_axes ? Eigen::Vector3d(gyro_axes * truth.gyro_imu) : truth.gyro_imu;
+    const Eigen::Vector3d accel_true = model_axes ? Eigen::Vector3d(accel_axes * truth.accel_imu) : truth.accel_imu;
+    s.gyro = gyro_true + gyro_bias + err.gyro_noise * noise3(rng);
+    s.accel = accel_true + accel_bias + err.accel_noise * noise3(rng);
+    if (err.g_sensitivity > 0) s.gyro += err.g_sensitivity * truth.accel_imu;
+    if (err.gyro_bias_walk > 0) gyro_bias += err.gyro_bias_walk * std::sqrt(dt) * noise3(walk_rng);
+    if (err.accel_bias_walk > 0) accel_bias += err.accel_bias_walk * std::sqrt(dt) * noise3(walk_rng);
     out.push_back(s);
   }
   return out;
+}
+
+// Wheel slip windows: from the first moment of motion, then from the foot of
+// each ramp (the first sample climbing or descending faster than 0.1 m/s
+// after a level stretch), `slip_events` in all.
+static std::vector<double> slip_starts(const SimulateConfig& c, const Motion& motion) {
+  std::vector<double> starts;
+  bool moving = false, on_ramp = true;
+  for (double t = motion.t_begin(); t <= motion.t_end() && static_cast<int>(starts.size()) < c.wheel.slip_events;
+       t += 0.05) {
+    const Eigen::Vector3d v = motion.derivative(t, 1);
+    if (!moving && v.norm() > 0.1) moving = true, starts.push_back(t);
+    const bool ramp = std::abs(v.z()) > 0.1;
+    if (moving && ramp && !on_ramp && (starts.empty() || t > starts.back() + c.wheel.slip_s)) starts.push_back(t);
+    on_ramp = ramp;
+  }
+  return starts;
 }
 
 std::vector<io::WheelSample> simulate_wheel(const SimulateConfig& c, const Motion& motion) {
   std::vector<io::WheelSample> out;
   std::mt19937_64 rng(scan_seed(c.seed, 0x3EE1u));
   std::normal_distribution<double> n(0.0, 1.0);
+  const std::vector<double> slips = slip_starts(c, motion);
   for (size_t k = 0;; ++k) {
     const double t = motion.t_begin() + static_cast<double>(k) / c.wheel.rate_hz;
     if (t > motion.t_end() + 1e-9) break;
     // The base's x axis is along its velocity: forward speed = |v|. A wheel at rest reads 0.
     const double v = motion.derivative(t, 1).norm();
     const double noise = c.wheel.noise_mps * n(rng);
-    out.push_back({t, v < 1e-3 ? 0.0 : (1.0 + c.wheel.scale_error) * v + noise});
+    double reading = v < 1e-3 ? 0.0 : (1.0 + c.wheel.scale_error) * v + noise;
+    for (double t0 : slips)
+      if (t >= t0 && t < t0 + c.wheel.slip_s) reading *= 1.0 + c.wheel.slip_ratio;
+    if (c.wheel.quantum_mps > 0) reading = c.wheel.quantum_mps * std::round(reading / c.wheel.quantum_mps);
+    out.push_back({t, reading});
   }
   return out;
 }
@@ -308,7 +424,7 @@ io::SessionMeta session_meta(const SimulateConfig& c, const Site& site, double f
   m.lidar.angle_noise_deg = c.errors.angle_noise_deg;
   m.lidar.spin = c.sensor.spin;
   m.lidar.start_azimuth_deg = c.sensor.start_azimuth_deg;
-  m.lidar.point_time = true;
+  m.lidar.point_time = c.sensor.point_time;
   m.lidar.deskewed = false;
   m.T_base_lidar = T_base_lidar(c);
   m.T_base_imu = T_base_imu(c);

@@ -72,6 +72,31 @@ std::vector<double> speeds(const Route& r, const TrajectoryConfig& t) {
   return v;
 }
 
+// The route driven in time, with the body's vibration and suspension.
+Motion drive(const Route& r, const std::vector<double>& speed_mps, const SimulateConfig& config) {
+  const TrajectoryConfig& t = config.trajectory;
+  RouteTiming timing;
+  timing.knot_s = t.knot_s;
+  timing.still_s = t.still_s;
+  timing.start_still_s = t.start_still_s;
+  timing.accel_mps2 = t.accel_mps2;
+  timing.corner_speed = t.corner_speed;
+  timing.stops = t.stops;
+  timing.stop_s = t.stop_s;
+  Motion motion(control_points(r.points, speed_mps, timing), t.knot_s);
+  const VehicleConfig& vehicle = config.vehicle;
+  BodyMotion body;
+  body.vibration_rad = vehicle.vibration_deg * M_PI / 180.0;
+  body.vibration_hz = vehicle.vibration_hz;
+  body.suspension_rad_per_mps2 = vehicle.suspension_deg_per_mps2 * M_PI / 180.0;
+  std::mt19937_64 rng(scan_seed(config.seed, 0xB0D1u));
+  std::uniform_real_distribution<double> u(0.0, 2 * M_PI);
+  for (auto& axis : body.phase)
+    for (double& p : axis) p = u(rng);
+  motion.set_body(body);
+  return motion;
+}
+
 // An underground garage: levels 0..L-1 downwards, floors at z = -k·H. A
 // ramp lane along the south wall holds one ramp per pair of levels, all
 // stacked (each descends eastwards, H below the one above), through
@@ -160,8 +185,7 @@ Site build_garage(const SimulateConfig& config) {
 
   Site site;
   site.scene = Scene(std::move(boxes));
-  const TrajectoryConfig& t = config.trajectory;
-  site.motion = Motion(control_points(r.points, speeds(r, t), t.knot_s, t.still_s, t.accel_mps2, t.corner_speed), t.knot_s);
+  site.motion = drive(r, speeds(r, config.trajectory), config);
   site.level_floor_z_m = floors;
   return site;
 }
@@ -230,18 +254,199 @@ Site build_campus(const SimulateConfig& config) {
   line(rx0, ry0, hill_x0 + hill_len + 15, ry0);
   Site site;
   site.scene = Scene(std::move(boxes), 4.0);
-  const TrajectoryConfig& t = config.trajectory;
   // On the ridge every segment changes height: drive at cruising speed there.
-  std::vector<double> v(r.points.size() - 1, t.speed_mps);
-  site.motion = Motion(control_points(r.points, v, t.knot_s, t.still_s, t.accel_mps2, t.corner_speed), t.knot_s);
+  site.motion = drive(r, std::vector<double>(r.points.size() - 1, config.trajectory.speed_mps), config);
   site.level_floor_z_m = {0.0};
+  return site;
+}
+
+// A garage whose levels are joined by a helical ramp: a round tower against
+// the east wall, one turn per pair of levels (the common design of real
+// garages: the vehicle climbs on a continuous curve). The helix is flat for
+// ±kFlat about its junction with each level (the west point of the circle,
+// where a short landing leads through a door in the garage's east wall) and
+// descends linearly over the rest of the turn, counter-clockwise seen from
+// above; it is built of 5° planks. Levels may be spaced unevenly
+// (world.level_heights_m). Route: a loop on each level, down the helix to
+// the next, up again (clockwise), and part of level 0's loop again
+// (trajectory.loop_each_level false: no loop on level 0 before going down).
+Site build_garage_helix(const SimulateConfig& config) {
+  const WorldConfig& w = config.world;
+  const int L = w.levels;
+  const double th = w.slab_thickness_m;
+  std::vector<double> floors(L, 0.0);
+  for (int k = 1; k < L; ++k)
+    floors[k] = floors[k - 1] - (w.level_heights_m.empty() ? w.level_height_m : w.level_heights_m[k - 1]);
+  const double top = w.level_heights_m.empty() ? w.level_height_m : w.level_heights_m.front();
+  const double bottom = floors.back() - th;
+  const double Lx = w.size_x_m, Ly = 40.0;
+  const double r_in = 3.5, r_out = 10.5, r_drive = 7.0, R_t = 11.0;  // helix annulus, driving line, tower half size
+  const double cx = Lx + R_t, cy = 0.5 * Ly;
+  const double kFlat = 20.0 * M_PI / 180.0, kStep = 5.0 * M_PI / 180.0;
+  const double y_s = 6.0, y_n = Ly - 6.0, x_w = 6.0, x_e = Lx - 8.0;  // aisles
+  if (Lx < 40.0) throw ConfigError(strf("simulate.world.size_x_m: %.1f m is too short for garage-helix; need 40 m", Lx));
+
+  std::vector<Box> boxes;
+  for (int k = 0; k < L; ++k) boxes.push_back(make_aabb(V3(0, 0, floors[k] - th), V3(Lx, Ly, floors[k]), kConcrete));
+  boxes.push_back(make_aabb(V3(0, 0, top - th), V3(cx + R_t, Ly, top), kConcrete));  // roof over garage and tower
+  boxes.push_back(make_aabb(V3(0, 0, bottom), V3(0.3, Ly, top), kWall));
+  boxes.push_back(make_aabb(V3(0, 0, bottom), V3(Lx, 0.3, top), kWall));
+  boxes.push_back(make_aabb(V3(0, Ly - 0.3, bottom), V3(Lx, Ly, top), kWall));
+  // The east wall with a door (5 m wide, 2.5 m high) onto the helix on every level.
+  const double door = 2.5;
+  boxes.push_back(make_aabb(V3(Lx - 0.3, 0, bottom), V3(Lx, cy - door, top), kWall));
+  boxes.push_back(make_aabb(V3(Lx - 0.3, cy + door, bottom), V3(Lx, Ly, top), kWall));
+  for (int k = 0; k < L; ++k) {
+    const double ceiling = k == 0 ? top - th : floors[k - 1] - th;
+    boxes.push_back(make_aabb(V3(Lx - 0.3, cy - door, floors[k] + 2.5), V3(Lx, cy + door, ceiling), kWall));
+  }
+  // The tower: walls, a core inside the annulus, a landing per level, the helix.
+  boxes.push_back(make_aabb(V3(Lx, cy - R_t, bottom), V3(cx + R_t, cy - R_t + 0.3, top), kWall));
+  boxes.push_back(make_aabb(V3(Lx, cy + R_t - 0.3, bottom), V3(cx + R_t, cy + R_t, top), kWall));
+  boxes.push_back(make_aabb(V3(cx + R_t - 0.3, cy - R_t, bottom), V3(cx + R_t, cy + R_t, top), kWall));
+  boxes.push_back(make_aabb(V3(cx - 2.4, cy - 2.4, bottom), V3(cx + 2.4, cy + 2.4, top), kPillar));
+  boxes.push_back(make_aabb(V3(cx - R_t, cy - R_t, bottom), V3(cx + R_t, cy + R_t, bottom + th), kConcrete));
+  for (int k = 0; k < L; ++k)
+    boxes.push_back(make_aabb(V3(Lx - 0.3, cy - door, floors[k] - th), V3(cx - r_drive + 2.0, cy + door, floors[k]), kConcrete));
+  // Height of the helix at φ past the junction of level k (φ ∈ [0, 2π]).
+  auto helix_z = [&](int k, double phi) {
+    if (phi <= kFlat) return floors[k];
+    if (phi >= 2 * M_PI - kFlat) return floors[k + 1];
+    return floors[k] + (floors[k + 1] - floors[k]) * (phi - kFlat) / (2 * M_PI - 2 * kFlat);
+  };
+  auto position = [&](double phi, double r) { return V3(cx + r * std::cos(M_PI + phi), cy + r * std::sin(M_PI + phi), 0); };
+  for (int k = 0; k + 1 < L; ++k)
+    for (double a = k == 0 ? -kFlat : kFlat; a < 2 * M_PI - 1e-9; a += kStep) {
+      const double b = a + kStep;
+      const double za = a < 0 ? floors[k] : helix_z(k, a), zb = helix_z(k, b);
+      const double mid = 0.5 * (a + b), r_mid = 0.5 * (r_in + r_out);
+      const V3 radial = position(mid, 1.0) - V3(cx, cy, 0);
+      const V3 tangent(-radial.y(), radial.x(), 0);  // counter-clockwise
+      const double run = r_drive * kStep, slope = std::atan2(zb - za, run);
+      Box box;
+      box.R_site_box.col(0) = std::cos(slope) * tangent + std::sin(slope) * V3::UnitZ();
+      box.R_site_box.col(1) = radial;
+      box.R_site_box.col(2) = box.R_site_box.col(0).cross(radial);
+      if (box.R_site_box(2, 2) < 0) box.R_site_box.col(1) = -radial, box.R_site_box.col(2) *= -1;
+      box.half_m = V3(0.5 * r_out * kStep * 1.05, 0.5 * (r_out - r_in), 0.5 * th);
+      const V3 surface = position(mid, r_mid) + V3(0, 0, 0.5 * (za + zb));
+      box.center_site = surface - box.R_site_box.col(2) * (0.5 * th);
+      box.reflectivity = kConcrete;
+      box.axis_aligned = false;
+      boxes.push_back(box);
+    }
+
+  std::mt19937_64 rng(static_cast<uint64_t>(config.seed) * 0x9E3779B97F4A7C15ull + 41);
+  const double p = w.car_probability;
+  fill_row({x_w + 3.5, x_e - 3.5, y_s + 3.5, 0.5 * Ly - 3.5, true}, floors, top, p, rng, &boxes);
+  fill_row({x_w + 3.5, x_e - 3.5, 0.5 * Ly + 3.5, y_n - 3.5, true}, floors, top, p, rng, &boxes);
+
+  // The route. A loop on level k ends at the east aisle's middle, facing the door.
+  Route r;
+  auto loop = [&](int k) {
+    r.add(x_e, cy, floors[k]), r.add(x_e, y_n, floors[k]), r.add(x_w, y_n, floors[k]);
+    r.add(x_w, y_s, floors[k]), r.add(x_e, y_s, floors[k]), r.add(x_e, cy, floors[k]);
+  };
+  auto helix = [&](int k, bool down) {  // from level k's junction to the next level's, down or up
+    const V3 j = position(0, r_drive);
+    r.add(Lx + 1.0, cy, floors[k]);
+    r.add(j.x(), j.y(), floors[k]);
+    const int n = 36;
+    for (int i = 1; i < n; ++i) {
+      const double phi = 2 * M_PI * i / n;
+      if (down) {
+        const V3 q = position(phi, r_drive);
+        r.add(q.x(), q.y(), helix_z(k, phi));
+      } else {  // clockwise from level k up to k − 1: the mirror of the way down
+        const V3 q = position(-phi, r_drive);
+        r.add(q.x(), q.y(), helix_z(k - 1, 2 * M_PI - phi));
+      }
+    }
+    const double z_next = floors[down ? k + 1 : k - 1];
+    r.add(j.x(), j.y(), z_next);
+    r.add(Lx + 1.0, cy, z_next);
+    r.add(x_e, cy, z_next);
+  };
+  r.add(x_e - 10.0, cy, floors[0]);
+  for (int k = 0; k < L; ++k) {
+    if (k > 0 || config.trajectory.loop_each_level) loop(k);  // else level 0 only at the end
+    if (k + 1 < L) helix(k, true);
+  }
+  for (int k = L - 1; k >= 1; --k) helix(k, false);
+  r.add(x_e, y_n, floors[0]), r.add(x_w, y_n, floors[0]), r.add(x_w, y_s, floors[0]);
+
+  Site site;
+  site.scene = Scene(std::move(boxes));
+  site.motion = drive(r, speeds(r, config.trajectory), config);
+  site.level_floor_z_m = floors;
+  return site;
+}
+
+// A warehouse on a split level: the lower floor (level 0, z = 0) on the
+// south half and the upper one (level 1, world.warehouse_split_m higher) on
+// the north, joined by a ramp lane along the west wall. Their footprints
+// differ and overlap in x; between them a retaining wall shows the step, so
+// the ground near the edge holds both floors in view. Racks (5 m high) in
+// rows; route: a loop below, up the ramp, a loop above, down, and part of
+// the lower loop again.
+Site build_warehouse(const SimulateConfig& config) {
+  const WorldConfig& w = config.world;
+  const double dz = w.warehouse_split_m, th = w.slab_thickness_m, ramp_len = dz / w.ramp_slope;
+  const double Lx = w.size_x_m, y_step = 24.0, y_top = y_step + ramp_len, Ly = y_top + 26.0, lane = 7.0;
+  const double roof = dz + 7.0;
+  if (Lx < 40.0) throw ConfigError(strf("simulate.world.size_x_m: %.1f m is too short for the warehouse; need 40 m", Lx));
+  std::vector<Box> boxes;
+  boxes.push_back(make_aabb(V3(0, 0, -th), V3(Lx, y_step, 0), kConcrete));                   // lower floor
+  boxes.push_back(make_aabb(V3(lane, y_step, -th), V3(Lx, y_top, dz), kConcrete));           // the step's block
+  boxes.push_back(make_aabb(V3(0, y_top, dz - th), V3(Lx, Ly, dz), kConcrete));              // upper floor
+  {  // the ramp along y at the west wall, rising northwards
+    Box b = make_plank_x(y_step, 0.0, y_top, dz, -lane, 0.0, th, kConcrete);
+    // make_plank_x builds along x: turn it by 90° about z onto the y axis ((x, y) → (−y, x)).
+    const Eigen::Matrix3d Rz = Eigen::AngleAxisd(M_PI / 2, V3::UnitZ()).toRotationMatrix();
+    b.R_site_box = Rz * b.R_site_box;
+    b.center_site = Rz * b.center_site;
+    boxes.push_back(b);
+  }
+  boxes.push_back(make_aabb(V3(0, 0, roof - th), V3(Lx, Ly, roof), kConcrete));
+  boxes.push_back(make_aabb(V3(0, 0, -th), V3(0.3, Ly, roof), kWall));
+  boxes.push_back(make_aabb(V3(Lx - 0.3, 0, -th), V3(Lx, Ly, roof), kWall));
+  boxes.push_back(make_aabb(V3(0, 0, -th), V3(Lx, 0.3, roof), kWall));
+  boxes.push_back(make_aabb(V3(0, Ly - 0.3, -th), V3(Lx, Ly, roof), kWall));
+  // Racks: rows along x, 1.2 m deep, 5 m high, with gaps for cross aisles.
+  std::mt19937_64 rng(static_cast<uint64_t>(config.seed) * 0x9E3779B97F4A7C15ull + 53);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  auto racks = [&](double y0, double y1, double z0) {
+    for (double y = y0; y + 1.2 <= y1; y += 5.0)
+      for (double x = 14.0; x + 10.0 <= Lx - 10.0; x += 12.0) {
+        const double h = 3.5 + 1.5 * u(rng);
+        boxes.push_back(make_aabb(V3(x, y, z0), V3(x + 10.0, y + 1.2, z0 + h), kCar));
+      }
+  };
+  racks(7.0, y_step - 6.0, 0.0);
+  racks(y_top + 6.0, Ly - 7.0, dz);
+
+  Route r;
+  const double xr = 0.5 * lane, x_e = Lx - 5.0;
+  r.add(20.0, 3.5, 0.0), r.add(x_e, 3.5, 0.0), r.add(x_e, y_step - 3.5, 0.0), r.add(xr, y_step - 3.5, 0.0);
+  r.add(xr, y_step, 0.0), r.add(xr, y_top, dz);
+  r.add(xr, y_top + 3.0, dz), r.add(x_e, y_top + 3.0, dz), r.add(x_e, Ly - 3.5, dz), r.add(xr, Ly - 3.5, dz);
+  r.add(xr, y_top, dz), r.add(xr, y_step, 0.0);
+  r.add(xr, 3.5, 0.0), r.add(x_e, 3.5, 0.0), r.add(x_e, y_step - 3.5, 0.0), r.add(0.5 * Lx, y_step - 3.5, 0.0);
+
+  Site site;
+  site.scene = Scene(std::move(boxes));
+  site.motion = drive(r, speeds(r, config.trajectory), config);
+  site.level_floor_z_m = {0.0, dz};
   return site;
 }
 
 }  // namespace
 
 Site build_site(const SimulateConfig& config) {
-  return config.world.site == "campus" ? build_campus(config) : build_garage(config);
+  if (config.world.site == "campus") return build_campus(config);
+  if (config.world.site == "garage-helix") return build_garage_helix(config);
+  if (config.world.site == "warehouse") return build_warehouse(config);
+  return build_garage(config);
 }
 
 }  // namespace gs::sim
