@@ -7,6 +7,7 @@
 #pragma once
 
 #include <filesystem>
+#include <string>
 
 #include "pipeline/cloud.hpp"
 
@@ -17,6 +18,8 @@ enum class PcdEncoding { ascii, binary, binary_compressed };
 struct CloudReadStats {
   size_t points_in_file = 0;     // as the header declares
   size_t nonfinite_dropped = 0;  // points with a NaN or Inf coordinate, dropped
+  std::string point_time = "recorded";  // io::read_scan: per-point time recorded | azimuth (io/point_time.hpp) | none
+  double azimuth_coverage = 1.0;        // azimuth time: share of 1° azimuth bins holding a point
 };
 
 // Reads ascii, binary and binary_compressed PCD. Bad input (truncated data,

@@ -1,4 +1,5 @@
 #include "io/session.hpp"
+#include "io/point_time.hpp"
 
 #include <yaml-cpp/yaml.h>
 
@@ -509,7 +510,6 @@ PointCloud read_scan(const Session& session, size_t index, CloudReadStats* stats
   CloudReadStats local;
   PointCloud cloud = session.kind == SessionKind::kitti ? read_kitti_bin(file, &local)
                                                         : read_pcd(file, &local);
-  if (stats) *stats = local;
   if (cloud.empty()) {
     if (local.nonfinite_dropped)
       throw InputError(file, format("scan is empty: all %zu points have a NaN or Inf coordinate",
@@ -519,6 +519,18 @@ PointCloud read_scan(const Session& session, size_t index, CloudReadStats* stats
   if (session.meta.lidar.point_time && !cloud.has_time())
     throw InputError(file, "has no per-point time field 't', but session.yaml says "
                            "lidar.point_time: true");
+  // Raw sweeps without time get it from the azimuth here, so that every stage
+  // compensates them alike (DESIGN.md).
+  if (!cloud.has_time()) {
+    if (point_time_of(session.meta.lidar) == PointTime::azimuth) {
+      cloud.time_s = azimuth_times(cloud, session.meta.lidar);
+      local.point_time = to_string(PointTime::azimuth);
+      local.azimuth_coverage = azimuth_coverage(cloud);
+    } else {
+      local.point_time = to_string(PointTime::none);
+    }
+  }
+  if (stats) *stats = local;
   return cloud;
 }
 

@@ -1,5 +1,7 @@
 #include "stages/deskew/deskew.hpp"
 
+#include "io/point_time.hpp"
+
 #include <algorithm>
 #include <cmath>
 
@@ -146,28 +148,15 @@ ModeChoice resolve_mode(const std::string& requested, const io::Session& session
 }
 
 PointTimeSource point_time_source(const io::LidarModel& lidar) {
-  if (lidar.point_time) return {"recorded", "the scans carry per-point time 't'"};
-  if (lidar.type == "spinning")
+  const io::PointTime t = io::point_time_of(lidar);
+  if (t == io::PointTime::recorded) return {"recorded", "the scans carry per-point time 't'"};
+  if (t == io::PointTime::azimuth)
     return {"azimuth",
             strf("no per-point time: it is derived from each point's azimuth (spin %s, start "
-                 "azimuth %g deg, %g Hz; deskew::azimuth_times)",
+                 "azimuth %g deg, %g Hz; io::azimuth_times, on read in every stage)",
                  lidar.spin.c_str(), lidar.start_azimuth_deg, lidar.rate_hz)};
-  return {"none", "no per-point time and not a spinning sensor: the scans pass through uncompensated"};
-}
-
-std::vector<float> azimuth_times(const PointCloud& scan, const io::LidarModel& lidar) {
-  const double period_s = 1.0 / lidar.rate_hz;
-  const double sign = lidar.spin == "cw" ? -1.0 : 1.0;
-  const double start = lidar.start_azimuth_deg / kDeg;
-  std::vector<float> t(scan.size());
-  for (size_t i = 0; i < scan.size(); ++i) {
-    const auto& p = scan.xyz[i];
-    double turned = sign * (std::atan2(double(p.y()), double(p.x())) - start);
-    turned = std::fmod(turned, 2.0 * kPi);
-    if (turned < 0.0) turned += 2.0 * kPi;
-    t[i] = float(turned / (2.0 * kPi) * period_s);
-  }
-  return t;
+  return {"none", lidar.deskewed ? "the scans are already motion-compensated"
+                                 : "no per-point time and not a spinning sensor: the scans pass through uncompensated"};
 }
 
 MotionResult estimate_motion(const std::vector<io::ImuSample>& imu,
@@ -442,10 +431,25 @@ nlohmann::json run(const DeskewConfig& config, StageContext& ctx) {
                        strf("covers %.6f .. %.6f s, but no scan's sweep lies inside (scans %.6f .. "
                             "%.6f s): different clocks?",
                             m0, m1, session.stamps.front(), session.stamps.back() + sweep_s));
-    if (uncovered)
+    if (uncovered) {
       ctx.qa.warn(strf("%zu of %zu scans' sweeps reach outside the motion (%.6f .. %.6f s): the "
                        "motion is held at its ends there",
                        uncovered, session.size(), m0, m1));
+      // Held: the end poses repeated at the first stamp and the last sweep's
+      // end, so that every reader of motion.tum covers every scan (an IMU
+      // whose clock starts after the LiDAR's, issue 14's matrix).
+      auto& poses = motion.T_odom_lidar;
+      auto& sigma = motion.tilt_sigma_deg;
+      const double first = session.stamps.front(), last = session.stamps.back() + sweep_s;
+      if (first < m0) {
+        poses.insert(poses.begin(), {first, poses.front().T});
+        if (!sigma.empty()) sigma.insert(sigma.begin(), sigma.front());
+      }
+      if (last > m1) {
+        poses.push_back({last, poses.back().T});
+        if (!sigma.empty()) sigma.push_back(sigma.back());
+      }
+    }
     io::write_tum(motion_file, motion.T_odom_lidar);
     ctx.qa.output(motion_file);
     if (!motion.tilt_sigma_deg.empty()) {

@@ -88,13 +88,6 @@ struct PointTimeSource {
 };
 PointTimeSource point_time_source(const io::LidarModel& lidar);
 
-// Per-point time [s, relative to the stamp] of a spinning sensor's sweep
-// from each point's azimuth: the sweep starts at `start_azimuth_deg` and turns
-// `spin` ("ccw" seen from above: azimuth atan2(y, x) increasing; "cw":
-// decreasing) once in 1 / rate_hz:
-//   t = wrap₂π(±(atan2(y, x) − start)) / 2π · (1 / rate_hz).
-std::vector<float> azimuth_times(const PointCloud& scan, const io::LidarModel& lidar);
-
 // What the filter did, for deskew.json.
 struct FilterReport {
   std::string estimator;                 // "ekf" | "ekf-imu-only" | "wheel-dead-reckoning"

@@ -455,31 +455,6 @@ TEST(DeskewScan, CompensatedScanErrorAtTwentyMetres) {
   }
 }
 
-// ---------------------------------------------------------------------------
-// Per-point time from azimuth for scans without it.
-TEST(DeskewAzimuth, TimeFromAzimuthBothSpinDirections) {
-  gs::io::LidarModel lidar;
-  lidar.rate_hz = 10.0;
-  for (const char* spin : {"ccw", "cw"}) {
-    for (double start_deg : {0.0, 90.0, -135.0}) {
-      lidar.spin = spin;
-      lidar.start_azimuth_deg = start_deg;
-      gs::PointCloud scan;
-      std::vector<float> expected;
-      const double sign = std::string(spin) == "cw" ? -1.0 : 1.0;
-      for (int k = 0; k < 360; ++k) {
-        const double t = 0.1 * (k + 0.5) / 360.0;
-        const double az = start_deg / kDeg + sign * 2.0 * kPi * t / 0.1;
-        scan.xyz.emplace_back(float(15 * std::cos(az)), float(15 * std::sin(az)), 0.5f);
-        expected.push_back(float(t));
-      }
-      const auto t = azimuth_times(scan, lidar);
-      ASSERT_EQ(t.size(), scan.size());
-      for (size_t i = 0; i < t.size(); ++i) EXPECT_NEAR(t[i], expected[i], 2e-6) << spin << " " << start_deg << " " << i;
-    }
-  }
-}
-
 TEST(DeskewMode, AutoChoosesFromTheSession) {
   gs::io::Session s;
   s.dir = "/x";

@@ -10,6 +10,8 @@
 #include <set>
 
 #include "io/pcd.hpp"
+#include "io/point_time.hpp"
+#include "pipeline/motion.hpp"
 #include "io/session.hpp"
 #include "pipeline/files.hpp"
 #include "pipeline/geometry.hpp"
@@ -258,6 +260,74 @@ TEST(SimulateOptions, VibrationAndSuspensionRollTheBodyWithConsistentRates) {
   c.vehicle.suspension_deg_per_mps2 = 0.5;
   EXPECT_GT(body_roll_rms(build_site(c), &worst) / kDeg, 0.3);
   EXPECT_LT(worst, 1e-3);
+}
+
+// Azimuth time (io::azimuth_times, what read_scan gives raw sweeps without
+// `t`) against the simulator's true firing times: every point within one
+// column period, both spin directions, a start azimuth that is not 0.
+TEST(SimulateOptions, AzimuthTimeMatchesTheFiringTimes) {
+  for (const char* spin : {"ccw", "cw"}) {
+    SimulateConfig c = preset_config("garage-small");
+    c.sensor.spin = spin;
+    c.sensor.start_azimuth_deg = 37.0;
+    c.sensor.columns = 360;
+    const Site site = build_site(c);
+    const double stamp = scan_stamps(c, site.motion)[60];
+    const PointCloud scan = simulate_scan(c, site, stamp, scan_seed(c.seed, 60));
+    io::LidarModel lidar;
+    lidar.spin = spin;
+    lidar.start_azimuth_deg = 37.0;
+    lidar.rate_hz = c.sensor.rate_hz;
+    const std::vector<float> t = io::azimuth_times(scan, lidar);
+    const double column_s = 1.0 / (c.sensor.columns * c.sensor.rate_hz);
+    double worst = 0.0;
+    for (size_t k = 0; k < scan.size(); ++k) {
+      // A firing at the very start may read as the very end of the sweep (the azimuth wraps).
+      const double d = std::abs(double(t[k]) - double(scan.time_s[k]));
+      worst = std::max(worst, std::min(d, 1.0 / c.sensor.rate_hz - d));
+    }
+    EXPECT_LT(worst, column_s) << spin;
+    EXPECT_GT(io::azimuth_coverage(scan), 0.9);
+  }
+}
+
+// A raw sweep written without `t` and read through io::read_scan gets its
+// time from the azimuth; compensated with the true motion it matches the
+// undistorted scan within 1 cm (left raw, it does not).
+TEST(SimulateOptions, RawSweepWithAzimuthTimeCompensatesLikeRecordedTime) {
+  testing::TempDir tmp;
+  SimulateConfig c = preset_config("garage-small");
+  c.sensor.point_time = false;
+  c.sensor.columns = 360;
+  c.trajectory.max_scans = 61;
+  c.errors.range_noise_m = 0.0;  // exact geometry: what is left is the compensation's error
+  c.errors.range_bias = c.errors.elevation_error = false;
+  simulate_session(c, tmp / "s", "garage-small");
+  const io::Session session = io::open_session(tmp / "s");
+  io::CloudReadStats stats;
+  const PointCloud raw = io::read_scan(session, 60, &stats);
+  EXPECT_EQ(stats.point_time, "azimuth");
+  ASSERT_TRUE(raw.has_time());
+  const Site site = build_site(c);
+  const double stamp = session.stamps[60];
+  ASSERT_GT(site.motion.derivative(stamp, 1).norm(), 2.0);
+  // The true motion over the sweep, as deskew would record it.
+  std::vector<double> times;
+  std::vector<Eigen::Isometry3d> poses;
+  const Eigen::Isometry3d T_bl = T_base_lidar(c);
+  for (double t = stamp - 0.05; t < stamp + 0.2; t += 0.005) {
+    times.push_back(t);
+    poses.push_back(site.motion.T_site_base(t) * T_bl);
+  }
+  const PointCloud fixed = compensate(raw, SweepMotion::from_poses(times, poses, stamp));
+  const Eigen::Isometry3d T_site_lidar = site.motion.T_site_base(stamp) * T_bl;
+  std::vector<double> compensated, left_raw;
+  for (size_t k = 0; k < raw.size(); ++k) {
+    compensated.push_back(site.scene.distance_to_surface(T_site_lidar * fixed.xyz[k].cast<double>()));
+    left_raw.push_back(site.scene.distance_to_surface(T_site_lidar * raw.xyz[k].cast<double>()));
+  }
+  EXPECT_LT(*std::max_element(compensated.begin(), compensated.end()), 0.01);
+  EXPECT_GT(*std::max_element(left_raw.begin(), left_raw.end()), 0.1);
 }
 
 // The base sits on the surface below it: a ray cast down from 1 m above
