@@ -134,6 +134,9 @@ int run_stage(int argc, char** argv, const StageSpec& spec, const ConfigHooks& h
   } catch (const InputError& e) {
     log::error(e.what());
     return kExitBadInput;
+  } catch (const UnreliableError& e) {
+    log::error(e.what());
+    return kExitUnreliable;
   } catch (const std::exception& e) {
     log::error(std::string("internal error: ") + e.what());
     return kExitInternal;

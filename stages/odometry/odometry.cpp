@@ -12,6 +12,7 @@
 #include <Eigen/Dense>
 
 #include "io/json_artifact.hpp"
+#include "io/point_time.hpp"
 #include "io/scan_reader.hpp"
 #include "pipeline/errors.hpp"
 #include "pipeline/files.hpp"
@@ -142,36 +143,11 @@ void add_flag(std::string& flags, const char* flag) {
   flags += flag;
 }
 
-struct Summary {
-  double mean = 0, std = 0, max = 0, median = 0, p95 = 0;
-};
-
-Summary summarize(std::vector<double> v) {
-  Summary s;
-  if (v.empty()) return s;
-  const double n = double(v.size());
-  s.mean = std::accumulate(v.begin(), v.end(), 0.0) / n;
-  double ss = 0;
-  for (double x : v) ss += (x - s.mean) * (x - s.mean);
-  s.std = std::sqrt(ss / n);
-  std::sort(v.begin(), v.end());
-  s.max = v.back();
-  s.median = v[v.size() / 2];
-  s.p95 = v[std::min(v.size() - 1, size_t(std::ceil(0.95 * n)) - 1)];
-  return s;
-}
-
-nlohmann::json summary_json(const Summary& s, bool with_quantiles) {
-  nlohmann::json j = {{"mean", s.mean}, {"std", s.std}, {"max", s.max}};
-  if (with_quantiles) {
-    j["median"] = s.median;
-    j["p95"] = s.p95;
-  }
-  return j;
-}
-
 // One scan read and made ready for the registration and the maintenance.
 struct PreparedScan {
+  PointCloud raw;                          // as read, vertical angle corrected (until compensated)
+  std::string point_time;                  // io::read_scan's: recorded | azimuth | none
+  double azimuth_coverage = 1.0;
   int points_in = 0;                       // finite points read
   Vector6d twist = Vector6d::Zero();       // the constant-velocity twist it was compensated with
   std::vector<Eigen::Vector3d> points;     // compensated, range-filtered (sensor frame at the stamp)
@@ -236,7 +212,8 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
   DeskewMotion deskew;
   if (fs::exists(motion_file)) deskew = read_deskew_motion(motion_file, session);
   OdometryResult out;
-  const bool raw_sweeps = lidar.point_time && !lidar.deskewed && mode != "off";
+  // Raw sweeps: with recorded time, or with the azimuth time io::read_scan gives them.
+  const bool raw_sweeps = io::point_time_of(lidar) != io::PointTime::none && mode != "off";
   out.compensation = deskew.present() ? "deskew/motion.tum" : raw_sweeps ? "constant_velocity" : "none";
   const bool cv = out.compensation == "constant_velocity";
   log::info("compensation: " + out.compensation);
@@ -258,44 +235,55 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
   out.twists.reserve(n);
   out.scans.reserve(n);
 
-  // Step 1 for scan k, into `p`: read, compensate (twist: the constant
-  // velocity, when that is the compensation), range-filter, downsample for
-  // the registration and for the maintenance.
-  auto prepare = [&](size_t k, const Vector6d& twist, PreparedScan& p) {
+  // Step 1 for scan k, into `p`, in two parts: read (any time), then
+  // compensate (twist: the constant velocity, when that is the compensation,
+  // known only once scan k-1 is registered), range-filter, downsample for the
+  // registration and for the maintenance.
+  auto read = [&](size_t k, PreparedScan& p) {
     const Clock::time_point t0 = Clock::now();
-    PointCloud raw = io::read_scan(session, k);
-    p.points_in = int(raw.size());
-    io::correct_vertical_angle(raw, config.vertical_angle_correction_deg);
+    io::CloudReadStats stats;
+    p.raw = io::read_scan(session, k, &stats);
+    p.point_time = stats.point_time;
+    p.azimuth_coverage = stats.azimuth_coverage;
+    p.points_in = int(p.raw.size());
+    io::correct_vertical_angle(p.raw, config.vertical_angle_correction_deg);
+    p.ms = ms_since(t0);
+  };
+  auto finish = [&](size_t k, const Vector6d& twist, PreparedScan& p) {
+    const Clock::time_point t0 = Clock::now();
     p.twist = Vector6d::Zero();
     PointCloud scan;
-    if (deskew.present() && raw.has_time()) {
-      const auto [lo, hi] = std::minmax_element(raw.time_s.begin(), raw.time_s.end());
-      scan = compensate(raw, deskew.sweep(session.stamps[k], *lo, *hi));
-    } else if (cv && raw.has_time()) {
+    if (deskew.present() && p.raw.has_time()) {
+      const auto [lo, hi] = std::minmax_element(p.raw.time_s.begin(), p.raw.time_s.end());
+      scan = compensate(p.raw, deskew.sweep(session.stamps[k], *lo, *hi));
+    } else if (cv && p.raw.has_time()) {
       p.twist = twist;
-      scan = compensate(raw, SweepMotion::constant_velocity(twist));
+      scan = compensate(p.raw, SweepMotion::constant_velocity(twist));
     } else {
-      scan = std::move(raw);
+      scan = std::move(p.raw);
     }
+    p.raw = PointCloud();
     range_filter(scan, config.min_range_m, config.max_range_m, p.points);
     if (p.points.size() < 10)
       throw InputError(session.scan_files[k], strf("scan %zu: only %zu points within %.1f .. %.1f m", k,
                                                    p.points.size(), config.min_range_m, config.max_range_m));
     p.source = voxel_downsample(p.points, config.icp_voxel_m);
     map.prepare_scan(p.points, noise, p.map_points, p.map_covariances);
-    p.ms = ms_since(t0);
+    p.ms += ms_since(t0);
   };
-  // Unless the compensation needs the previous scan's estimate (constant
-  // velocity), scan k+1 is prepared in a second thread while scan k is
-  // registered. `ahead` is declared after the buffers it fills: it is waited
-  // for first.
-  const bool read_ahead = !cv;
+  // Scan k+1 is read in a second thread while scan k is registered; unless
+  // the compensation needs scan k's estimate (constant velocity), it is
+  // compensated there too. `ahead` is declared after the buffers it fills:
+  // it is waited for first.
   std::array<PreparedScan, 2> prepared;
   std::future<void> ahead;
   auto prepare_ahead = [&](size_t k) {
-    ahead = std::async(std::launch::async, [&, k] { prepare(k, Vector6d::Zero(), prepared[k % 2]); });
+    ahead = std::async(std::launch::async, [&, k] {
+      read(k, prepared[k % 2]);
+      if (!cv) finish(k, Vector6d::Zero(), prepared[k % 2]);
+    });
   };
-  if (read_ahead) prepare_ahead(0);
+  prepare_ahead(0);
 
   for (size_t k = 0; k < n; ++k) {
     const Clock::time_point t0 = Clock::now();
@@ -303,12 +291,11 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     st.scan = k;
     st.stamp = session.stamps[k];
     PreparedScan& scan = prepared[k % 2];
-    if (read_ahead) {
-      ahead.get();
-      if (k + 1 < n) prepare_ahead(k + 1);
-    } else {
-      prepare(k, twist_prev, scan);
-    }
+    ahead.get();
+    if (cv) finish(k, twist_prev, scan);
+    if (k + 1 < n) prepare_ahead(k + 1);
+    st.point_time = scan.point_time;
+    st.azimuth_coverage = scan.azimuth_coverage;
     st.points_in = scan.points_in;
     st.points_used = int(scan.source.size());
     st.ms_read = scan.ms;
@@ -341,7 +328,9 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     st.residual_m = icp.rms_m;
     st.inliers = icp.inliers;
     st.overlap = source.empty() ? 0.0 : double(icp.inliers) / double(source.size());
-    st.converged = icp.converged;
+    const bool kept_unconverged = !icp.converged && !deskew.present() && config.keep_supported_unconverged &&
+                                  st.overlap >= config.min_overlap;
+    st.converged = icp.converged || kept_unconverged;
     Eigen::Isometry3d T_prev_curr = icp.T_target_source;
     Matrix6d cov = calibrate_covariance(icp.covariance, config.covariance);
     // The map is moved with the edge's covariance (eq. 6). After a failed
@@ -351,11 +340,24 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     // with it, by the prediction's own σ (failure_sigma_deskew_*): wiping a
     // map on a good prediction leaves the next scans a map of a few scans,
     // against which they drift (measured on campus, README).
-    const bool off_prediction =
-        icp.converged && deskew.present() && config.prediction_gate_chi2 > 0 &&
-        prediction_distance2(T_prev_curr_guess, T_prev_curr, failure_covariance(config, true, gap) + cov) >
-            config.prediction_gate_chi2;
-    if (!icp.converged || off_prediction) {
+    bool off_prediction = false;
+    if (icp.converged && deskew.present() && config.prediction_gate_chi2 > 0) {
+      const Matrix6d gate_cov = failure_covariance(config, true, gap) + cov;
+      const double d2 = prediction_distance2(T_prev_curr_guess, T_prev_curr, gate_cov);
+      GateVerdict verdict = d2 > config.prediction_gate_chi2 ? GateVerdict::icp_off : GateVerdict::agree;
+      if (verdict != GateVerdict::agree && config.prediction_gate_history && k >= 2) {
+        // The ICP's own history: its last increment at constant velocity.
+        const Eigen::Isometry3d T_history = se3_exp(twist_prev * dt);
+        verdict = judge_prediction(d2, prediction_distance2(T_history, T_prev_curr, gate_cov),
+                                   prediction_distance2(T_history, T_prev_curr_guess, gate_cov),
+                                   config.prediction_gate_chi2);
+      }
+      off_prediction = verdict == GateVerdict::icp_off;
+      if (verdict == GateVerdict::prediction_off) add_flag(st.flag, "prediction_overruled");
+    }
+    if (kept_unconverged) {
+      add_flag(st.flag, "unconverged");
+    } else if (!icp.converged || off_prediction) {
       // Keep going with the prediction; the edge carries that prediction's covariance.
       T_prev_curr = T_prev_curr_guess;
       cov = failure_covariance(config, deskew.present(), gap);
@@ -401,6 +403,14 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
   return out;
 }
 
+GateVerdict judge_prediction(double d2_icp_prediction, double d2_icp_history, double d2_prediction_history,
+                             double threshold) {
+  if (d2_icp_prediction <= threshold) return GateVerdict::agree;
+  // The ICP agrees with its history and the prediction with neither: the prediction is off.
+  if (d2_icp_history <= threshold && d2_prediction_history > threshold) return GateVerdict::prediction_off;
+  return GateVerdict::icp_off;
+}
+
 NeesStats relative_nees(const std::vector<Edge>& edges, const io::Trajectory& truth) {
   NeesStats s;
   if (truth.empty()) return s;
@@ -419,188 +429,6 @@ NeesStats relative_nees(const std::vector<Edge>& edges, const io::Trajectory& tr
   std::sort(nees.begin(), nees.end());
   s.median = nees[nees.size() / 2];
   return s;
-}
-
-namespace {
-
-// Ground truth matched to the scans by stamp (within 0.02 s, as evaluate), one
-// pose per scan; empty when any scan has no match.
-io::Trajectory truth_per_scan(const io::Session& session) {
-  const io::Trajectory gt = io::read_ground_truth(session);
-  if (gt.empty()) return {};
-  io::Trajectory out;
-  out.reserve(session.size());
-  size_t j = 0;
-  for (double s : session.stamps) {
-    while (j + 1 < gt.size() && std::abs(gt[j + 1].stamp - s) <= std::abs(gt[j].stamp - s)) ++j;
-    if (std::abs(gt[j].stamp - s) > 0.02) return {};
-    out.push_back(gt[j]);
-  }
-  return out;
-}
-
-// [tx, ty, tz, qx, qy, qz, qw], as a TUM line.
-nlohmann::json pose_json(const Eigen::Isometry3d& T) {
-  const Eigen::Quaterniond q(T.linear());
-  const Eigen::Vector3d t = T.translation();
-  return nlohmann::json::array({t.x(), t.y(), t.z(), q.x(), q.y(), q.z(), q.w()});
-}
-
-void write_edges(const fs::path& file, const std::vector<Edge>& edges) {
-  nlohmann::json doc;
-  doc["frame"] = "T_from_to maps points of scan `to`'s LiDAR frame into scan `from`'s; cov is the "
-                 "covariance of its right perturbation [omega, v] (rad, m), row-major 6x6";
-  nlohmann::json list = nlohmann::json::array();
-  for (const Edge& e : edges) {
-    nlohmann::json j;
-    j["from"] = e.from;
-    j["to"] = e.to;
-    j["T_from_to"] = pose_json(e.T_from_to);
-    std::vector<double> cov(36);
-    for (int r = 0; r < 6; ++r)
-      for (int c = 0; c < 6; ++c) cov[size_t(6 * r + c)] = e.covariance(r, c);
-    j["cov"] = cov;
-    list.push_back(std::move(j));
-  }
-  doc["edges"] = std::move(list);
-  io::write_artifact(file, std::move(doc), "groundslam.odometry_edges", 1);
-}
-
-void write_scans_csv(const fs::path& file, const std::vector<ScanStats>& scans) {
-  std::ostringstream out;
-  out << "scan,stamp,points_in,points_used,map_points,iterations,residual_m,inliers,overlap,"
-         "sigma_pos_m,ms,converged,flag,ms_read,ms_icp,ms_map\n";
-  for (const ScanStats& s : scans)
-    out << strf("%zu,%.9f,%d,%d,%d,%d,%.6f,%d,%.4f,%.6f,%.3f,%d,%s,%.3f,%.3f,%.3f\n", s.scan, s.stamp,
-                s.points_in, s.points_used, s.map_points, s.iterations, s.residual_m, s.inliers, s.overlap,
-                s.sigma_pos_m, s.ms, s.converged ? 1 : 0, s.flag.c_str(), s.ms_read, s.ms_icp, s.ms_map);
-  write_file_atomic(file, out.str());
-}
-
-}  // namespace
-
-void run(const OdometryConfig& config, StageContext& ctx) {
-  config.validate();
-  const Clock::time_point t0 = Clock::now();
-  const fs::path trajectory_file = ctx.out / "trajectory.tum", edges_file = ctx.out / "edges.json",
-                 twists_file = ctx.out / "scan_motion.csv", scans_file = ctx.out / "scans.csv";
-  // A failed run must not leave the artifacts of an earlier one behind.
-  for (const fs::path& f : {trajectory_file, edges_file, twists_file, scans_file}) fs::remove(f);
-
-  const io::Session session = io::open_session(ctx.session);
-  if (session.size() < 1) throw InputError(ctx.session, "the session has no scans");
-  if (session.kind == io::SessionKind::native) {
-    ctx.qa.input(session.dir / "session.yaml", "session");
-    if (fs::exists(session.dir / "lidar" / "stamps.txt"))
-      ctx.qa.input(session.dir / "lidar" / "stamps.txt", "stamps");
-  } else {
-    ctx.qa.input(session.dir / "times.txt", "stamps");
-  }
-  const fs::path motion_file = ctx.work / "deskew" / "motion.tum";
-  if (fs::exists(motion_file)) ctx.qa.input(motion_file, "deskew motion");
-  if (fs::exists(ctx.work / "deskew" / "deskew.json"))
-    ctx.qa.input(ctx.work / "deskew" / "deskew.json", "deskew report");
-
-  const OdometryResult r = run_odometry(session, ctx.work, config);
-  const double wall_ms = ms_since(t0);
-
-  io::write_tum(trajectory_file, r.trajectory);
-  ctx.qa.output(trajectory_file);
-  write_edges(edges_file, r.edges);
-  ctx.qa.output(edges_file);
-  if (r.compensation != "deskew/motion.tum") {
-    io::write_scan_twists(twists_file, r.twists);
-    ctx.qa.output(twists_file);
-  }
-  write_scans_csv(scans_file, r.scans);
-  ctx.qa.output(scans_file);
-
-  // QA: counts, the paper's Table I–II columns, flags, NEES.
-  std::vector<double> map_sizes, ms, ms_read, ms_icp, ms_map, iterations, residuals;
-  size_t not_converged = 0, flagged = 0;
-  nlohmann::json flagged_list = nlohmann::json::array();
-  std::map<std::string, int> flag_counts;
-  for (const ScanStats& s : r.scans) {
-    map_sizes.push_back(s.map_points);
-    ms.push_back(s.ms);
-    ms_read.push_back(s.ms_read);
-    ms_icp.push_back(s.ms_icp);
-    ms_map.push_back(s.ms_map);
-    if (s.scan > 0) {
-      iterations.push_back(s.iterations);
-      residuals.push_back(s.residual_m);
-    }
-    if (!s.converged) ++not_converged;
-    if (s.flag.empty()) continue;
-    ++flagged;
-    std::stringstream fl(s.flag);
-    for (std::string f; std::getline(fl, f, '+');) ++flag_counts[f];
-    if (flagged_list.size() < 200) flagged_list.push_back({{"scan", s.scan}, {"flag", s.flag}});
-  }
-  double path_m = 0;
-  for (const Edge& e : r.edges) path_m += e.T_from_to.translation().norm();
-
-  const size_t n = r.scans.size();
-  ctx.qa.count("scans", double(n));
-  ctx.qa.count("edges", double(r.edges.size()));
-  ctx.qa.count("flagged_scans", double(flagged));
-  ctx.qa.count("not_converged_scans", double(not_converged));  // off_prediction ones included
-  ctx.qa.count("off_prediction_scans", double(flag_counts["off_prediction"]));
-  nlohmann::json& q = ctx.qa.quality();
-  q["compensation"] = r.compensation;
-  q["maintenance"] = config.sliding_map.maintenance;
-  q["path_length_m"] = path_m;
-  q["map_points"] = summary_json(summarize(map_sizes), false);
-  q["ms_per_scan"] = summary_json(summarize(ms), true);
-  q["wall_ms_per_scan"] = n ? wall_ms / double(n) : 0.0;
-  q["ms_per_scan_parts"] = {{"read", summarize(ms_read).mean},
-                            {"icp", summarize(ms_icp).mean},
-                            {"map", summarize(ms_map).mean},
-                            {"note", "mean per scan: reading (decode, compensation, filter, downsampling), "
-                                     "registration, sliding-map move and maintenance [ms]"}};
-  q["icp"] = {{"iterations_mean", summarize(iterations).mean},
-              {"residual_m_mean", summarize(residuals).mean},
-              {"not_converged", not_converged}};
-  q["flags"] = flag_counts;
-  q["flagged"] = flagged_list;
-  q["covariance_calibration"] = {{"scale", config.covariance.scale},
-                                 {"min_sigma_translation_m", config.covariance.min_sigma_translation_m},
-                                 {"min_sigma_rotation_deg", config.covariance.min_sigma_rotation_deg}};
-
-  const io::Trajectory truth = truth_per_scan(session);
-  if (!truth.empty()) {
-    const NeesStats nees = relative_nees(r.edges, truth);
-    q["nees"] = {{"edges", nees.edges},
-                 {"mean", nees.mean},
-                 {"mean_per_dof", nees.mean_per_dof},
-                 {"median", nees.median},
-                 {"note", "NEES of the frame-to-frame edges against the ground truth, e = Log(T_gt^-1 "
-                          "T_est); mean_per_dof ~ 1 when the covariance is consistent"}};
-    log::info(strf("NEES/6 of %zu edges: %.3f", nees.edges, nees.mean_per_dof));
-  } else {
-    q["nees"] = nullptr;
-  }
-
-  if (flagged)
-    ctx.qa.warn(strf("%zu of %zu scans flagged (%s): see scans.csv", flagged, n,
-                     [&] {
-                       std::string s;
-                       for (const auto& [f, c] : flag_counts) s += (s.empty() ? "" : ", ") + f + " " + std::to_string(c);
-                       return s;
-                     }()
-                         .c_str()));
-  if (not_converged)
-    ctx.qa.warn(strf("ICP failed on %zu scans (not converged, or off deskew's prediction): their "
-                     "poses are the constant-velocity or deskew prediction",
-                     not_converged));
-  if (n > 1 && double(not_converged) > config.max_failed_share * double(n - 1))
-    ctx.qa.warn(strf("ODOMETRY UNRELIABLE: ICP failed on %zu of %zu scans (%.1f %%, more than the "
-                     "%.1f %% allowed by odometry.max_failed_share); the trajectory is mostly "
-                     "prediction there — check scans.csv before using the map",
-                     not_converged, n - 1, 100.0 * double(not_converged) / double(n - 1),
-                     100.0 * config.max_failed_share));
-  log::info(strf("%zu scans, %.1f ms/scan (wall), map %.0f points mean", n,
-                 n ? wall_ms / double(n) : 0.0, summarize(map_sizes).mean));
 }
 
 }  // namespace gs::odometry

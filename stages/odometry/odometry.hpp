@@ -10,7 +10,8 @@
 //        - nothing, for already compensated scans (KITTI) or scans without
 //          per-point time;
 //   2. predict T_{k-1,k}: the deskew motion between the stamps, or constant
-//      velocity Exp(ξ (s_k - s_{k-1}));
+//      velocity Exp(ξ (s_k - s_{k-1})); raw sweeps without per-point time get
+//      it from the azimuth on read (io::read_scan);
 //   3. register the voxel-downsampled scan to the sliding map (which lives in
 //      L_{k-1}): T_{k-1,k} = T_map_scan, with Censi's covariance, scaled and
 //      floored (CovarianceCalibration);
@@ -126,9 +127,20 @@ struct OdometryConfig {
   // and the map it then moves holds every later scan to the wrong position.
   double prediction_tilt_sigma_deg = 0.0;      // > 0: each registration fused with deskew's roll and pitch increment of this 1σ (0: off) [deg]
   double prediction_gate_chi2 = 27.86;         // Mahalanobis² of ICP − deskew prediction beyond this (chi², 6 dof, p = 1e-4): failed, flagged off_prediction (0: off)
+  // A prediction is itself checked before it may fail an ICP: on an
+  // independent campus the EKF's prediction was off by 0.1 m / 0.3° on 17
+  // scans, and gating them held the whole heading drift of the run (issue 15).
+  bool prediction_gate_history = true;         // a gated scan keeps its ICP when the ICP's constant-velocity history sides with it (flag prediction_overruled)
   double min_overlap = 0.3;                    // fewer source points matched to the map: flagged low_overlap
+  // Without deskew's prediction the fallback of a failed ICP is the constant
+  // velocity (0.5 m / 2° σ) and a wiped map; an ICP that ran out of
+  // iterations while most of its points matched is far better than that
+  // (KISS-ICP keeps every estimate). On a LiDAR-only garage 8 % of the scans
+  // failed so, each wipe leaving the next scans a map of a few scans.
+  bool keep_supported_unconverged = true;      // no deskew: an unconverged ICP with overlap >= min_overlap keeps its estimate (flag unconverged)
   int min_inliers = 200;                       // fewer ICP inliers: flagged few_inliers
-  double max_failed_share = 0.05;              // more not-converged scans than this share: loud qa warning
+  double max_failed_share = 0.05;              // more failed scans than this share: exit 4 (unreliable)
+  bool allow_unreliable = false;               // true: a run beyond max_failed_share finishes with a loud warning
   IcpConfig icp = default_icp();               // scan-to-map registration
   SlidingMapConfig sliding_map = default_sliding_map();  // the sensor-centric sliding map
   CovarianceCalibration covariance = default_calibration();  // Censi's covariance scaled and floored
@@ -158,11 +170,21 @@ struct OdometryConfig {
       "with deskew's prediction: an ICP estimate whose squared Mahalanobis distance from it (the "
       "prediction's and the ICP's covariance) is beyond this is a failed scan, flagged "
       "off_prediction (chi-square, 6 dof: 27.86 is p = 1e-4; 0: no gate)");
+    v("prediction_gate_history", prediction_gate_history,
+      "the gate asks a third opinion, the ICP's own last increment at constant velocity: when it "
+      "sides with the ICP against deskew's prediction, the prediction loses (prediction_overruled)");
     v("min_overlap", min_overlap,
       "share of registered points matched to the map below this: flagged low_overlap");
     v("min_inliers", min_inliers, "fewer ICP inliers: flagged few_inliers");
+    v("keep_supported_unconverged", keep_supported_unconverged,
+      "without deskew's prediction: an ICP that ran out of iterations keeps its estimate when at "
+      "least min_overlap of its points matched the map (flag unconverged), instead of the "
+      "constant-velocity guess and a wiped map");
     v("max_failed_share", max_failed_share,
-      "share of not-converged scans above this: a loud qa.json warning (the run still finishes)");
+      "share of failed scans (not converged, off the prediction) above this: the odometry is "
+      "unreliable, exit 4, the chain stops (see allow_unreliable)");
+    v("allow_unreliable", allow_unreliable,
+      "true: an unreliable odometry finishes anyway, with an ODOMETRY UNRELIABLE warning in qa.json");
     v.section("icp", icp, "scan-to-map point-to-plane ICP");
     v.section("sliding_map", sliding_map, "sensor-centric sliding map (paper §IV-B)");
     v.section("covariance", covariance,
@@ -202,6 +224,8 @@ struct ScanStats {
   double ms_map = 0.0;     // ... sliding-map move and maintenance [ms]
   bool converged = true;   // the ICP's estimate is the scan's (false: not converged, or off the prediction)
   std::string flag;        // "" or flags joined by '+'
+  std::string point_time = "recorded";  // how its per-point time came: recorded | azimuth | none (io::read_scan)
+  double azimuth_coverage = 1.0;        // azimuth time: share of 1° azimuth bins with points
 };
 
 struct Edge {
@@ -217,6 +241,17 @@ struct OdometryResult {
   std::vector<ScanStats> scans;
   std::string compensation;        // "deskew/motion.tum" | "constant_velocity" | "none"
 };
+
+// The prediction gate's verdict on one registration. A prediction may judge
+// the ICP only where the ICP's own recent history (the constant-velocity
+// extrapolation of the accepted increments) does not side with the ICP
+// against it: of the three, the one the other two contradict loses.
+enum class GateVerdict { agree, icp_off, prediction_off };
+// d2_*: squared Mahalanobis distances under the same covariance, of the ICP
+// estimate from deskew's prediction and from the history's, and of the two
+// predictions from each other.
+GateVerdict judge_prediction(double d2_icp_prediction, double d2_icp_history, double d2_prediction_history,
+                             double threshold);
 
 // Scan-to-map odometry over a whole session. `work` holds deskew/motion.tum
 // when deskew ran in imu mode. Throws InputError on a bad scan.

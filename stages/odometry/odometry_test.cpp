@@ -85,6 +85,8 @@ TEST(Odometry, BoxSessionFollowsTheGroundTruthWithValidOutputs) {
   const nlohmann::json qa = read_json(work / "odometry" / "qa.json");
   EXPECT_EQ(gs::testing::schema_errors(qa, "qa.schema.json"), "");
   EXPECT_EQ(qa["quality"]["compensation"], "none");
+  EXPECT_EQ(qa["counts"]["scans_time_recorded"], 8);
+  EXPECT_EQ(qa["counts"]["scans_uncompensated"], 8);
   ASSERT_TRUE(qa["quality"]["nees"].is_object());
   EXPECT_EQ(qa["quality"]["nees"]["edges"], 7);
   EXPECT_TRUE(qa["quality"]["ms_per_scan"].contains("p95"));
@@ -93,7 +95,7 @@ TEST(Odometry, BoxSessionFollowsTheGroundTruthWithValidOutputs) {
   ASSERT_EQ(scans.size(), 9u);
   EXPECT_EQ(scans[0],
             "scan,stamp,points_in,points_used,map_points,iterations,residual_m,inliers,overlap,"
-            "sigma_pos_m,ms,converged,flag,ms_read,ms_icp,ms_map");
+            "sigma_pos_m,ms,converged,flag,ms_read,ms_icp,ms_map,point_time,azimuth_coverage");
   EXPECT_TRUE(qa["quality"]["ms_per_scan_parts"].contains("icp"));
   // No compensation: the twists recorded for the later stages are zeros.
   const auto twists = gs::io::read_scan_twists(work / "odometry" / "scan_motion.csv");
@@ -254,7 +256,8 @@ TEST(Odometry, AFailedScanCarriesThePredictionsSigma) {
   const fs::path session = gs::testing::write_box_session(dir.path(), 6);
   const std::string fail =
       "--set coarse_kernel_scale_m=0 --set icp.max_iterations=1 --set icp.settled_factor=1 "
-      "--set icp.convergence_translation_m=1e-15 --set icp.convergence_rotation_deg=1e-15";
+      "--set icp.convergence_translation_m=1e-15 --set icp.convergence_rotation_deg=1e-15 "
+      "--set keep_supported_unconverged=false --set allow_unreliable=true";
   // Deskew's output, written from the ground truth (the box scans are not
   // distorted, so the sweep compensation is small; the test is on the map).
   const fs::path with = dir / "with_deskew";
@@ -287,7 +290,11 @@ TEST(Odometry, AFailedScanCarriesThePredictionsSigma) {
 // the path, 7.5σ of its 2 cm, between scans 2 and 3; each sweep itself is
 // compensated correctly), so the gate is seen to act; with the gate off the
 // ICP's estimate, the truth, is kept.
-TEST(Odometry, AnEstimateThePredictionRulesOutIsAFailedScan) {
+// Deskew's prediction jumps 15 cm at scan 3 while the ICP follows the truth.
+// The ICP's own history (its last increment at constant velocity) sides with
+// the ICP: the prediction is overruled and the ICP kept. Without the history
+// check the gate trusts the prediction, and the scan keeps its jump.
+TEST(Odometry, APredictionTheIcpAndItsHistoryContradictIsOverruled) {
   TempDir dir;
   const fs::path session = gs::testing::write_box_session(dir.path(), 6);
   const gs::io::Trajectory truth = gs::io::read_tum(session / "ground_truth.tum");
@@ -299,29 +306,73 @@ TEST(Odometry, AnEstimateThePredictionRulesOutIsAFailedScan) {
       motion.push_back({truth[k].stamp - 1e-4, gs::interpolate(truth[k - 1].T, truth[k].T, 0.999)});
     motion.push_back({truth[k].stamp, k >= 3 ? jump * truth[k].T : truth[k].T});
   }
-  const fs::path gated = dir / "gated", ungated = dir / "ungated";
-  for (const fs::path& work : {gated, ungated}) {
+  const fs::path judged = dir / "judged", gated = dir / "gated", ungated = dir / "ungated";
+  for (const fs::path& work : {judged, gated, ungated}) {
     fs::create_directories(work / "deskew");
     gs::io::write_tum(work / "deskew" / "motion.tum", motion);
     std::ofstream(work / "deskew" / "deskew.json") << R"({"mode": "imu"})";
   }
-  ASSERT_EQ(gs::testing::run(odometry_cmd(session, gated)).exit_code, 0);
-  ASSERT_EQ(gs::testing::run(odometry_cmd(session, ungated, "--set prediction_gate_chi2=0")).exit_code, 0);
+  // One failed scan of six is beyond max_failed_share: allowed here, the test is on the gate.
+  const std::string allow = "--set allow_unreliable=true ";
+  const auto judged_run = gs::testing::run(odometry_cmd(session, judged, allow));
+  ASSERT_EQ(judged_run.exit_code, 0) << judged_run.out;
+  ASSERT_EQ(gs::testing::run(odometry_cmd(session, gated, allow + "--set prediction_gate_history=false")).exit_code, 0);
+  ASSERT_EQ(gs::testing::run(odometry_cmd(session, ungated, allow + "--set prediction_gate_chi2=0")).exit_code, 0);
 
   const auto row = [](const fs::path& work, size_t k) { return lines_of(work / "odometry" / "scans.csv")[k + 1]; };
+  EXPECT_NE(row(judged, 3).find(",1,prediction_overruled,"), std::string::npos) << row(judged, 3);
   EXPECT_NE(row(gated, 3).find(",0,off_prediction,"), std::string::npos) << row(gated, 3);
   EXPECT_NEAR(scans_column(gated, 9)[3], std::sqrt(3.0) * 0.02, 1e-6);
   EXPECT_EQ(row(ungated, 3).find("off_prediction"), std::string::npos) << row(ungated, 3);
   for (size_t k = 1; k <= 2; ++k) EXPECT_EQ(row(gated, k).find("off_prediction"), std::string::npos) << row(gated, k);
+  EXPECT_EQ(read_json(judged / "odometry" / "qa.json")["counts"]["prediction_overruled_scans"], 1);
 
-  // Scan 2 -> 3: the prediction's 15 cm jump with the gate, the truth without it.
+  // Scan 2 -> 3: the prediction's 15 cm jump when the gate trusts it, the truth otherwise.
   const auto step = [&](const fs::path& work) -> Eigen::Vector3d {
     const gs::io::Trajectory est = gs::io::read_tum(work / "odometry" / "trajectory.tum");
     return (est[2].T.inverse() * est[3].T).translation();
   };
   const Eigen::Vector3d true_step = (truth[2].T.inverse() * truth[3].T).translation();
   EXPECT_NEAR((step(gated) - true_step).norm(), 0.15, 0.01);
+  EXPECT_LT((step(judged) - true_step).norm(), 0.01);
   EXPECT_LT((step(ungated) - true_step).norm(), 0.01);
+}
+
+// Of the ICP, deskew's prediction and the ICP's history, the one the other
+// two contradict loses; a history that sides with neither leaves the gate's
+// verdict (the ICP loses), as do the first scans, which have no history.
+TEST(Odometry, TheGateJudgesByTheRecentHistory) {
+  using gs::odometry::GateVerdict;
+  using gs::odometry::judge_prediction;
+  const double t = 27.86;
+  EXPECT_EQ(judge_prediction(5, 500, 500, t), GateVerdict::agree);
+  EXPECT_EQ(judge_prediction(100, 3, 90, t), GateVerdict::prediction_off);  // the prediction jumped
+  EXPECT_EQ(judge_prediction(100, 95, 2, t), GateVerdict::icp_off);         // the ICP jumped (a tunnel)
+  EXPECT_EQ(judge_prediction(100, 60, 60, t), GateVerdict::icp_off);        // nobody agrees
+  EXPECT_EQ(judge_prediction(100, 3, 3, t), GateVerdict::icp_off);          // history too loose to tell
+}
+
+// A run whose registrations mostly fail (one ICP iteration, no settling) is
+// unreliable: exit 4, no qa.json, the message names scans.csv; with
+// allow_unreliable it finishes with the warning. The box session's ordinary
+// run (above) passes the check.
+TEST(Odometry, AnUnreliableRunStopsWithExitFour) {
+  TempDir dir;
+  const fs::path session = gs::testing::write_box_session(dir.path(), 8);
+  const fs::path work = dir / "work";
+  const std::string broken = "--set icp.max_iterations=1 --set icp.settled_factor=1 --set coarse_kernel_scale_m=0 "
+                             "--set icp.convergence_translation_m=1e-9 --set icp.convergence_rotation_deg=1e-9 "
+                             "--set keep_supported_unconverged=false";
+  const auto res = gs::testing::run(odometry_cmd(session, work, broken));
+  EXPECT_EQ(res.exit_code, 4) << res.out;
+  EXPECT_NE(res.out.find("odometry unreliable"), std::string::npos) << res.out;
+  EXPECT_NE(res.out.find("scans.csv"), std::string::npos) << res.out;
+  EXPECT_FALSE(fs::exists(work / "odometry" / "qa.json"));
+  EXPECT_TRUE(fs::exists(work / "odometry" / "scans.csv"));  // left for inspection
+  const auto again = gs::testing::run(odometry_cmd(session, work, broken + " --set allow_unreliable=true"));
+  ASSERT_EQ(again.exit_code, 0) << again.out;
+  const nlohmann::json qa = read_json(work / "odometry" / "qa.json");
+  EXPECT_NE(qa["warnings"].dump().find("ODOMETRY UNRELIABLE"), std::string::npos);
 }
 
 // Deskew's prediction over a gap of dropped scans is looser in proportion;
