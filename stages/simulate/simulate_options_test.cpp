@@ -344,6 +344,18 @@ std::vector<double> surface_gaps(const Site& site, const std::vector<double>& st
   return gaps;
 }
 
+// The fastest turn of the base over the drive, between samples 0.1 s apart
+// [deg/s]: a vehicle never turns on the spot (a route that reverses would
+// flip the heading by 180° at rest).
+double max_turn_rate_deg_s(const Site& site) {
+  double worst = 0.0;
+  for (double t = site.motion.t_begin(); t + 0.1 < site.motion.t_end(); t += 0.1) {
+    const Eigen::Matrix3d Ra = site.motion.T_site_base(t).linear(), Rb = site.motion.T_site_base(t + 0.1).linear();
+    worst = std::max(worst, rotation_angle(Ra.transpose() * Rb) / kDeg / 0.1);
+  }
+  return worst;
+}
+
 TEST(SimulateOptions, HelicalGarageTruthLiesOnItsRampAndLevelsAreUneven) {
   SimulateConfig c = preset_config("garage-demo");
   c.world.site = "garage-helix";
@@ -371,6 +383,7 @@ TEST(SimulateOptions, HelicalGarageTruthLiesOnItsRampAndLevelsAreUneven) {
     last = yaw;
   }
   EXPECT_GT(turned, 4 * 2 * M_PI * 0.9);  // two turns down and two up
+  EXPECT_LT(max_turn_rate_deg_s(site), 90.0);
 }
 
 TEST(SimulateOptions, WarehouseSplitLevelIsDrivenOnBothFloors) {
@@ -389,6 +402,7 @@ TEST(SimulateOptions, WarehouseSplitLevelIsDrivenOnBothFloors) {
   const std::vector<double> gaps = surface_gaps(site, stamps, false);
   EXPECT_LT(gaps[gaps.size() / 2], 0.01);
   EXPECT_LT(gaps[gaps.size() * 95 / 100], 0.1);
+  EXPECT_LT(max_turn_rate_deg_s(site), 90.0);
 }
 
 }  // namespace

@@ -268,7 +268,8 @@ Site build_campus(const SimulateConfig& config) {
 // descends linearly over the rest of the turn, counter-clockwise seen from
 // above; it is built of 5° planks. Levels may be spaced unevenly
 // (world.level_heights_m). Route: a loop on each level, down the helix to
-// the next, up again (clockwise), and part of level 0's loop again
+// the next, up again (clockwise, the middle levels' loops again), and part of
+// level 0's loop again
 // (trajectory.loop_each_level false: no loop on level 0 before going down).
 Site build_garage_helix(const SimulateConfig& config) {
   const WorldConfig& w = config.world;
@@ -372,7 +373,12 @@ Site build_garage_helix(const SimulateConfig& config) {
     if (k > 0 || config.trajectory.loop_each_level) loop(k);  // else level 0 only at the end
     if (k + 1 < L) helix(k, true);
   }
-  for (int k = L - 1; k >= 1; --k) helix(k, false);
+  for (int k = L - 1; k >= 1; --k) {
+    // Up through a middle level: its loop again, to come back to the door facing it
+    // (the way from the helix to the east aisle and back would be a reversal on the spot).
+    if (k < L - 1) loop(k);
+    helix(k, false);
+  }
   r.add(x_e, y_n, floors[0]), r.add(x_w, y_n, floors[0]), r.add(x_w, y_s, floors[0]);
 
   Site site;
