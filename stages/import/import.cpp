@@ -120,6 +120,7 @@ std::string to_text(const nlohmann::json& facts) {
   std::ostringstream s;
   if (facts.contains("bag")) {
     s << "bag          " << facts["bag"].get<std::string>() << "\n";
+    if (facts.contains("format")) s << "format       " << facts["format"].get<std::string>() << "\n";
     s << "version      " << facts.value("bag_version", "") << ", " << facts.value("size_bytes", 0)
       << " bytes, compression " << facts.value("compression", "") << "\n";
     s << "span         " << number(facts.value("start_s", 0.0)) << " .. " << number(facts.value("end_s", 0.0))

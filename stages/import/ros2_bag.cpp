@@ -1,0 +1,381 @@
+// rosbag2 folders, .db3 and .mcap files as a BagSource (see ros2_bag.hpp).
+#include "stages/import/ros2_bag.hpp"
+
+#include <sqlite3.h>
+#include <unistd.h>
+#include <yaml-cpp/yaml.h>
+#include <zstd.h>
+
+#include <algorithm>
+#include <cstring>
+#include <fstream>
+#include <map>
+#include <set>
+
+#include "pipeline/errors.hpp"
+#include "pipeline/log.hpp"
+#include "stages/import/cdr.hpp"
+#include "stages/import/mcap.hpp"
+
+namespace gs::import::detail {
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+std::vector<uint8_t> zstd_decompress(const uint8_t* data, size_t size, const std::string& where) {
+  ZSTD_DStream* z = ZSTD_createDStream();
+  std::vector<uint8_t> out;
+  std::vector<uint8_t> buf(ZSTD_DStreamOutSize());
+  ZSTD_inBuffer in{data, size, 0};
+  size_t ret = 1;
+  while (in.pos < in.size) {
+    ZSTD_outBuffer o{buf.data(), buf.size(), 0};
+    ret = ZSTD_decompressStream(z, &o, &in);
+    if (ZSTD_isError(ret)) {
+      ZSTD_freeDStream(z);
+      throw InputError(where, std::string("zstd data does not decompress: ") + ZSTD_getErrorName(ret));
+    }
+    out.insert(out.end(), buf.data(), buf.data() + o.pos);
+  }
+  ZSTD_freeDStream(z);
+  if (ret != 0) throw InputError(where, "zstd data ends inside a frame (truncated)");
+  return out;
+}
+
+namespace {
+
+const uint8_t kSqliteMagic[16] = {'S', 'Q', 'L', 'i', 't', 'e', ' ', 'f', 'o', 'r', 'm', 'a', 't', ' ', '3', 0};
+const uint8_t kMcapMagic[8] = {0x89, 'M', 'C', 'A', 'P', '0', '\r', '\n'};
+
+std::string head_of(const fs::path& file, size_t n) {
+  std::ifstream in(file, std::ios::binary);
+  std::string s(n, '\0');
+  in.read(s.data(), std::streamsize(n));
+  s.resize(size_t(in.gcount()));
+  return s;
+}
+
+bool starts_with(const std::string& head, const uint8_t* magic, size_t n) {
+  return head.size() >= n && std::memcmp(head.data(), magic, n) == 0;
+}
+
+// One message as the storage hands it out, before decoding.
+struct RawMessage {
+  std::string topic;
+  uint64_t time_ns = 0;
+  const uint8_t* data = nullptr;
+  size_t size = 0;
+  std::string where;  // "(...)" after "TOPIC message N": the record in the storage
+};
+
+using RawFn = std::function<bool(const RawMessage&)>;
+
+// One storage file of a bag.
+class StorageFile {
+ public:
+  virtual ~StorageFile() = default;
+  // topic -> type, serialization format
+  virtual std::map<std::string, std::pair<std::string, std::string>> topics() = 0;
+  virtual void read(const std::set<std::string>& topics, const RawFn& fn) = 0;
+  virtual std::string compression() { return "none"; }
+};
+
+class McapFile : public StorageFile {
+ public:
+  explicit McapFile(const fs::path& file) : reader_(file) {}
+  std::map<std::string, std::pair<std::string, std::string>> topics() override {
+    // Without a summary the channels are known after a scan.
+    if (!reader_.indexed() && !scanned_) {
+      reader_.read([](const McapMessage&) { return true; });
+      scanned_ = true;
+    }
+    std::map<std::string, std::pair<std::string, std::string>> out;
+    for (const auto& [id, c] : reader_.channels()) out[c.topic] = {c.schema_name, c.message_encoding};
+    return out;
+  }
+  void read(const std::set<std::string>& topics, const RawFn& fn) override {
+    reader_.read([&](const McapMessage& m) {
+      const McapChannel& c = reader_.channels().at(m.channel);
+      if (!topics.count(c.topic)) return true;
+      return fn({c.topic, m.log_time_ns, m.data, m.size, McapReader::where(m)});
+    });
+  }
+  std::string compression() override { return reader_.compression(); }
+
+ private:
+  McapReader reader_;
+  bool scanned_ = false;
+};
+
+class SqliteFile : public StorageFile {
+ public:
+  explicit SqliteFile(const fs::path& file) : file_(file) {
+    if (sqlite3_open_v2(file.c_str(), &db_, SQLITE_OPEN_READONLY, nullptr) != SQLITE_OK) {
+      const std::string e = db_ ? sqlite3_errmsg(db_) : "out of memory";
+      sqlite3_close(db_);
+      throw InputError(file, "cannot open as a rosbag2 sqlite3 file: " + e);
+    }
+  }
+  ~SqliteFile() override { sqlite3_close(db_); }
+
+  std::map<std::string, std::pair<std::string, std::string>> topics() override {
+    std::map<std::string, std::pair<std::string, std::string>> out;
+    query("SELECT id, name, type, serialization_format FROM topics", [&](sqlite3_stmt* s) {
+      const std::string name = text(s, 1);
+      ids_[sqlite3_column_int64(s, 0)] = name;
+      out[name] = {text(s, 2), text(s, 3)};
+    });
+    return out;
+  }
+
+  void read(const std::set<std::string>& topics, const RawFn& fn) override {
+    if (ids_.empty()) this->topics();
+    std::string in;
+    for (const auto& [id, name] : ids_)
+      if (topics.count(name)) in += (in.empty() ? "" : ",") + std::to_string(id);
+    if (in.empty()) return;
+    // rosbag2 reads in timestamp order, insertion order among equal stamps.
+    query("SELECT topic_id, timestamp, data, id FROM messages WHERE topic_id IN (" + in + ") ORDER BY timestamp, id",
+          [&](sqlite3_stmt* s) {
+            const auto* data = static_cast<const uint8_t*>(sqlite3_column_blob(s, 2));
+            const size_t size = size_t(sqlite3_column_bytes(s, 2));
+            const RawMessage m{ids_.at(sqlite3_column_int64(s, 0)), uint64_t(sqlite3_column_int64(s, 1)), data, size,
+                               strf("messages row id %lld", (long long)sqlite3_column_int64(s, 3))};
+            return fn(m);
+          });
+  }
+
+ private:
+  static std::string text(sqlite3_stmt* s, int col) {
+    const auto* t = sqlite3_column_text(s, col);
+    return t ? reinterpret_cast<const char*>(t) : "";
+  }
+  // Runs `sql`, calling `row` for each row until it returns false.
+  template <class Row>
+  void query(const std::string& sql, Row row) {
+    sqlite3_stmt* s = nullptr;
+    if (sqlite3_prepare_v2(db_, sql.c_str(), -1, &s, nullptr) != SQLITE_OK)
+      throw InputError(file_, std::string("not a rosbag2 sqlite3 file (or damaged): ") + sqlite3_errmsg(db_));
+    int rc;
+    while ((rc = sqlite3_step(s)) == SQLITE_ROW) {
+      bool go = true;
+      if constexpr (std::is_same_v<decltype(row(s)), bool>) go = row(s);
+      else row(s);
+      if (!go) break;
+    }
+    const std::string error = sqlite3_errmsg(db_);
+    sqlite3_finalize(s);
+    if (rc != SQLITE_ROW && rc != SQLITE_DONE) throw InputError(file_, "damaged sqlite3 file (truncated?): " + error);
+  }
+  fs::path file_;
+  sqlite3* db_ = nullptr;
+  std::map<int64_t, std::string> ids_;
+};
+
+class Ros2Message : public BagMessage {
+ public:
+  Ros2Message(const RawMessage& raw, const std::string& type, std::string where)
+      : raw_(raw), type_(canonical_type(type)), where_(std::move(where)) {}
+  const std::string& topic() const override { return raw_.topic; }
+  double record_s() const override { return double(raw_.time_ns / 1000000000ULL) + double(raw_.time_ns % 1000000000ULL) * 1e-9; }
+  std::string where() const override { return where_; }
+  CloudMsg cloud() const override { return decode_cloud(raw_.data, raw_.size, where_); }
+  ImuMsg imu() const override { return decode_imu(raw_.data, raw_.size, where_); }
+  WheelMsg wheel() const override {
+    return type_ == "nav_msgs/Odometry" ? decode_odometry(raw_.data, raw_.size, where_)
+                                        : decode_twist_stamped(raw_.data, raw_.size, where_);
+  }
+  std::vector<TransformMsg> transforms() const override { return decode_tf(raw_.data, raw_.size, where_); }
+
+ private:
+  const RawMessage& raw_;
+  std::string type_, where_;
+};
+
+struct StoragePath {
+  fs::path file;
+  std::string storage;  // "sqlite3" | "mcap"
+};
+
+std::string storage_of(const fs::path& file) {
+  const std::string head = head_of(file, 16);
+  if (starts_with(head, kMcapMagic, 8)) return "mcap";
+  if (starts_with(head, kSqliteMagic, 16)) return "sqlite3";
+  return file.extension() == ".mcap" ? "mcap" : "sqlite3";
+}
+
+class Ros2Bag : public BagSource {
+ public:
+  explicit Ros2Bag(const fs::path& path) : path_(path) {
+    const fs::path folder = fs::is_directory(path) ? path : path.filename() == "metadata.yaml" ? path.parent_path() : "";
+    if (folder.empty()) {
+      files_.push_back({path, storage_of(path)});
+      format_ = files_[0].storage == "mcap" ? "MCAP file" : "rosbag2 sqlite3 file";
+      return;
+    }
+    read_metadata(folder);
+  }
+  ~Ros2Bag() override {
+    std::error_code ec;
+    for (const auto& f : temporaries_) fs::remove(f, ec);
+  }
+
+  std::vector<TopicInfo> topics() override {
+    if (summarized_) return topics_;
+    std::map<std::string, TopicInfo> by_topic;
+    for (size_t k = 0; k < files_.size(); ++k) {
+      for (const auto& [name, type_format] : storage(k).topics()) {
+        TopicInfo& t = by_topic[name];
+        t.topic = name;
+        if (t.type.empty()) t.type = type_format.first;
+        else if (t.type != type_format.first) t.type += "|" + type_format.first;
+        formats_[name] = type_format.second;
+      }
+    }
+    std::set<std::string> all;
+    for (const auto& [name, t] : by_topic) all.insert(name);
+    // Counts and spans from the messages themselves: metadata.yaml's counts
+    // are not in every version, and an MCAP without summary has none.
+    for (size_t k = 0; k < files_.size(); ++k) {
+      storage(k).read(all, [&](const RawMessage& m) {
+        TopicInfo& t = by_topic[m.topic];
+        const double s = double(m.time_ns / 1000000000ULL) + double(m.time_ns % 1000000000ULL) * 1e-9;
+        t.first_s = t.messages ? std::min(t.first_s, s) : s;
+        t.last_s = t.messages ? std::max(t.last_s, s) : s;
+        ++t.messages;
+        return true;
+      });
+    }
+    for (auto& [name, t] : by_topic) {
+      topics_.push_back(t);
+      types_[name] = t.type;
+    }
+    summarized_ = true;
+    return topics_;
+  }
+
+  json facts() override {
+    topics();
+    uintmax_t size = 0;
+    json files = json::array();
+    for (const auto& f : files_) {
+      size += fs::file_size(f.file);
+      files.push_back(f.file.string());
+    }
+    std::string compression = storage(0).compression();
+    if (!compression_mode_.empty()) compression = compression_format_ + " (rosbag2 " + compression_mode_ + " mode)";
+    return {{"format", format_}, {"bag_version", version_}, {"size_bytes", size}, {"compression", compression},
+            {"storage_files", files}};
+  }
+
+  void read(const std::vector<std::string>& topics, const std::function<bool(const BagMessage&)>& fn) override {
+    this->topics();
+    const std::set<std::string> wanted(topics.begin(), topics.end());
+    std::map<std::string, size_t> index;
+    bool go = true;
+    for (size_t k = 0; k < files_.size() && go; ++k) {
+      storage(k).read(wanted, [&](const RawMessage& m) {
+        const std::string where = files_[k].file.string() + ": " + m.topic + " message " +
+                                  std::to_string(index[m.topic]++) + " (" + m.where + ")";
+        if (formats_[m.topic] != "cdr")
+          throw InputError(where, "serialization format '" + formats_[m.topic] + "' is not CDR");
+        if (compression_mode_ == "message") {
+          const auto bytes = zstd_decompress(m.data, m.size, where);
+          const RawMessage plain{m.topic, m.time_ns, bytes.data(), bytes.size(), m.where};
+          go = fn(Ros2Message(plain, types_[m.topic], where));
+        } else {
+          go = fn(Ros2Message(m, types_[m.topic], where));
+        }
+        return go;
+      });
+    }
+  }
+
+ private:
+  // rosbag2's metadata.yaml: the storage, the files in order, the compression.
+  void read_metadata(const fs::path& folder) {
+    const fs::path yaml = folder / "metadata.yaml";
+    if (!fs::is_regular_file(yaml))
+      throw InputError(folder, "no metadata.yaml: not a rosbag2 folder (pass a single .mcap or .db3 file, or "
+                               "recreate metadata.yaml with `ros2 bag reindex`)");
+    YAML::Node info;
+    try {
+      info = YAML::LoadFile(yaml.string())["rosbag2_bagfile_information"];
+    } catch (const YAML::Exception& e) {
+      throw InputError(yaml, std::string("not valid YAML: ") + e.what());
+    }
+    if (!info || !info.IsMap()) throw InputError(yaml, "has no rosbag2_bagfile_information map");
+    try {
+      version_ = "rosbag2 metadata " + (info["version"] ? info["version"].as<std::string>() : std::string("?"));
+      const std::string storage = info["storage_identifier"] ? info["storage_identifier"].as<std::string>() : "";
+      if (storage != "sqlite3" && storage != "mcap")
+        throw InputError(yaml, "storage_identifier '" + storage + "' is neither sqlite3 nor mcap");
+      format_ = "rosbag2 (" + storage + ")";
+      const std::string format = info["compression_format"] ? info["compression_format"].as<std::string>() : "";
+      std::string mode = info["compression_mode"] ? info["compression_mode"].as<std::string>() : "";
+      std::transform(mode.begin(), mode.end(), mode.begin(), ::tolower);
+      if (!format.empty() && mode != "none" && !mode.empty()) {
+        if (format != "zstd") throw InputError(yaml, "compression_format '" + format + "': only zstd is read");
+        if (mode != "file" && mode != "message") throw InputError(yaml, "compression_mode '" + mode + "' is neither FILE nor MESSAGE");
+        compression_format_ = format;
+        compression_mode_ = mode;
+      }
+      const YAML::Node paths = info["relative_file_paths"];
+      if (!paths || !paths.IsSequence() || paths.size() == 0) throw InputError(yaml, "lists no relative_file_paths");
+      for (const auto& p : paths) {
+        const fs::path file = folder / p.as<std::string>();
+        if (!fs::is_regular_file(file))
+          throw InputError(yaml, "names the storage file " + p.as<std::string>() + " (relative_file_paths), which is missing: " + file.string());
+        files_.push_back({file, storage});
+      }
+    } catch (const YAML::Exception& e) {
+      throw InputError(yaml, std::string("unexpected metadata: ") + e.what());
+    }
+  }
+
+  StorageFile& storage(size_t k) {
+    if (open_.size() <= k) open_.resize(files_.size());
+    if (!open_[k]) {
+      fs::path file = files_[k].file;
+      if (compression_mode_ == "file") file = decompress_file(file);
+      if (files_[k].storage == "mcap") open_[k] = std::make_unique<McapFile>(file);
+      else open_[k] = std::make_unique<SqliteFile>(file);
+    }
+    return *open_[k];
+  }
+
+  // A whole storage file compressed by rosbag2 (FILE mode), decompressed
+  // into the temporary folder for the lifetime of the source.
+  fs::path decompress_file(const fs::path& file) {
+    std::ifstream in(file, std::ios::binary);
+    const std::vector<uint8_t> bytes((std::istreambuf_iterator<char>(in)), {});
+    const auto plain = zstd_decompress(bytes.data(), bytes.size(), file.string());
+    const fs::path out = fs::temp_directory_path() /
+                         ("groundslam-" + std::to_string(::getpid()) + "-" + std::to_string(temporaries_.size()) + "-" +
+                          file.stem().string());
+    temporaries_.push_back(out);
+    std::ofstream(out, std::ios::binary).write(reinterpret_cast<const char*>(plain.data()), std::streamsize(plain.size()));
+    return out;
+  }
+
+  fs::path path_;
+  std::vector<StoragePath> files_;
+  std::vector<std::unique_ptr<StorageFile>> open_;
+  std::vector<fs::path> temporaries_;
+  std::string format_, version_ = "-", compression_format_, compression_mode_;
+  bool summarized_ = false;
+  std::vector<TopicInfo> topics_;
+  std::map<std::string, std::string> types_, formats_;
+};
+
+}  // namespace
+
+bool is_ros2_bag(const fs::path& bag) {
+  if (fs::is_directory(bag) || bag.filename() == "metadata.yaml") return true;
+  const std::string head = head_of(bag, 16);
+  return starts_with(head, kMcapMagic, 8) || starts_with(head, kSqliteMagic, 16) || bag.extension() == ".mcap" ||
+         bag.extension() == ".db3";
+}
+
+std::unique_ptr<BagSource> open_ros2_bag(const fs::path& bag) { return std::make_unique<Ros2Bag>(bag); }
+
+}  // namespace gs::import::detail
