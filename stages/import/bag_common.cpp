@@ -518,6 +518,10 @@ json import_bag(const fs::path& path, const fs::path& out, const BagTopics& requ
     throw InputError(path, wheel_topic.topic + " holds no usable wheel sample");
   meta.source = "bag " + fs::absolute(path).string() + " " + lidar.topic;
   summary["messages"] = index;
+  if (extrinsics_yaml.empty() && tf_static.empty() &&
+      std::any_of(topics.begin(), topics.end(), [](const TopicInfo& t) { return t.topic == "/tf"; }))
+    warnings.push_back("the bag has /tf but no /tf_static: extrinsics are identity (transforms at run time are "
+                       "not read; pass --extrinsics)");
   summary["extrinsics"] = !extrinsics_yaml.empty() ? "file " + fs::absolute(extrinsics_yaml).string()
                           : !tf_static.empty()     ? extrinsics_from_tf(tf_static, lidar_frame, imu_frame, meta, warnings)
                                                    : std::string("identity (no --extrinsics, no /tf_static)");

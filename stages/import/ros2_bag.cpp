@@ -27,7 +27,8 @@ std::vector<uint8_t> zstd_decompress(const uint8_t* data, size_t size, const std
   std::vector<uint8_t> buf(ZSTD_DStreamOutSize());
   ZSTD_inBuffer in{data, size, 0};
   size_t ret = 1;
-  while (in.pos < in.size) {
+  bool full = false;  // a full output buffer may hold back more output
+  while (in.pos < in.size || full) {
     ZSTD_outBuffer o{buf.data(), buf.size(), 0};
     ret = ZSTD_decompressStream(z, &o, &in);
     if (ZSTD_isError(ret)) {
@@ -35,6 +36,7 @@ std::vector<uint8_t> zstd_decompress(const uint8_t* data, size_t size, const std
       throw InputError(where, std::string("zstd data does not decompress: ") + ZSTD_getErrorName(ret));
     }
     out.insert(out.end(), buf.data(), buf.data() + o.pos);
+    full = o.pos == o.size;
   }
   ZSTD_freeDStream(z);
   if (ret != 0) throw InputError(where, "zstd data ends inside a frame (truncated)");
@@ -343,17 +345,31 @@ class Ros2Bag : public BagSource {
     return *open_[k];
   }
 
-  // A whole storage file compressed by rosbag2 (FILE mode), decompressed
-  // into the temporary folder for the lifetime of the source.
+  // A whole storage file compressed by rosbag2 (FILE mode), decompressed as
+  // a stream into the temporary folder for the lifetime of the source.
   fs::path decompress_file(const fs::path& file) {
-    std::ifstream in(file, std::ios::binary);
-    const std::vector<uint8_t> bytes((std::istreambuf_iterator<char>(in)), {});
-    const auto plain = zstd_decompress(bytes.data(), bytes.size(), file.string());
     const fs::path out = fs::temp_directory_path() /
                          ("groundslam-" + std::to_string(::getpid()) + "-" + std::to_string(temporaries_.size()) + "-" +
                           file.stem().string());
     temporaries_.push_back(out);
-    std::ofstream(out, std::ios::binary).write(reinterpret_cast<const char*>(plain.data()), std::streamsize(plain.size()));
+    std::ifstream in(file, std::ios::binary);
+    std::ofstream o(out, std::ios::binary | std::ios::trunc);
+    std::unique_ptr<ZSTD_DStream, size_t (*)(ZSTD_DStream*)> z(ZSTD_createDStream(), ZSTD_freeDStream);
+    std::vector<char> src(ZSTD_DStreamInSize()), dst(ZSTD_DStreamOutSize());
+    size_t ret = 0;
+    while (in.read(src.data(), std::streamsize(src.size())) || in.gcount() > 0) {
+      ZSTD_inBuffer i{src.data(), size_t(in.gcount()), 0};
+      bool full = false;  // a full output buffer may hold back more output
+      while (i.pos < i.size || full) {
+        ZSTD_outBuffer b{dst.data(), dst.size(), 0};
+        ret = ZSTD_decompressStream(z.get(), &b, &i);
+        if (ZSTD_isError(ret)) throw InputError(file, std::string("zstd file does not decompress: ") + ZSTD_getErrorName(ret));
+        o.write(dst.data(), std::streamsize(b.pos));
+        full = b.pos == b.size;
+      }
+    }
+    if (ret != 0) throw InputError(file, "zstd file ends inside a frame (truncated)");
+    if (!o) throw InputError(out, "cannot write the decompressed storage file");
     return out;
   }
 

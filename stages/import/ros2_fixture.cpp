@@ -390,6 +390,15 @@ std::vector<fs::path> write_ros2_bag(const io::Session& session, const std::vect
     files.push_back(dir / (name + "_" + std::to_string(k) + ext));
     if (o.storage == "mcap") write_mcap(files.back(), topics, part, o);
     else write_db3(files.back(), topics, part);
+    if (o.file_compression) {
+      std::ifstream in(files.back(), std::ios::binary);
+      const auto packed = compress("zstd", std::vector<uint8_t>((std::istreambuf_iterator<char>(in)), {}));
+      in.close();
+      fs::remove(files.back());
+      files.back() += ".zstd";
+      std::ofstream(files.back(), std::ios::binary)
+          .write(reinterpret_cast<const char*>(packed.data()), std::streamsize(packed.size()));
+    }
     yaml_files += "    - " + files.back().filename().string() + "\n";
   }
   for (const auto& t : topics) {
@@ -404,8 +413,9 @@ std::vector<fs::path> write_ros2_bag(const io::Session& session, const std::vect
       << "\n  duration:\n    nanoseconds: " << (msgs.back().time_ns - msgs.front().time_ns)
       << "\n  starting_time:\n    nanoseconds_since_epoch: " << msgs.front().time_ns
       << "\n  message_count: " << msgs.size() << "\n  topics_with_message_count:\n" << yaml_topics
-      << "  compression_format: \"" << (o.message_compression ? "zstd" : "") << "\"\n  compression_mode: \""
-      << (o.message_compression ? "MESSAGE" : "") << "\"\n  relative_file_paths:\n" << yaml_files;
+      << "  compression_format: \"" << (o.message_compression || o.file_compression ? "zstd" : "")
+      << "\"\n  compression_mode: \"" << (o.message_compression ? "MESSAGE" : o.file_compression ? "FILE" : "")
+      << "\"\n  relative_file_paths:\n" << yaml_files;
   return files;
 }
 

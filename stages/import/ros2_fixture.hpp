@@ -21,6 +21,7 @@ struct Ros2WriteOptions {
   size_t messages_per_chunk = 40;      // MCAP chunk size
   size_t files = 1;                    // split bag: storage files of a rosbag2 folder
   bool message_compression = false;    // rosbag2 compression_mode MESSAGE (each message zstd)
+  bool file_compression = false;       // rosbag2 compression_mode FILE (each storage file zstd, NAME_k.EXT.zstd)
   bool tf_static = false;              // /tf_static: base_link -> lidar, base_link -> imu
   std::string convention = "velodyne";  // velodyne: float32 `time` [s]; ouster: uint32 `t` [ns]
   bool wheel_as_twist = false;          // geometry_msgs/msg/TwistStamped instead of nav_msgs/msg/Odometry

@@ -198,6 +198,23 @@ TEST(Ros2Import, MessageCompressionMode) {
   EXPECT_EQ(describe_bag(tmp / "compressed")["compression"], "zstd (rosbag2 message mode)");
 }
 
+// rosbag2's compression_mode FILE: every storage file zstd-compressed whole.
+TEST(Ros2Import, FileCompressionMode) {
+  for (const std::string storage : {"mcap", "sqlite3"}) {
+    TempDir tmp;
+    const Recording r = make_recording(tmp.path(), 2);
+    testing::Ros2WriteOptions o;
+    o.storage = storage;
+    o.file_compression = true;
+    o.files = 2;
+    const auto files = write_bag(r, tmp / "compressed", o);
+    ASSERT_EQ(files[1].extension(), ".zstd");
+    import_bag(tmp / "compressed", tmp / "imported", {}, {}, ImportConfig{});
+    expect_same_session(r, tmp / "imported");
+    EXPECT_EQ(describe_bag(tmp / "compressed")["compression"], "zstd (rosbag2 file mode)");
+  }
+}
+
 // ----- the binary: bad ROS 2 bags ---------------------------------------------
 
 void flip_byte(const fs::path& file, uint64_t at) {
