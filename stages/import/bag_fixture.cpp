@@ -1,5 +1,6 @@
 #include "stages/import/bag_fixture.hpp"
 
+#include <geometry_msgs/TransformStamped.h>
 #include <geometry_msgs/TwistStamped.h>
 #include <nav_msgs/Odometry.h>
 #include <rosbag/bag.h>
@@ -10,8 +11,61 @@
 #include <cmath>
 #include <cstring>
 
+// tf2_msgs/TFMessage for ROS 1, which Debian does not package: the message
+// and the traits rosbag needs to write it.
 namespace gs::import::testing {
+struct TFMessage {
+  std::vector<geometry_msgs::TransformStamped> transforms;
+};
+}  // namespace gs::import::testing
+
+namespace ros::message_traits {
+template <>
+struct MD5Sum<gs::import::testing::TFMessage> {
+  static const char* value() { return "94810edda583a504dfda3829e70d7eec"; }
+  static const char* value(const gs::import::testing::TFMessage&) { return value(); }
+};
+template <>
+struct DataType<gs::import::testing::TFMessage> {
+  static const char* value() { return "tf2_msgs/TFMessage"; }
+  static const char* value(const gs::import::testing::TFMessage&) { return value(); }
+};
+template <>
+struct Definition<gs::import::testing::TFMessage> {
+  static const char* value() { return "geometry_msgs/TransformStamped[] transforms\n"; }
+  static const char* value(const gs::import::testing::TFMessage&) { return value(); }
+};
+}  // namespace ros::message_traits
+
+namespace ros::serialization {
+template <>
+struct Serializer<gs::import::testing::TFMessage> {
+  template <typename Stream, typename T>
+  inline static void allInOne(Stream& stream, T m) {
+    stream.next(m.transforms);
+  }
+  ROS_DECLARE_ALLINONE_SERIALIZER
+};
+}  // namespace ros::serialization
+
+namespace gs::import::testing {
+
+const double kBagTfLidarXyz[3] = {0.4, 0.0, 1.5};
+const double kBagTfImuXyz[3] = {-0.1, 0.05, 0.2};
+
 namespace {
+
+geometry_msgs::TransformStamped transform(const std::string& child, const double xyz[3], double qz, double qw) {
+  geometry_msgs::TransformStamped t;
+  t.header.frame_id = "base_link";
+  t.child_frame_id = child;
+  t.transform.translation.x = xyz[0];
+  t.transform.translation.y = xyz[1];
+  t.transform.translation.z = xyz[2];
+  t.transform.rotation.z = qz;
+  t.transform.rotation.w = qw;
+  return t;
+}
 
 void add_field(sensor_msgs::PointCloud2& msg, const std::string& name, uint8_t datatype, uint32_t bytes) {
   sensor_msgs::PointField f;
@@ -73,6 +127,12 @@ void write_bag(const io::Session& session, const std::vector<io::ImuSample>& imu
   bag.open(path.string(), rosbag::bagmode::Write);
   if (o.compression == "bz2") bag.setCompression(rosbag::compression::BZ2);
   if (o.compression == "lz4") bag.setCompression(rosbag::compression::LZ4);
+  if (o.tf_static) {
+    TFMessage tf;
+    tf.transforms = {transform("lidar", kBagTfLidarXyz, 0.0, 1.0), transform("imu", kBagTfImuXyz, std::sqrt(0.5), std::sqrt(0.5))};
+    for (auto& t : tf.transforms) t.header.stamp = ros::Time(session.stamps.front());
+    bag.write("/tf_static", ros::Time(session.stamps.front()), tf);
+  }
   for (size_t i = 0; i < session.size(); ++i) {
     const auto msg = to_msg(io::read_scan(session, i), session.stamps[i], o);
     // Record time: a little after the sweep's end, as a driver publishes it.
@@ -88,6 +148,7 @@ void write_bag(const io::Session& session, const std::vector<io::ImuSample>& imu
   for (const auto& s : imu) {
     sensor_msgs::Imu msg;
     msg.header.stamp = ros::Time(s.t);
+    msg.header.frame_id = "imu";
     msg.angular_velocity.x = s.gyro.x();
     msg.angular_velocity.y = s.gyro.y();
     msg.angular_velocity.z = s.gyro.z();

@@ -19,7 +19,11 @@ struct BagWriteOptions {
   bool wheel_as_twist = false;          // geometry_msgs/TwistStamped instead of nav_msgs/Odometry
   bool second_cloud_topic = false;      // also /points_2, a second PointCloud2 topic
   bool chatter_topic = false;           // also /chatter, std_msgs/String
+  bool tf_static = false;               // also /tf_static: base_link -> lidar, base_link -> imu
 };
+
+extern const double kBagTfLidarXyz[3];  // base_link -> lidar translation [m], no rotation
+extern const double kBagTfImuXyz[3];    // base_link -> imu translation [m], 90 deg about z
 
 // Writes the session's scans (/velodyne_points), `imu` (/imu/data) and
 // `wheel` (/odom or /twist) into `bag`.

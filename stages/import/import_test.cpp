@@ -176,6 +176,22 @@ TEST(BagImport, WheelFromTwistStampedAndExtrinsics) {
   EXPECT_NEAR(Eigen::AngleAxisd(meta.T_base_imu.rotation()).angle(), M_PI / 2, 1e-6);
 }
 
+TEST(BagImport, TfStaticGivesTheExtrinsics) {
+  TempDir tmp;
+  const Recording r = make_recording(tmp.path());
+  testing::BagWriteOptions o;
+  o.tf_static = true;
+  const auto summary = import_bag(write_test_bag(r, tmp / "tf.bag", o), tmp / "imported", {}, {}, ImportConfig{});
+  EXPECT_EQ(summary["extrinsics"], "tf_static, base frame base_link");
+  expect_same_session(r, tmp / "imported");
+  const auto meta = io::read_session_meta(tmp / "imported" / "session.yaml");
+  const auto* l = testing::kBagTfLidarXyz;
+  const auto* i = testing::kBagTfImuXyz;
+  EXPECT_TRUE(meta.T_base_lidar.translation().isApprox(Eigen::Vector3d(l[0], l[1], l[2])));
+  EXPECT_TRUE(meta.T_base_imu.translation().isApprox(Eigen::Vector3d(i[0], i[1], i[2])));
+  EXPECT_NEAR(Eigen::AngleAxisd(meta.T_base_imu.rotation()).angle(), M_PI / 2, 1e-9);
+}
+
 TEST(BagImport, TopicsNamedOrLeftOut) {
   TempDir tmp;
   const Recording r = make_recording(tmp.path());
