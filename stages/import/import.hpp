@@ -1,11 +1,12 @@
 // groundslam-import: recordings that are not native sessions (ROS 1 bags,
-// folders of PCD files) converted into native sessions (io/SESSION_FORMAT.md).
+// ROS 2 bags, folders of PCD files) converted into native sessions
+// (io/SESSION_FORMAT.md).
 //
 // The output is written into a temporary folder beside the target
 // (OUT.tmp.<pid>) and renamed to OUT when whole; on any failure the temporary
 // is removed, so a bad recording never leaves a half-written session.
 //
-// This header is light: no ROS header is included; bag_import.cpp holds them.
+// This header is light: no ROS header is included; ros1_bag.cpp holds them.
 // Decisions are documented in stages/import/README.md.
 #pragma once
 
@@ -51,6 +52,7 @@ struct PcdDirOptions {
   std::filesystem::path stamps_file;  // one stamp a line; empty: stamps from the file names
 };
 
+// `bag`: a ROS 1 .bag file, a rosbag2 folder, or a single .mcap or .db3 file.
 // What a bag holds, without writing anything: topics, types, message counts,
 // rates, the fields of the first PointCloud2 and the per-point time detected,
 // and which topics an import would take. InputError for an unreadable bag.

@@ -1,6 +1,6 @@
 // groundslam-info: what a recording holds.
 //   groundslam-info --session DIR [--json]   a native session or KITTI sequence
-//   groundslam-info --bag FILE [--json]      a ROS 1 bag (before import)
+//   groundslam-info --bag BAG [--json]       a ROS 1 or ROS 2 bag (before import)
 //   groundslam-info --pcd-dir DIR [--json]   a folder of PCD scans (before import)
 #include <CLI/CLI.hpp>
 #include <cstring>
@@ -46,7 +46,8 @@ int main(int argc, char** argv) {
       },
       [&](CLI::App& app) {
         app.add_flag("--json", as_json, "print the facts as JSON");
-        app.add_option("--bag", bag, "describe a ROS 1 bag instead of a session (topics, types, rates, fields)");
+        app.add_option("--bag", bag, "describe a bag instead of a session: ROS 1 .bag, rosbag2 folder, .mcap or .db3 "
+                       "(topics, types, rates, fields)");
         app.add_option("--pcd-dir", pcd_dir, "describe a folder of PCD scans instead of a session");
       });
 }
