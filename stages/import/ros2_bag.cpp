@@ -79,14 +79,32 @@ class StorageFile {
   virtual std::map<std::string, std::pair<std::string, std::string>> topics() = 0;
   virtual void read(const std::set<std::string>& topics, const RawFn& fn) = 0;
   virtual std::string compression() { return "none"; }
+  // Message count and first and last record time [ns] of each topic.
+  struct Count {
+    size_t messages = 0;
+    uint64_t first_ns = 0, last_ns = 0;
+  };
+  virtual std::map<std::string, Count> counts() {
+    std::set<std::string> all;
+    for (const auto& [name, type_format] : topics()) all.insert(name);
+    std::map<std::string, Count> out;
+    read(all, [&](const RawMessage& m) {
+      Count& c = out[m.topic];
+      c.first_ns = c.messages ? std::min(c.first_ns, m.time_ns) : m.time_ns;
+      c.last_ns = c.messages ? std::max(c.last_ns, m.time_ns) : m.time_ns;
+      ++c.messages;
+      return true;
+    });
+    return out;
+  }
 };
 
 class McapFile : public StorageFile {
  public:
   explicit McapFile(const fs::path& file) : reader_(file) {}
   std::map<std::string, std::pair<std::string, std::string>> topics() override {
-    // Without a summary the channels are known after a scan.
-    if (!reader_.indexed() && !scanned_) {
+    // Without a summary (or one without channels) the channels are known after a scan.
+    if ((!reader_.indexed() || reader_.channels().empty()) && !scanned_) {
       reader_.read([](const McapMessage&) { return true; });
       scanned_ = true;
     }
@@ -126,6 +144,19 @@ class SqliteFile : public StorageFile {
       ids_[sqlite3_column_int64(s, 0)] = name;
       out[name] = {text(s, 2), text(s, 3)};
     });
+    return out;
+  }
+
+  std::map<std::string, Count> counts() override {
+    if (ids_.empty()) topics();
+    std::map<std::string, Count> out;
+    query("SELECT topic_id, COUNT(*), MIN(timestamp), MAX(timestamp) FROM messages GROUP BY topic_id",
+          [&](sqlite3_stmt* s) {
+            const auto id = ids_.find(sqlite3_column_int64(s, 0));
+            if (id == ids_.end()) return;
+            out[id->second] = {size_t(sqlite3_column_int64(s, 1)), uint64_t(sqlite3_column_int64(s, 2)),
+                               uint64_t(sqlite3_column_int64(s, 3))};
+          });
     return out;
   }
 
@@ -233,19 +264,16 @@ class Ros2Bag : public BagSource {
         formats_[name] = type_format.second;
       }
     }
-    std::set<std::string> all;
-    for (const auto& [name, t] : by_topic) all.insert(name);
     // Counts and spans from the messages themselves: metadata.yaml's counts
     // are not in every version, and an MCAP without summary has none.
+    const auto seconds = [](uint64_t ns) { return double(ns / 1000000000ULL) + double(ns % 1000000000ULL) * 1e-9; };
     for (size_t k = 0; k < files_.size(); ++k) {
-      storage(k).read(all, [&](const RawMessage& m) {
-        TopicInfo& t = by_topic[m.topic];
-        const double s = double(m.time_ns / 1000000000ULL) + double(m.time_ns % 1000000000ULL) * 1e-9;
-        t.first_s = t.messages ? std::min(t.first_s, s) : s;
-        t.last_s = t.messages ? std::max(t.last_s, s) : s;
-        ++t.messages;
-        return true;
-      });
+      for (const auto& [name, c] : storage(k).counts()) {
+        TopicInfo& t = by_topic[name];
+        t.first_s = t.messages ? std::min(t.first_s, seconds(c.first_ns)) : seconds(c.first_ns);
+        t.last_s = t.messages ? std::max(t.last_s, seconds(c.last_ns)) : seconds(c.last_ns);
+        t.messages += c.messages;
+      }
     }
     for (auto& [name, t] : by_topic) {
       topics_.push_back(t);
