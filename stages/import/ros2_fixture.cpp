@@ -363,9 +363,10 @@ std::vector<fs::path> write_ros2_bag(const io::Session& session, const std::vect
   topics.push_back(o.wheel_as_twist ? Topic{"/twist", "geometry_msgs/msg/TwistStamped"}
                                     : Topic{"/odom", "nav_msgs/msg/Odometry"});
   std::vector<Msg> msgs;
-  if (o.tf_static) {
-    topics.push_back({"/tf_static", "tf2_msgs/msg/TFMessage"});
-    msgs.push_back({"/tf_static", ns(session.stamps.front() - 0.5), tf_cdr(session.stamps.front() - 0.5, o.big_endian)});
+  if (o.tf_static || o.tf_at_run_time) {
+    const std::string tf = o.tf_static ? "/tf_static" : "/tf";
+    topics.push_back({tf, "tf2_msgs/msg/TFMessage"});
+    msgs.push_back({tf, ns(session.stamps.front() - 0.5), tf_cdr(session.stamps.front() - 0.5, o.big_endian)});
   }
   for (size_t i = 0; i < session.size(); ++i) {
     auto data = cloud_cdr(io::read_scan(session, i), session.stamps[i], o);

@@ -23,6 +23,7 @@ struct Ros2WriteOptions {
   bool message_compression = false;    // rosbag2 compression_mode MESSAGE (each message zstd)
   bool file_compression = false;       // rosbag2 compression_mode FILE (each storage file zstd, NAME_k.EXT.zstd)
   bool tf_static = false;              // /tf_static: base_link -> lidar, base_link -> imu
+  bool tf_at_run_time = false;         // the same transforms on /tf instead
   std::string convention = "velodyne";  // velodyne: float32 `time` [s]; ouster: uint32 `t` [ns]
   bool wheel_as_twist = false;          // geometry_msgs/msg/TwistStamped instead of nav_msgs/msg/Odometry
   size_t short_cloud_bytes = 0;         // the first cloud's CDR cut short by this many bytes

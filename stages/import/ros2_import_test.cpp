@@ -185,6 +185,20 @@ TEST(Ros2Import, TfStaticGivesTheExtrinsicsUnlessAFileDoes) {
   EXPECT_TRUE(from_file.T_base_imu.isApprox(Eigen::Isometry3d::Identity()));
 }
 
+// Transforms on /tf only are not taken for extrinsics, and the import says so.
+TEST(Ros2Import, TfAtRunTimeIsNotRead) {
+  TempDir tmp;
+  const Recording r = make_recording(tmp.path(), 2);
+  testing::Ros2WriteOptions o;
+  o.tf_at_run_time = true;
+  write_bag(r, tmp / "tf", o);
+  const auto summary = import_bag(tmp / "tf", tmp / "imported", {}, {}, ImportConfig{});
+  EXPECT_EQ(summary["extrinsics"], "identity (no --extrinsics, no /tf_static)");
+  ASSERT_EQ(summary["warnings"].size(), 1u) << summary.dump(2);
+  EXPECT_NE(summary["warnings"][0].get<std::string>().find("/tf but no /tf_static"), std::string::npos);
+  EXPECT_TRUE(io::read_session_meta(tmp / "imported" / "session.yaml").T_base_lidar.isApprox(Eigen::Isometry3d::Identity()));
+}
+
 // rosbag2's compression_mode MESSAGE: every message's CDR zstd-compressed.
 TEST(Ros2Import, MessageCompressionMode) {
   TempDir tmp;
