@@ -155,6 +155,7 @@ TEST(Ros2Import, SplitBagImportsInOrder) {
     EXPECT_EQ(summary["scans"], 4) << storage;
     expect_same_session(r, tmp / "imported");
     EXPECT_EQ(describe_bag(tmp / "split")["storage_files"].size(), 3u);
+    EXPECT_EQ(describe_bag(tmp / "split" / "metadata.yaml")["storage_files"].size(), 3u);
   }
 }
 
@@ -300,6 +301,24 @@ TEST(BadRos2Bag, CdrShorterThanItsType) {
     EXPECT_NE(r.run.out.find(storage == "mcap" ? "message record at byte" : "messages row id"), std::string::npos)
         << r.run.out;
   }
+}
+
+// Dashing and Eloquent wrote relative_file_paths with the folder's name in front.
+TEST(Ros2Import, OldMetadataPathsWithTheFolderName) {
+  TempDir tmp;
+  const Recording r = make_recording(tmp.path(), 2);
+  write_bag(r, tmp / "old", {});
+  std::string yaml;
+  {
+    std::ifstream in(tmp / "old" / "metadata.yaml");
+    yaml.assign(std::istreambuf_iterator<char>(in), {});
+  }
+  const size_t p = yaml.find("    - old_0.mcap");
+  ASSERT_NE(p, std::string::npos);
+  yaml.replace(p, 16, "    - old/old_0.mcap");
+  std::ofstream(tmp / "old" / "metadata.yaml", std::ios::trunc) << yaml;
+  import_bag(tmp / "old", tmp / "imported", {}, {}, ImportConfig{});
+  expect_same_session(r, tmp / "imported");
 }
 
 TEST(BadRos2Bag, MetadataNamesAMissingFile) {
