@@ -261,6 +261,15 @@ TEST(BadRos2Bag, TruncatedMcap) {
   expect_bad_bag(r, unsummarized[0], "truncated MCAP: record at byte");
 }
 
+TEST(BadRos2Bag, TruncatedDb3) {
+  TempDir tmp;
+  testing::Ros2WriteOptions o;
+  o.storage = "sqlite3";
+  const auto files = write_bag(make_recording(tmp.path()), tmp / "cut", o);
+  fs::resize_file(files[0], fs::file_size(files[0]) / 2);
+  expect_bad_bag(run_import("--bag " + (tmp / "cut").string(), tmp / "out"), files[0], "malformed");
+}
+
 TEST(BadRos2Bag, BadCrc) {
   TempDir tmp;
   const auto files = write_bag(make_recording(tmp.path()), tmp / "crc", {});
