@@ -47,18 +47,22 @@ if(GROUNDSLAM_BUILD_TESTS)
   include(GoogleTest)
 endif()
 
-# groundslam_test(NAME SOURCES... LIBS ...): a GoogleTest binary registered with ctest.
+# groundslam_test(NAME SOURCES... LIBS ... [LABELS ...]): a GoogleTest binary registered with ctest.
 function(groundslam_test name)
   if(NOT GROUNDSLAM_BUILD_TESTS)
     return()
   endif()
-  cmake_parse_arguments(ARG "" "" "SOURCES;LIBS" ${ARGN})
+  cmake_parse_arguments(ARG "" "" "SOURCES;LIBS;LABELS" ${ARGN})
   add_executable(${name} ${ARG_SOURCES})
   target_link_libraries(${name} PRIVATE ${ARG_LIBS} groundslam_testing GTest::gtest GTest::gtest_main)
   set_target_properties(${name} PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/tests)
   groundslam_warnings(${name})
+  set(labels)
+  if(ARG_LABELS)
+    set(labels LABELS "${ARG_LABELS}")
+  endif()
   gtest_discover_tests(${name} WORKING_DIRECTORY ${CMAKE_SOURCE_DIR}
-    PROPERTIES ENVIRONMENT "GROUNDSLAM_BIN=${CMAKE_BINARY_DIR}/bin;GROUNDSLAM_SOURCE=${CMAKE_SOURCE_DIR}"
+    PROPERTIES ENVIRONMENT "GROUNDSLAM_BIN=${CMAKE_BINARY_DIR}/bin;GROUNDSLAM_SOURCE=${CMAKE_SOURCE_DIR}" ${labels}
     DISCOVERY_TIMEOUT 60)
 endfunction()
 

@@ -38,13 +38,18 @@ map: build
 	  $(if $(CONFIG),CONFIG="$(CONFIG)") BIN="$(BIN)"
 
 maps: build
-	@$(MAKE) --no-print-directory maps-only SESSIONS="$(SESSIONS)" OUT="$(OUT)" $(if $(CONFIG),CONFIG="$(CONFIG)")
+	@$(MAKE) --no-print-directory maps-only SESSIONS="$(SESSIONS)" OUT="$(OUT)" $(if $(CONFIG),CONFIG="$(CONFIG)") ENGINE="$(ENGINE)"
 
+# ENGINE=local: the sessions as make targets on this machine (-j, -k);
+# ENGINE=slurm: every stage of every session a Slurm job (scripts/slurm-maps).
+ENGINE ?= local
 # maps without the build step (the tests run it while the build is in use).
 maps-only:
-	@test -n "$(SESSIONS)" -a -n "$(OUT)" || { echo "usage: make maps SESSIONS=DIR OUT=DIR [CONFIG=FILE]"; exit 2; }
-	@rc=0; $(MAKE) --no-print-directory -f pipeline/maps.mk SESSIONS="$(SESSIONS)" OUT="$(OUT)" \
-	  $(if $(CONFIG),CONFIG="$(CONFIG)") BIN="$(BIN)" || rc=$$?; \
+	@test -n "$(SESSIONS)" -a -n "$(OUT)" -a \( "$(ENGINE)" = local -o "$(ENGINE)" = slurm \) || \
+	  { echo "usage: make maps SESSIONS=DIR OUT=DIR [CONFIG=FILE] [ENGINE=local|slurm]"; exit 2; }
+	@rc=0; $(if $(filter slurm,$(ENGINE)),scripts/slurm-maps "$(SESSIONS)" "$(OUT)" "$(CONFIG)" "$(BIN)",\
+	  $(MAKE) --no-print-directory -f pipeline/maps.mk SESSIONS="$(SESSIONS)" OUT="$(OUT)" \
+	  $(if $(CONFIG),CONFIG="$(CONFIG)") BIN="$(BIN)") || rc=$$?; \
 	  scripts/maps-summary "$(SESSIONS)" "$(OUT)"; exit $$rc
 
 # Benchmarks (speed and memory are measured here, never in timed tests).

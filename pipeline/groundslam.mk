@@ -13,6 +13,15 @@
 #   - the session's index file.
 # Stages not built yet are skipped and named; the chain goes on with what
 # exists.
+#
+# For scripts/slurm-maps (ENGINE=slurm), which runs each stage as its own
+# Slurm job through these same rules:
+#   make -f pipeline/groundslam.mk graph ...      one line per stage that runs: "<stage>: <the stages it reads>"
+#   make -f pipeline/groundslam.mk floor-ids ...  assemble-map's floors (once associate has run)
+#   make -f pipeline/groundslam.mk map PLAN=1 ... "groundslam: todo <stage>" for each stage
+#     whose own rule is out of date, instead of running it (the config
+#     sections are refreshed as in a real run; the stages after a todo one
+#     are todo too, which the caller adds: nothing is run, so make cannot).
 
 SHELL := /bin/bash
 .DELETE_ON_ERROR:
@@ -86,6 +95,8 @@ HAS_GT := $(wildcard $(SESSION)/ground_truth.tum $(SESSION)/../../poses/$(notdir
 FINAL := $(RUNNABLE) $(if $(and $(HAS_GT),$(call built,evaluate)),evaluate) $(if $(call built,report),report)
 
 done = $(WORK)/$(1)/qa.json
+# A stage's command, or under PLAN=1 the line that says it would run.
+run = $(if $(PLAN),echo "groundslam: todo $(1)",$(2))
 COMMON = --session $(SESSION) --work $(WORK) --log-level $(LOG_LEVEL) $(if $(THREADS),--threads $(THREADS))
 
 .PHONY: map config-check
@@ -109,8 +120,7 @@ $(WORK)/.config:
 define stage_rule
 $(call done,$(1)): $(WORK)/.config/$(1).yaml $(BIN)/groundslam-$(1) $(SESSION_INDEX) \
     $(foreach r,$(reads.$(1)),$(if $(filter $(r),$(FINAL)),$(call done,$(r))))
-	@echo "groundslam: running $(1)"
-	@$(BIN)/groundslam-$(1) $(COMMON) --config $(WORK)/.config/$(1).yaml
+	@$(call run,$(1),echo "groundslam: running $(1)" && $(BIN)/groundslam-$(1) $(COMMON) --config $(WORK)/.config/$(1).yaml)
 endef
 $(foreach s,$(filter-out assemble-map,$(FINAL)),$(eval $(call stage_rule,$(s))))
 
@@ -124,13 +134,19 @@ floor_ids = $(shell grep -o '"id": *[0-9]*' $(WORK)/associate/floors.json 2>/dev
 assemble_prereqs = $(WORK)/.config/assemble-map.yaml $(BIN)/groundslam-assemble-map $(SESSION_INDEX) \
     $(foreach r,$(reads.assemble-map),$(if $(filter $(r),$(FINAL)),$(call done,$(r))))
 $(call done,assemble-map): $(assemble_prereqs)
-	@$(MAKE) --no-print-directory -f $(GS_MK) assemble-floors
-	@echo "groundslam: running assemble-map (site)"
-	@$(BIN)/groundslam-assemble-map $(COMMON) --config $(WORK)/.config/assemble-map.yaml
+	@$(call run,assemble-map,$(MAKE) --no-print-directory -f $(GS_MK) assemble-floors \
+	  && echo "groundslam: running assemble-map (site)" \
+	  && $(BIN)/groundslam-assemble-map $(COMMON) --config $(WORK)/.config/assemble-map.yaml)
 
 .PHONY: assemble-floors
 assemble-floors: $(foreach k,$(floor_ids),$(WORK)/assemble-map/floor_$(k).qa.json)
 $(WORK)/assemble-map/floor_%.qa.json: $(assemble_prereqs)
-	@echo "groundslam: running assemble-map --floor $*"
-	@$(BIN)/groundslam-assemble-map $(COMMON) --config $(WORK)/.config/assemble-map.yaml --floor $*
+	@$(call run,assemble-map --floor $*,echo "groundslam: running assemble-map --floor $*" \
+	  && $(BIN)/groundslam-assemble-map $(COMMON) --config $(WORK)/.config/assemble-map.yaml --floor $*)
 endif
+
+.PHONY: graph floor-ids
+graph:
+	@$(foreach s,$(FINAL),echo "$(s): $(filter $(reads.$(s)),$(FINAL))";)
+floor-ids:
+	@echo $(floor_ids)

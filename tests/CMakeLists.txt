@@ -17,3 +17,7 @@ if(PCL_IO_FOUND AND octomap_FOUND)
 else()
   message(WARNING "PCL (pkg-config pcl_io) or OctoMap not found: maps_readback_test is not built (scripts/install-deps installs them)")
 endif()
+
+# ENGINE=slurm on a one-node Slurm the test starts itself (label slurm:
+# `ctest -LE slurm` leaves it out; it skips, saying why, where Slurm cannot start).
+groundslam_test(slurm_test SOURCES slurm_test.cpp LIBS groundslam_io LABELS slurm)
