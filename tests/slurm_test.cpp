@@ -18,6 +18,7 @@
 #include <chrono>
 #include <map>
 #include <fstream>
+#include <iostream>
 #include <random>
 #include <regex>
 #include <set>
@@ -110,6 +111,7 @@ class MiniSlurm {
                         << "PartitionName=gs Nodes=gsnode Default=YES MaxTime=INFINITE State=UP\n";
     ::setenv("SLURM_CONF", conf.string().c_str(), 1);
     for (const char* v : {"SBATCH_PARTITION", "SBATCH_ACCOUNT", "SBATCH_TIMELIMIT", "SLURM_JOB_ID"}) ::unsetenv(v);
+    ::setenv("GS_SLURM_POLL_S", "1", 1);
     pids_.push_back(spawn({"slurmctld", "-D", "-i", "-f", conf.string()}, dir_ / "log/slurmctld.out"));
     pids_.push_back(spawn({"slurmd", "-D", "-N", "gsnode", "-f", conf.string()}, dir_ / "log/slurmd.out"));
     if (!wait_for([] { return run("sinfo -h -n gsnode -o %t").out.find("idle") == 0; }, 60))
@@ -173,11 +175,15 @@ std::set<std::string> submitted(const fs::path& work) {
 }
 
 std::string make_maps(const fs::path& sessions, const fs::path& out, const std::string& engine, int* exit_code) {
+  const auto start = std::chrono::steady_clock::now();
   const auto r = run("make --no-print-directory -C " + gs::testing::source_dir().string() + " -k -j2 maps-only ENGINE=" +
                      engine + " SESSIONS=" + sessions.string() + " OUT=" + out.string() +
                      " CONFIG=" + (sessions.parent_path() / "config.yaml").string() +
                      " BIN=" + gs::testing::bin("x").parent_path().string());
   *exit_code = r.exit_code;
+  // For the record (not a check): how long the run took on this machine.
+  std::cout << "make maps ENGINE=" << engine << " into " << out.filename().string() << ": "
+            << std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count() << " s\n";
   return r.out;
 }
 
