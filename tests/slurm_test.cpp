@@ -104,7 +104,7 @@ class MiniSlurm {
                         << "ProctrackType=proctrack/linuxproc\nTaskPlugin=task/none\n"
                         << "JobAcctGatherType=jobacct_gather/none\nAccountingStorageType=accounting_storage/none\n"
                         << "SelectType=select/cons_tres\nSelectTypeParameters=CR_Core_Memory\n"
-                        << "SchedulerType=sched/builtin\nMpiDefault=none\nSwitchType=switch/none\n"
+                        << "SchedulerType=sched/builtin\nSchedulerParameters=sched_interval=1\nMpiDefault=none\nSwitchType=switch/none\n"
                         << "SlurmdParameters=config_overrides\nReturnToService=2\nMinJobAge=600\n"
                         << "NodeName=gsnode NodeHostname=" << host
                         << " NodeAddr=127.0.0.1 CPUs=2 RealMemory=8000 State=UNKNOWN\n"
@@ -112,6 +112,9 @@ class MiniSlurm {
     ::setenv("SLURM_CONF", conf.string().c_str(), 1);
     for (const char* v : {"SBATCH_PARTITION", "SBATCH_ACCOUNT", "SBATCH_TIMELIMIT", "SLURM_JOB_ID"}) ::unsetenv(v);
     ::setenv("GS_SLURM_POLL_S", "1", 1);
+    // One CPU a stage: two jobs at a time on the two CPUs (and the maps must
+    // not depend on the stages' thread count).
+    ::setenv("GS_SLURM_CPUS", "1", 1);
     pids_.push_back(spawn({"slurmctld", "-D", "-i", "-f", conf.string()}, dir_ / "log/slurmctld.out"));
     pids_.push_back(spawn({"slurmd", "-D", "-N", "gsnode", "-f", conf.string()}, dir_ / "log/slurmd.out"));
     if (!wait_for([] { return run("sinfo -h -n gsnode -o %t").out.find("idle") == 0; }, 60))
