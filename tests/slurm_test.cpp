@@ -265,6 +265,14 @@ TEST(Slurm, MapsOnASingleNodeCluster) {
                                                    "assemble-map", "evaluate", "report"}))
       << again;
   EXPECT_NE(again.find("  a: ok"), std::string::npos) << again;
+  // c is not done: submitted again, from the stage that failed on.
+  EXPECT_FALSE(submitted(dir / "slurm-out" / "c").count("deskew")) << again;
+  EXPECT_TRUE(submitted(dir / "slurm-out" / "c").count("odometry")) << again;
+  // The names squeue shows: gs:<session>:<stage>.
+  std::ifstream jobs(dir / "slurm-out" / "a" / "logs" / "jobs");
+  std::string stage, id;
+  ASSERT_TRUE(jobs >> stage >> id);
+  EXPECT_NE(run("scontrol show job " + id).out.find("JobName=gs:a:" + stage), std::string::npos) << id;
   expect_same_results(dir / "local" / "a", dir / "slurm-out" / "a");
 }
 
