@@ -17,11 +17,11 @@
 # For scripts/slurm-maps (ENGINE=slurm), which runs each stage as its own
 # Slurm job through these same rules:
 #   make -f pipeline/groundslam.mk graph ...      one line per stage that runs: "<stage>: <the stages it reads>"
-#   make -f pipeline/groundslam.mk floor-ids ...  assemble-map's floors (once associate has run)
 #   make -f pipeline/groundslam.mk map PLAN=1 ... "groundslam: todo <stage>" for each stage
 #     whose own rule is out of date, instead of running it (the config
 #     sections are refreshed as in a real run; the stages after a todo one
-#     are todo too, which the caller adds: nothing is run, so make cannot).
+#     are todo too, which the caller adds: nothing is run, so make cannot);
+#     assemble-floors PLAN=1 likewise: "groundslam: todo assemble-map --floor K".
 
 SHELL := /bin/bash
 .DELETE_ON_ERROR:
@@ -145,8 +145,6 @@ $(WORK)/assemble-map/floor_%.qa.json: $(assemble_prereqs)
 	  && $(BIN)/groundslam-assemble-map $(COMMON) --config $(WORK)/.config/assemble-map.yaml --floor $*)
 endif
 
-.PHONY: graph floor-ids
+.PHONY: graph
 graph:
 	@$(foreach s,$(FINAL),echo "$(s): $(filter $(reads.$(s)),$(FINAL))";)
-floor-ids:
-	@echo $(floor_ids)
