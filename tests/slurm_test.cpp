@@ -115,6 +115,8 @@ class MiniSlurm {
     // One CPU a stage: two jobs at a time on the two CPUs (and the maps must
     // not depend on the stages' thread count).
     ::setenv("GS_SLURM_CPUS", "1", 1);
+    ::setenv("GS_SLURM_PARTITION", "gs", 1);
+    ::setenv("GS_SLURM_TIME", "10", 1);  // minutes: a hung stage ends the test
     pids_.push_back(spawn({"slurmctld", "-D", "-i", "-f", conf.string()}, dir_ / "log/slurmctld.out"));
     pids_.push_back(spawn({"slurmd", "-D", "-N", "gsnode", "-f", conf.string()}, dir_ / "log/slurmd.out"));
     if (!wait_for([] { return run("sinfo -h -n gsnode -o %t").out.find("idle") == 0; }, 60))
@@ -272,7 +274,11 @@ TEST(Slurm, MapsOnASingleNodeCluster) {
   std::ifstream jobs(dir / "slurm-out" / "a" / "logs" / "jobs");
   std::string stage, id;
   ASSERT_TRUE(jobs >> stage >> id);
-  EXPECT_NE(run("scontrol show job " + id).out.find("JobName=gs:a:" + stage), std::string::npos) << id;
+  const std::string job = run("scontrol show job " + id).out;
+  EXPECT_NE(job.find("JobName=gs:a:" + stage), std::string::npos) << job;
+  EXPECT_NE(job.find("Partition=gs "), std::string::npos) << job;  // GS_SLURM_PARTITION
+  EXPECT_NE(job.find("TimeLimit=00:10:00"), std::string::npos) << job;  // GS_SLURM_TIME
+  EXPECT_NE(job.find("NumCPUs=1 "), std::string::npos) << job;  // GS_SLURM_CPUS
   expect_same_results(dir / "local" / "a", dir / "slurm-out" / "a");
 }
 
