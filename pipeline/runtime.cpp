@@ -81,6 +81,19 @@ int run_stage(int argc, char** argv, const StageSpec& spec, const ConfigHooks& h
   log::set_prefix(spec.name);
   const auto wall_start = std::chrono::steady_clock::now();
   const double cpu_start = cpu_seconds();
+  // WORK/<stage>/[floor_K.]error.txt: the error that stopped the last run,
+  // for make map's summary (removed when a run starts).
+  fs::path error_file;
+  const auto fail = [&](int code, const std::string& message) {
+    log::error(message);
+    if (!error_file.empty()) {
+      try {
+        write_file_atomic(error_file, strf("exit %d: %s\n", code, message.c_str()));
+      } catch (const std::exception&) {
+      }
+    }
+    return code;
+  };
   try {
     log::set_level(log::parse_level(log_level));
     config::Source source{config_file, sets};
@@ -108,6 +121,8 @@ int run_stage(int argc, char** argv, const StageSpec& spec, const ConfigHooks& h
       ctx.out = ctx.work / spec.name;
       fs::create_directories(ctx.out);
       qa_path = ctx.artifact("qa.json");
+      error_file = ctx.artifact("error.txt");
+      fs::remove(error_file);
       // The QA file is the stage's done-marker: gone until this run succeeds.
       fs::remove(qa_path);
       write_file_atomic(ctx.artifact("config.yaml"), hooks.yaml());
@@ -129,14 +144,11 @@ int run_stage(int argc, char** argv, const StageSpec& spec, const ConfigHooks& h
     log::info(strf("done in %.2f s", wall));
     return kExitOk;
   } catch (const ConfigError& e) {
-    log::error(e.what());
-    return kExitUsage;
+    return fail(kExitUsage, e.what());
   } catch (const InputError& e) {
-    log::error(e.what());
-    return kExitBadInput;
+    return fail(kExitBadInput, e.what());
   } catch (const std::exception& e) {
-    log::error(std::string("internal error: ") + e.what());
-    return kExitInternal;
+    return fail(kExitInternal, std::string("internal error: ") + e.what());
   }
 }
 

@@ -12,6 +12,8 @@
 #include <functional>
 #include <optional>
 #include <string>
+#include <type_traits>
+#include <utility>
 #include <vector>
 
 #include "pipeline/config.hpp"
@@ -58,13 +60,24 @@ int run_stage(int argc, char** argv, const StageSpec& spec, const ConfigHooks& h
               const std::function<void(StageContext&)>& body,
               const std::function<void(CLI::App&)>& add_options = {});
 
+// Config structs with a validate() member (ConfigError when a value is out of
+// range) are validated on load, so --print-config never prints a config the
+// stage would refuse.
+template <class Config, class = void>
+struct has_validate : std::false_type {};
+template <class Config>
+struct has_validate<Config, std::void_t<decltype(std::declval<const Config&>().validate())>> : std::true_type {};
+
 template <class Config>
 int run_stage(int argc, char** argv, const StageSpec& spec,
               const std::function<void(const Config&, StageContext&)>& body,
               const std::function<void(CLI::App&)>& add_options = {}) {
   Config config;
   ConfigHooks hooks{
-      [&](const config::Source& s) { config = config::load<Config>(s, spec.name); },
+      [&](const config::Source& s) {
+        config = config::load<Config>(s, spec.name);
+        if constexpr (has_validate<Config>::value) config.validate();
+      },
       [&] { return config::to_yaml(config, spec.name); },
       [&] { return config::to_json(config); }};
   return run_stage(argc, argv, spec, hooks, [&](StageContext& ctx) { body(config, ctx); },
