@@ -1,4 +1,4 @@
-add_library(groundslam_info STATIC info.cpp)
+add_library(groundslam_info STATIC info.cpp preflight.cpp)
 target_link_libraries(groundslam_info PUBLIC groundslam_io)
 groundslam_warnings(groundslam_info)
 groundslam_stage(info SOURCES main.cpp LIBS groundslam_info groundslam_import CLI11::CLI11)

@@ -2,6 +2,9 @@
 
 #include <gtest/gtest.h>
 
+#include "pipeline/errors.hpp"
+#include "stages/info/preflight.hpp"
+
 #include <fstream>
 
 #include "io/session.hpp"
@@ -162,6 +165,63 @@ TEST(InfoBinary, DescribesAPcdFolder) {
   EXPECT_NE(r.out.find("100.1.pcd"), std::string::npos) << r.out;
   r = run(gs::testing::bin("info").string() + " --pcd-dir " + (dir / "nowhere").string());
   EXPECT_EQ(r.exit_code, 3) << r.out;
+}
+
+}  // namespace
+
+namespace {
+
+// The pre-flight judges a scan by its header and size: each encoding's
+// truncation is caught, whole files pass with their declared point count.
+TEST(Preflight, ScanHeadersAgainstTheirSize) {
+  TempDir dir;
+  gs::PointCloud c;
+  for (int k = 0; k < 300; ++k) c.xyz.emplace_back(float(k), 1.0f, 2.0f), c.intensity.push_back(1.0f);
+  for (auto encoding : {gs::io::PcdEncoding::binary, gs::io::PcdEncoding::binary_compressed, gs::io::PcdEncoding::ascii}) {
+    const fs::path f = dir / ("scan" + std::to_string(int(encoding)) + ".pcd");
+    gs::io::write_pcd(f, c, encoding);
+    EXPECT_EQ(gs::info::check_scan_header(f), 300u) << f;
+    if (encoding == gs::io::PcdEncoding::ascii) continue;  // its records are not sized
+    fs::resize_file(f, fs::file_size(f) - 7);
+    try {
+      gs::info::check_scan_header(f);
+      ADD_FAILURE() << f << ": a truncated scan passed";
+    } catch (const gs::InputError& e) {
+      EXPECT_NE(std::string(e.what()).find(f.string() + ": truncated"), std::string::npos) << e.what();
+    }
+  }
+  write_bin(dir / "a.bin", 10, 0.0f);
+  EXPECT_EQ(gs::info::check_scan_header(dir / "a.bin"), 10u);
+  std::ofstream(dir / "a.bin", std::ios::app) << "xyz";
+  EXPECT_THROW(gs::info::check_scan_header(dir / "a.bin"), gs::InputError);
+  std::ofstream(dir / "empty.pcd") << "";
+  EXPECT_THROW(gs::info::check_scan_header(dir / "empty.pcd"), gs::InputError);
+  std::ofstream(dir / "v.ply", std::ios::binary) << "ply\nformat binary_little_endian 1.0\nelement vertex 4\n"
+                                                     "property float x\nproperty float y\nproperty float z\nend_header\n"
+                                                 << std::string(4 * 12 - 1, '\0');
+  EXPECT_THROW(gs::info::check_scan_header(dir / "v.ply"), gs::InputError);
+}
+
+// --check: a truncated scan deep in the session is exit 3 naming it, with no
+// point decoded; a whole session passes with its counts.
+TEST(InfoBinary, CheckStopsAtATruncatedScan) {
+  TempDir dir;
+  const fs::path s = write_native(dir, 8);
+  auto r = run(gs::testing::bin("info").string() + " --session " + s.string() + " --check");
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  EXPECT_NE(r.out.find("pre-flight ok: 8 scans"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("imu_samples"), std::string::npos) << r.out;
+  fs::resize_file(s / "lidar" / "000006.pcd", 500);
+  r = run(gs::testing::bin("info").string() + " --session " + s.string() + " --check");
+  EXPECT_EQ(r.exit_code, 3) << r.out;
+  EXPECT_NE(r.out.find("000006.pcd: truncated"), std::string::npos) << r.out;
+
+  TempDir dir2;
+  const fs::path s2 = write_native(dir2, 3);
+  std::ofstream(s2 / "imu.csv", std::ios::app) << "not,a,sample,0,0,0,0\n";
+  r = run(gs::testing::bin("info").string() + " --session " + s2.string() + " --check");
+  EXPECT_EQ(r.exit_code, 3) << r.out;
+  EXPECT_NE(r.out.find("imu.csv"), std::string::npos) << r.out;
 }
 
 }  // namespace

@@ -2,14 +2,19 @@
 //   groundslam-info --session DIR [--json]   a native session or KITTI sequence
 //   groundslam-info --bag FILE [--json]      a ROS 1 bag (before import)
 //   groundslam-info --pcd-dir DIR [--json]   a folder of PCD scans (before import)
+//   groundslam-info --session DIR --check    the pre-flight check of make map: headers,
+//                                            sizes, stamps, sensor files; no point decoded
 #include <CLI/CLI.hpp>
+#include <chrono>
 #include <cstring>
 #include <iostream>
 
 #include "pipeline/errors.hpp"
+#include "pipeline/log.hpp"
 #include "pipeline/runtime.hpp"
 #include "stages/import/import.hpp"
 #include "stages/info/info.hpp"
+#include "stages/info/preflight.hpp"
 
 namespace {
 bool has_option(int argc, char** argv, const char* name) {
@@ -21,7 +26,7 @@ bool has_option(int argc, char** argv, const char* name) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  bool as_json = false;
+  bool as_json = false, check = false;
   std::string bag, pcd_dir;
   const bool raw_source = has_option(argc, argv, "--bag") || has_option(argc, argv, "--pcd-dir");
   const gs::StageSpec spec{"info", "what a recording holds: scans, rates, points, sensors, gaps",
@@ -30,6 +35,22 @@ int main(int argc, char** argv) {
       argc, argv, spec,
       [&](const gs::info::InfoConfig& config, gs::StageContext& ctx) {
         nlohmann::json facts;
+        if (check) {
+          if (!bag.empty() || !pcd_dir.empty()) throw gs::ConfigError("--check takes a --session");
+          const auto start = std::chrono::steady_clock::now();
+          facts = gs::info::preflight(gs::io::open_session(ctx.session));
+          const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+          if (as_json) {
+            std::cout << facts.dump(2) << "\n";
+          } else {
+            std::cout << gs::strf("groundslam: pre-flight ok: %zu scans (headers and sizes)",
+                                  facts["scans"].get<size_t>());
+            for (const char* k : {"imu_samples", "wheel_samples", "ground_truth_poses"})
+              if (facts.contains(k)) std::cout << ", " << facts[k].get<size_t>() << " " << k;
+            std::cout << gs::strf(" (%.2f s)\n", s);
+          }
+          return;
+        }
         if (!bag.empty()) {
           facts = gs::import::describe_bag(bag);
         } else if (!pcd_dir.empty()) {
@@ -46,6 +67,9 @@ int main(int argc, char** argv) {
       },
       [&](CLI::App& app) {
         app.add_flag("--json", as_json, "print the facts as JSON");
+        app.add_flag("--check", check,
+                     "pre-flight check only: every scan's header against its size, the stamps, the sensor "
+                     "files (no point decoded); exit 3 naming the first bad file");
         app.add_option("--bag", bag, "describe a ROS 1 bag instead of a session (topics, types, rates, fields)");
         app.add_option("--pcd-dir", pcd_dir, "describe a folder of PCD scans instead of a session");
       });
