@@ -9,9 +9,40 @@ BIN := $(abspath $(BUILD))/bin
 ROOT := $(abspath .)
 DEMO ?= $(ROOT)/demo
 
-.PHONY: all deps build test demo map maps maps-only bench ablation clean
+# $(groundslam-exit CODE): make exits with CODE (pipeline/make_exit.cpp);
+# absent until the first build, when a failed `make map` exits 2.
+MAKE_EXIT_PLUGIN := $(wildcard $(abspath $(BUILD))/lib/groundslam_make_exit.so)
+ifneq ($(MAKE_EXIT_PLUGIN),)
+  load $(MAKE_EXIT_PLUGIN)
+endif
+
+.PHONY: all help deps build test demo map map-only map-chain maps maps-only bench ablation clean
 
 all: build
+
+help:
+	@echo "groundslam (README.md). Targets:"
+	@echo "  make deps        install the Debian 12 packages (scripts/install-deps)"
+	@echo "  make build       configure and build into BUILD (default build/)"
+	@echo "  make test        build, then every test (ctest); the last lines name the skipped tests"
+	@echo "  make demo        simulate a garage session into DEMO (default demo/) and map it"
+	@echo "  make map         map one session: SESSION=DIR WORK=DIR [CONFIG=FILE] [SET=...]; exit: the failing stage's code, 4 when the verdict fails"
+	@echo "  make map-only    make map without the build step"
+	@echo "  make maps        map every session under SESSIONS=DIR into OUT=DIR (-j parallel, -k past failures)"
+	@echo "  make bench       odometry speed and memory (BENCH_PRESET=garage|garage-small)"
+	@echo "  make ablation    the paper's four variants on SESSION into WORK (WORK/ablation.md)"
+	@echo "  make clean       remove BUILD"
+	@echo "  make help        this list"
+	@echo "Variables:"
+	@echo "  SESSION=DIR      a native session folder (session.yaml) or a KITTI sequence (times.txt)"
+	@echo "  WORK=DIR         the work dir: one folder per stage, WORK/report/index.html"
+	@echo "  CONFIG=FILE      YAML config, one section per stage (default: config/default.yaml, config/kitti.yaml for KITTI)"
+	@echo "  SET=\"s.k=v ...\"  override config keys (section = stage); reruns exactly the stages concerned"
+	@echo "  SESSIONS=DIR OUT=DIR  make maps' input and output folders"
+	@echo "  BUILD=DIR        build folder (default build)   BUILD_TYPE=Release|Debug|RelWithDebInfo"
+	@echo "  JOBS=N           build and test jobs (default: the cores, nproc)"
+	@echo "  THREADS=N        threads per stage (default: all cores)   LOG_LEVEL=debug|info|warn|error|quiet"
+	@echo "  DEMO=DIR         make demo's folder (default demo/)   BENCH_PRESET=NAME  make bench's preset"
 
 deps:
 	@scripts/install-deps
@@ -22,20 +53,39 @@ $(BUILD)/CMakeCache.txt: | deps
 build: deps $(BUILD)/CMakeCache.txt
 	cmake --build $(BUILD) -j$(JOBS)
 
+# The last lines name the tests that skipped (each says why under
+# ctest -V): the real-data ones need ../shared/data beside the project.
 test: build
-	cd $(BUILD) && ctest --output-on-failure -j$(JOBS) --timeout 1200
+	@cd $(BUILD) && { ctest --output-on-failure -j$(JOBS) --timeout 1200 2>&1 | tee make-test.log; \
+	  rc=$${PIPESTATUS[0]}; skipped=$$(grep -c '(Skipped)' make-test.log); \
+	  if [ "$$skipped" -gt 0 ]; then echo; echo "make test: $$skipped test(s) skipped, not passed:"; \
+	    grep '(Skipped)' make-test.log | sed 's/^ */  /'; \
+	    [ -d $(ROOT)/../shared/data ] || echo "  (../shared/data is absent: the real-data tests skip; README.md, Status, says which claims rest on them)"; fi; \
+	  exit $$rc; }
 
 # The main job on the embedded default: a simulated multi-floor garage
 # through every stage that exists.
 demo: build
 	@if [ ! -f $(DEMO)/session/session.yaml ]; then \
 	  $(BIN)/groundslam-simulate --preset garage-demo --seed 1 --out $(DEMO)/session || exit $$?; fi
-	@$(MAKE) --no-print-directory map SESSION=$(DEMO)/session WORK=$(DEMO)/work
-	@scripts/show-results $(DEMO)/work
+	@$(MAKE) --no-print-directory map-only SESSION=$(DEMO)/session WORK=$(DEMO)/work
 
-map: build
-	@$(MAKE) --no-print-directory -f pipeline/groundslam.mk map SESSION="$(SESSION)" WORK="$(WORK)" \
-	  $(if $(CONFIG),CONFIG="$(CONFIG)") BIN="$(BIN)"
+# make map: the chain (pipeline/groundslam.mk), the summary
+# (scripts/show-results), then make exits with the failing step's code,
+# recorded by the chain in WORK/.failed (make's own exit would be 2), or 4
+# when every stage ran but the report's verdict says not to trust the map.
+map: map-only
+map-only: map-chain
+	@$(if $(MAP_EXIT:0=),$(groundslam-exit $(MAP_EXIT))exit $(MAP_EXIT))
+MAP_EXIT = $(firstword $(file <$(abspath $(WORK))/.exit))
+map-chain: $(if $(filter map,$(MAKECMDGOALS)),build)
+	@test -n "$(SESSION)" -a -n "$(WORK)" || { echo "usage: make map SESSION=DIR WORK=DIR [CONFIG=FILE] [SET=\"section.key=value ...\"]"; exit 2; }
+	@mkdir -p "$(WORK)"; rm -f "$(WORK)/.exit"; rc=0; \
+	  $(MAKE) --no-print-directory -f pipeline/groundslam.mk map SESSION="$(SESSION)" WORK="$(WORK)" \
+	    $(if $(CONFIG),CONFIG="$(CONFIG)") $(if $(SET),SET="$(SET)") BIN="$(BIN)" || rc=$$?; \
+	  [ $$rc -ne 0 -a -s "$(WORK)/.failed" ] && read -r rc _ < "$(WORK)/.failed"; \
+	  [ $$rc -eq 0 ] && grep -q "^verdict: not trusted" "$(WORK)/report/verdict.txt" 2>/dev/null && rc=4; \
+	  scripts/show-results "$(WORK)" "$(SESSION)" "$(BIN)"; echo $$rc > "$(WORK)/.exit"
 
 maps: build
 	@$(MAKE) --no-print-directory maps-only SESSIONS="$(SESSIONS)" OUT="$(OUT)" $(if $(CONFIG),CONFIG="$(CONFIG)")

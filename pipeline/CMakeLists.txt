@@ -35,3 +35,13 @@ groundslam_test(gicp_test SOURCES gicp_test.cpp LIBS groundslam_pipeline grounds
 groundslam_test(plane_test SOURCES plane_test.cpp LIBS groundslam_pipeline)
 
 groundslam_test(pose_graph_test SOURCES pose_graph_test.cpp LIBS groundslam_pipeline)
+
+# The GNU make plugin that lets `make map` exit with the failing stage's code
+# (make_exit.cpp); build/lib/groundslam_make_exit.so, loaded by the Makefile.
+find_file(GNUMAKE_H gnumake.h)
+if(GNUMAKE_H)
+  add_library(groundslam_make_exit MODULE make_exit.cpp)
+  set_target_properties(groundslam_make_exit PROPERTIES PREFIX "" LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/lib)
+else()
+  message(WARNING "gnumake.h not found (package make): make map exits 2 on any failure")
+endif()

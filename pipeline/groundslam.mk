@@ -1,18 +1,23 @@
 # The stage chain over one session, as file targets (DESIGN.md, "Data flow").
 #
 #   make -f pipeline/groundslam.mk map SESSION=DIR WORK=DIR [CONFIG=FILE] [BIN=DIR]
+#        [SET="section.key=value ..."]
 #
 # Each stage's done-marker is WORK/<stage>/qa.json, written last and
 # atomically by the stage (and removed when it starts), so a failed or killed
 # stage leaves nothing make takes for done. A stage depends on
 #   - its config section, WORK/.config/<stage>.yaml: the effective config the
-#     stage's own binary prints, rewritten only when its content changes, so
-#     editing one section reruns exactly the stages that read it;
+#     stage's own binary prints (CONFIG, then the SET items of its section),
+#     regenerated on every run and rewritten only when its content changes, so
+#     editing one section, or SET, reruns exactly the stages that read it;
 #   - its binary;
 #   - the done-markers of the stages it reads;
 #   - the session's index file.
 # Stages not built yet are skipped and named; the chain goes on with what
-# exists.
+# exists. Before any stage runs, every section is printed (and validated) and
+# the pre-flight check (groundslam-info --check) reads every scan's header.
+# A failing step writes "<exit code> <step>" to WORK/.failed (a stage's
+# message is in WORK/<stage>/error.txt) for scripts/show-results.
 
 SHELL := /bin/bash
 .DELETE_ON_ERROR:
@@ -45,6 +50,16 @@ ifeq ($(CONFIG),)
   endif
 endif
 CONFIG := $(abspath $(CONFIG))
+
+# SET="section.key=value ...": each item goes as --set to its section's stage.
+SET ?=
+SET_SECTIONS := $(sort $(foreach x,$(SET),$(firstword $(subst ., ,$(x)))))
+SET_UNKNOWN := $(filter-out deskew odometry keyframe-export ground-fit associate optimize loop-close \
+  assemble-map evaluate report,$(SET_SECTIONS))
+ifneq ($(SET_UNKNOWN),)
+  $(error SET: no stage named '$(SET_UNKNOWN)' (SET="section.key=value ...", section a stage of the chain))
+endif
+sets = $(foreach x,$(filter $(1).%,$(SET)),--set '$(x)')
 SESSION_INDEX := $(firstword $(wildcard $(SESSION)/session.yaml $(SESSION)/times.txt))
 ifeq ($(SESSION_INDEX),)
   $(error $(SESSION): not a session (no session.yaml, no times.txt))
@@ -88,8 +103,18 @@ FINAL := $(RUNNABLE) $(if $(and $(HAS_GT),$(call built,evaluate)),evaluate) $(if
 done = $(WORK)/$(1)/qa.json
 COMMON = --session $(SESSION) --work $(WORK) --log-level $(LOG_LEVEL) $(if $(THREADS),--threads $(THREADS))
 
-.PHONY: map config-check
-map: config-check $(foreach s,$(FINAL),$(call done,$(s)))
+# A failed step: its exit code and name for the summary, and make stops.
+failed = { rc=$$?; echo "$$rc $(1)" > $(WORK)/.failed; exit $$rc; }
+# The record of the last failure goes when a run starts (not in the
+# assemble-floors sub-make, which is part of the run).
+ifeq ($(MAKECMDGOALS),map)
+  $(shell rm -f $(WORK)/.failed)
+endif
+# Every stage waits for the pre-flight, once a run (not again in the sub-make).
+PREFLIGHT := $(if $(filter assemble-floors,$(MAKECMDGOALS)),,preflight)
+
+.PHONY: map config-check preflight FORCE
+map: config-check preflight $(foreach s,$(FINAL),$(call done,$(s)))
 	@echo "groundslam: $(SESSION) -> $(WORK)"
 	@$(if $(strip $(MISSING)),echo "groundslam: not built yet (skipped): $(MISSING)")
 	@$(if $(strip $(BLOCKED)),echo "groundslam: skipped (a stage they need is not built): $(BLOCKED)")
@@ -97,10 +122,20 @@ map: config-check $(foreach s,$(FINAL),$(call done,$(s)))
 # Every section first, so a config error stops the run before any stage.
 config-check: $(foreach s,$(FINAL),$(WORK)/.config/$(s).yaml)
 
-$(WORK)/.config/%.yaml: $(CONFIG) $(BIN)/groundslam-% | $(WORK)/.config
-	@$(BIN)/groundslam-$* --session $(SESSION) --work $(WORK) --config $(CONFIG) --print-config > $@.tmp.$$$$ \
-	  && { cmp -s $@.tmp.$$$$ $@ && rm -f $@.tmp.$$$$ || mv -f $@.tmp.$$$$ $@; } \
-	  || { rc=$$?; rm -f $@.tmp.$$$$; exit $$rc; }
+# Printed on every run (a few ms a stage): CONFIG or SET may have changed.
+$(WORK)/.config/%.yaml: FORCE | $(WORK)/.config
+	@$(BIN)/groundslam-$* --session $(SESSION) --work $(WORK) --config $(CONFIG) $(call sets,$*) --print-config \
+	    > $@.tmp.$$$$ 2> $@.err \
+	  && { cmp -s $@.tmp.$$$$ $@ && rm -f $@.tmp.$$$$ || mv -f $@.tmp.$$$$ $@; rm -f $@.err; } \
+	  || { rc=$$?; rm -f $@.tmp.$$$$; cat $@.err >&2; echo "$$rc config of $* ($@.err)" > $(WORK)/.failed; exit $$rc; }
+
+# Every scan's header and size, the stamps, the sensor files: a bad file
+# stops the run here, before the odometry reads its way to it.
+preflight: config-check
+	@$(if $(call built,info),$(BIN)/groundslam-info --session $(SESSION) --check --log-level $(LOG_LEVEL) \
+	    2> $(WORK)/.preflight.err || { rc=$$?; cat $(WORK)/.preflight.err >&2; \
+	    echo "$$rc pre-flight ($(WORK)/.preflight.err)" > $(WORK)/.failed; exit $$rc; },\
+	  echo "groundslam: pre-flight skipped (groundslam-info is not built)")
 
 $(WORK)/.config:
 	@mkdir -p $@
@@ -108,9 +143,9 @@ $(WORK)/.config:
 # One rule per stage: the done-markers of the built stages it reads.
 define stage_rule
 $(call done,$(1)): $(WORK)/.config/$(1).yaml $(BIN)/groundslam-$(1) $(SESSION_INDEX) \
-    $(foreach r,$(reads.$(1)),$(if $(filter $(r),$(FINAL)),$(call done,$(r))))
+    $(foreach r,$(reads.$(1)),$(if $(filter $(r),$(FINAL)),$(call done,$(r)))) | $(PREFLIGHT)
 	@echo "groundslam: running $(1)"
-	@$(BIN)/groundslam-$(1) $(COMMON) --config $(WORK)/.config/$(1).yaml
+	@$(BIN)/groundslam-$(1) $(COMMON) --config $(WORK)/.config/$(1).yaml || $$(call failed,$(1))
 endef
 $(foreach s,$(filter-out assemble-map,$(FINAL)),$(eval $(call stage_rule,$(s))))
 
@@ -123,14 +158,15 @@ ifneq ($(filter assemble-map,$(FINAL)),)
 floor_ids = $(shell grep -o '"id": *[0-9]*' $(WORK)/associate/floors.json 2>/dev/null | grep -o '[0-9]*$$')
 assemble_prereqs = $(WORK)/.config/assemble-map.yaml $(BIN)/groundslam-assemble-map $(SESSION_INDEX) \
     $(foreach r,$(reads.assemble-map),$(if $(filter $(r),$(FINAL)),$(call done,$(r))))
-$(call done,assemble-map): $(assemble_prereqs)
-	@$(MAKE) --no-print-directory -f $(GS_MK) assemble-floors
+$(call done,assemble-map): $(assemble_prereqs) | $(PREFLIGHT)
+	@$(MAKE) --no-print-directory -s -f $(GS_MK) assemble-floors
 	@echo "groundslam: running assemble-map (site)"
-	@$(BIN)/groundslam-assemble-map $(COMMON) --config $(WORK)/.config/assemble-map.yaml
+	@$(BIN)/groundslam-assemble-map $(COMMON) --config $(WORK)/.config/assemble-map.yaml || $(call failed,assemble-map)
 
 .PHONY: assemble-floors
 assemble-floors: $(foreach k,$(floor_ids),$(WORK)/assemble-map/floor_$(k).qa.json)
 $(WORK)/assemble-map/floor_%.qa.json: $(assemble_prereqs)
 	@echo "groundslam: running assemble-map --floor $*"
-	@$(BIN)/groundslam-assemble-map $(COMMON) --config $(WORK)/.config/assemble-map.yaml --floor $*
+	@$(BIN)/groundslam-assemble-map $(COMMON) --config $(WORK)/.config/assemble-map.yaml --floor $* \
+	  || $(call failed,assemble-map --floor $*)
 endif
