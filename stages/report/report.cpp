@@ -16,7 +16,9 @@
 #include "io/trajectory.hpp"
 #include "pipeline/errors.hpp"
 #include "pipeline/files.hpp"
+#include "pipeline/log.hpp"
 #include "stages/report/svg.hpp"
+#include "stages/report/verdict.hpp"
 
 namespace gs::report {
 namespace fs = std::filesystem;
@@ -215,15 +217,15 @@ class Builder {
   void load_qa();
   void load_trajectories();
   std::string trajectories_section();
-  std::string z_error_plot(double t0);
+  std::vector<std::string> error_plots(double t0);
   std::string odometry_section();
   std::string accuracy_section();
   std::string rasters_sections(std::string& side_view);
   std::string loops_section();
   std::string ablation_section();
-  std::string ground_fit_flags();
   std::string details_section();
   std::string overview();
+  std::string verdict_line() const;
 
   void flag(const std::string& stage, const std::string& message) {
     flags_.push_back({stage, message});
@@ -249,6 +251,7 @@ class Builder {
   Qa& qa_;
   std::vector<StageQa> stages_;
   std::vector<Flag> flags_;
+  std::vector<Check> checks_;  // the verdict (verdict.hpp)
   struct Variant {
     std::string folder, name, colour;
     io::Trajectory poses;
@@ -357,19 +360,33 @@ std::string Builder::trajectories_section() {
   Plot top("x [m]", "y [m]", 600, 480), height("time since start [s]", "z [m]", 600, 480);
   top.equal_aspect();
   std::vector<std::vector<Cell>> rows;
-  for (const auto& v : variants_) {
+  // The ground truth (first) is drawn last, on top of the variants it judges.
+  std::vector<const Variant*> drawn;
+  for (const auto& v : variants_) drawn.push_back(&v);
+  if (variants_.front().folder.empty()) std::rotate(drawn.begin(), drawn.begin() + 1, drawn.end());
+  for (const Variant* v : drawn) {
     std::vector<double> x, y, t, z;
+    for (const auto& pose : v->poses) {
+      const Eigen::Vector3d p = pose.T.translation();
+      x.push_back(p.x()), y.push_back(p.y()), z.push_back(p.z());
+      t.push_back(pose.stamp - t0);
+    }
+    const double stroke = v->dashed ? 1.6 : 1.8;
+    top.line(x, y, v->colour, v->name, v->dashed, stroke);
+    height.line(t, z, v->colour, v->name, v->dashed, stroke);
+  }
+  {
+    const Eigen::Vector3d start = variants_.front().poses.front().T.translation();
+    top.scatter({start.x()}, {start.y()}, "#111827", "", 4.0);
+  }
+  for (const auto& v : variants_) {
+    std::vector<double> z;
     double length = 0.0;
     for (size_t i = 0; i < v.poses.size(); ++i) {
       const Eigen::Vector3d p = v.poses[i].T.translation();
-      x.push_back(p.x()), y.push_back(p.y()), z.push_back(p.z());
-      t.push_back(v.poses[i].stamp - t0);
+      z.push_back(p.z());
       if (i) length += (p - v.poses[i - 1].T.translation()).norm();
     }
-    const double stroke = v.dashed ? 1.4 : 1.8;
-    top.line(x, y, v.colour, v.name, v.dashed, stroke);
-    if (&v == &variants_.front()) top.scatter({x.front()}, {y.front()}, "#111827", "", 4.0);
-    height.line(t, z, v.colour, v.name, v.dashed, stroke);
     const Eigen::Vector3d end = v.poses.back().T.translation();
     const auto [z_lo, z_hi] = std::minmax_element(z.begin(), z.end());
     rows.push_back({v.name, v.folder.empty() ? "session" : "WORK/" + v.folder + "/trajectory.tum",
@@ -386,8 +403,8 @@ std::string Builder::trajectories_section() {
                    "Height over time: the vertical drift the paper is about (the world frame is the "
                    "first scan's LiDAR frame).");
   plots_ += 2;
-  if (const std::string z = z_error_plot(t0); !z.empty()) {
-    o += z;
+  for (const std::string& plot : error_plots(t0)) {
+    o += plot;
     ++plots_;
   }
   o += "</div>\n";
@@ -395,11 +412,12 @@ std::string Builder::trajectories_section() {
   return section("trajectories", "Trajectories", o);
 }
 
-// Each variant's height error against the ground truth over time, after
-// evaluate's alignment T_ref_est (ate.json): the residual behind the ATE's
-// trans-z column, so the drift the table sums up shows where it happens.
-std::string Builder::z_error_plot(double t0) {
-  if (variants_.empty() || !variants_.front().folder.empty()) return "";  // no ground truth
+// Each variant's horizontal and height error against the ground truth over
+// time, after evaluate's alignment T_ref_est (ate.json): the residuals behind
+// the ATE's trans and trans-z columns, so the drift the table sums up shows
+// where it happens. Empty without ground truth.
+std::vector<std::string> Builder::error_plots(double t0) {
+  if (variants_.empty() || !variants_.front().folder.empty()) return {};  // no ground truth
   const io::Trajectory& gt = variants_.front().poses;
   std::map<std::string, Eigen::Isometry3d> align;  // variant folder → T_ref_est
   auto read_alignments = [&](const fs::path& file, const std::string& prefix) {
@@ -422,23 +440,31 @@ std::string Builder::z_error_plot(double t0) {
   };
   read_alignments(work_ / "evaluate" / "ate.json", "");
   read_alignments(work_ / "ablation" / "range" / "evaluate" / "ate.json", "ablation/range/");
-  Plot p("time since start [s]", "z − ground-truth z [m]", 600, 480);
+  Plot pz("time since start [s]", "z − ground-truth z [m]", 600, 480);
+  Plot pxy("time since start [s]", "horizontal error ‖Δxy‖ [m]", 600, 480);
   for (const auto& v : variants_) {
     if (v.folder.empty() || !align.count(v.folder)) continue;
     const Eigen::Isometry3d& T = align.at(v.folder);
-    std::vector<double> t, dz;
+    std::vector<double> t, dz, dxy;
     size_t j = 0;
     for (const auto& pose : v.poses) {  // the nearest ground-truth stamp, both sorted
       while (j + 1 < gt.size() && std::abs(gt[j + 1].stamp - pose.stamp) <= std::abs(gt[j].stamp - pose.stamp)) ++j;
       if (std::abs(gt[j].stamp - pose.stamp) > 0.05) continue;
+      const Eigen::Vector3d d = T * pose.T.translation() - gt[j].T.translation();
       t.push_back(pose.stamp - t0);
-      dz.push_back((T * pose.T.translation()).z() - gt[j].T.translation().z());
+      dz.push_back(d.z());
+      dxy.push_back(d.head<2>().norm());
     }
-    if (!t.empty()) p.line(t, dz, v.colour, v.name, false, 1.4);
+    if (!t.empty()) {
+      pxy.line(t, dxy, v.colour, v.name, false, 1.4);
+      pz.line(t, dz, v.colour, v.name, false, 1.4);
+    }
   }
-  if (p.empty()) return "";
-  return figure_html(p.svg(), "Height error over time: each variant's z minus the ground truth's, "
-                              "after the SE(3) alignment of the ATE (its RMSE is the trans-z column).");
+  if (pz.empty()) return {};
+  return {figure_html(pxy.svg(), "Horizontal error over time: the distance in x, y between each variant and "
+                                 "the ground truth, after the SE(3) alignment of the ATE."),
+          figure_html(pz.svg(), "Height error over time: each variant's z minus the ground truth's, "
+                                "after the SE(3) alignment of the ATE (its RMSE is the trans-z column).")};
 }
 
 std::string Builder::odometry_section() {
@@ -726,11 +752,16 @@ std::string Builder::rasters_sections(std::string& side_view) {
                                                                           : s.floor.value_or(0)] = *t;
   }
 
-  auto render = [&](const std::string& kind, bool top_view, std::string& body) {
+  // signed: distances to a plane, white on it; heights: a top view coloured
+  // by z; counts: a side view's points per cell on a log scale, so a few
+  // dense cells (walls seen edge-on) do not leave the rest black.
+  enum class Style { signed_distance, heights, counts };
+  auto render = [&](const std::string& kind, Style style, std::string& body) {
     std::string errors;
     body += "<div class=\"figs\">";
     for (const auto& n : rasters) {
       if (n.kind != kind) continue;
+      if (style == Style::heights && !n.floor) continue;  // the site's is drawn under the loops
       Raster r;
       const std::string error = parse_raster(n.raw, r);
       if (!error.empty()) {
@@ -738,26 +769,33 @@ std::string Builder::rasters_sections(std::string& side_view) {
         qa_.warn(n.origin + ": raster '" + n.name + "': " + error);
         continue;
       }
+      const bool log_scale = style == Style::counts && n.unit == "points";
+      if (log_scale)
+        for (auto& c : r.values)
+          if (c) *c = std::log10(1.0 + std::max(0.0, *c));
       std::vector<double> v;
       for (const auto& c : r.values)
         if (c) v.push_back(*c);
       double lo = percentile(v, 0.02), hi = percentile(v, 0.98);
-      if (top_view) {  // signed: symmetric about zero, so white is on the plane
+      if (log_scale) lo = 0.0, hi = v.empty() ? 1.0 : *std::max_element(v.begin(), v.end());
+      if (style == Style::signed_distance) {  // symmetric about zero, so white is on the plane
         const double m = std::max({std::abs(lo), std::abs(hi), 1e-3});
         lo = -m, hi = m;
         if (n.floor && !thickness.count(*n.floor) && v.size() >= 2)
           thickness[*n.floor] = percentile(v, 0.95) - percentile(v, 0.05);
       }
+      const bool from_above = style != Style::counts;
       const std::string xl = n.axes.size() > 0 ? n.axes[0] : "x [m]";
-      const std::string yl = n.axes.size() > 1 ? n.axes[1] : top_view ? "y [m]" : "z [m]";
+      const std::string yl = n.axes.size() > 1 ? n.axes[1] : from_above ? "y [m]" : "z [m]";
       Plot p(xl, yl, 600, 480);
       p.equal_aspect();
       p.fit_height();
       // A bare unit names its quantity on the colour bar.
-      const std::string bar = n.unit == "m" && top_view ? "distance to the floor plane [m]"
-                              : n.unit == "points"      ? "points per cell"
-                                                        : n.unit;
-      p.raster(r, top_view ? ColourMap::diverging : ColourMap::viridis, lo, hi, bar);
+      const std::string bar = style == Style::signed_distance && n.unit == "m" ? "distance to the floor plane [m]"
+                              : style == Style::heights && n.unit == "m"       ? "height z [m]"
+                              : log_scale                                      ? "log10(1 + points per cell)"
+                                                                               : n.unit;
+      p.raster(r, style == Style::signed_distance ? ColourMap::diverging : ColourMap::viridis, lo, hi, bar);
       const bool named_floor = lower(n.name).find("floor") != std::string::npos;
       body += figure_html(p.svg(), n.name +
                                        (n.floor && !named_floor ? " (floor " + std::to_string(*n.floor) + ")" : "") +
@@ -783,7 +821,7 @@ std::string Builder::rasters_sections(std::string& side_view) {
     ground += "<p>Distance of the ground points to their floor plane, seen from above (the "
               "paper's Fig. 1): a bowl shows as a ring of one colour around another; a flat "
               "floor is white.</p>\n";
-    render("ground_residual", true, ground);
+    render("ground_residual", Style::signed_distance, ground);
     sections_["ground_residual"] = "shown";
   }
   // Floor thickness: the figure behind "floors with thick ground".
@@ -808,8 +846,15 @@ std::string Builder::rasters_sections(std::string& side_view) {
   } else {
     side_view = "<p>The floors seen from the side (the paper's Fig. 10): parallel, separate "
                 "bands mean the floors are consistent.</p>\n";
-    render("side_view", false, side_view);
+    render("side_view", Style::counts, side_view);
     sections_["side_view"] = "shown";
+  }
+  // Each floor's map from above, coloured by height: the map without a viewer.
+  if (assembled && std::any_of(rasters.begin(), rasters.end(),
+                               [](const Named& n) { return n.kind == "top_view" && n.floor; })) {
+    side_view += "<h3>Each floor's map from above</h3>\n<p>The assembled floor maps seen from above, "
+                 "coloured by height: ramps show as gradients, clutter above the floor as bright cells.</p>\n";
+    render("top_view", Style::heights, side_view);
   }
   return ground;
 }
@@ -939,24 +984,6 @@ std::string Builder::loops_section() {
 }
 
 // Ground fits failed on more than the set share of key-frames.
-std::string Builder::ground_fit_flags() {
-  for (const auto& s : stages_) {
-    if (s.stage != "ground-fit" || s.doc.is_null()) continue;
-    const json q = s.doc.value("quality", json::object());
-    const json c = s.doc.value("counts", json::object());
-    std::optional<double> share = first_number(q, {"failed_share"});
-    if (!share) {
-      const auto failed = first_number(c, {"failed", "fits_failed", "failed_fits", "keyframes_failed", "rejected"});
-      const auto total = first_number(c, {"keyframes", "key_frames", "fits", "attempted"});
-      if (failed && total && *total > 0) share = *failed / *total;
-    }
-    if (share && *share > config_.max_failed_ground_share)
-      flag(s.label(), "ground fits failed on " + num(100 * *share, 0) + " % of key-frames, above " +
-                          num(100 * config_.max_failed_ground_share, 0) + " %");
-  }
-  return "";
-}
-
 std::string Builder::details_section() {
   std::string o;
   for (const auto& s : stages_) {
@@ -1034,6 +1061,21 @@ std::string Builder::details_section() {
   return section("stages", "Stage details", o);
 }
 
+// The page's first word: can the map be trusted, by the verdict's checks.
+std::string Builder::verdict_line() const {
+  size_t failed = 0;
+  for (const Check& c : checks_) failed += c.passed ? 0 : 1;
+  if (checks_.empty())
+    return "<p class=\"verdict\">No check of the verdict applies: no stage has written its figures.</p>";
+  if (failed == 0)
+    return "<p class=\"verdict good\">" +
+           escape(strf("The map can be trusted: all %zu checks of the verdict pass.", checks_.size())) + "</p>";
+  return "<p class=\"verdict bad\">" +
+         escape(strf("Do not trust this map: %zu of %zu checks of the verdict fail (in red below).", failed,
+                     checks_.size())) +
+         "</p>";
+}
+
 std::string Builder::overview() {
   std::vector<std::vector<Cell>> rows;
   auto flags_of = [&](const StageQa& s) {
@@ -1076,13 +1118,19 @@ std::string Builder::overview() {
     for (const auto& f : flags_) o += "<li>" + escape(f.stage + ": " + f.message) + "</li>";
     o += "</ul></div>\n";
   }
+  std::vector<std::vector<Cell>> check_rows;
+  for (const Check& c : checks_)
+    check_rows.push_back({Cell(c.name, "name"), c.stage, Cell(c.passed ? "pass" : "FAIL", c.passed ? "good" : "bad"),
+                          c.figure, Cell(rel(c.file), "mono")});
+  if (!check_rows.empty()) {
+    o += "<h3>Verdict</h3>\n";
+    o += table({"check", "stage", "result", "figure and threshold", "from"}, check_rows, "checks");
+  }
   o += table({"stage", "status", "wall [s]", "CPU [s]", "peak RSS [MiB]", "inputs", "warnings", "flags"},
              rows, "overview");
-  o += note("Thresholds: ICP residual spike above " + num(config_.icp_residual_spike_factor, 1) +
-            " × median; ground fits failed on more than " +
-            num(100 * config_.max_failed_ground_share, 0) + " % of key-frames; more than " +
-            num(100 * config_.max_rejected_loop_share, 0) + " % of loop candidates rejected; ground " +
-            "thicker than " + num(config_.max_floor_thickness_m, 3) + " m (report.* in the config).");
+  o += note("Thresholds: the verdict's as listed; ICP residual spike above " +
+            num(config_.icp_residual_spike_factor, 1) + " × median; ground thicker than " +
+            num(config_.max_floor_thickness_m, 3) + " m (report.* in the config).");
   return section("overview", "Overview", o);
 }
 
@@ -1117,6 +1165,9 @@ table.paper { color: #6b7280; font-style: italic; }
 .flag { background: #fef2f2; border-left: 4px solid #dc2626; padding: 4px 10px; margin: 4px 0; color: #7f1d1d; }
 .flags { background: #fef2f2; border: 1px solid #fecaca; border-radius: 6px; padding: 8px 14px; color: #7f1d1d; }
 .flags ul { margin: 4px 0 0; padding-left: 20px; }
+header p.verdict { margin-top: 8px; font-size: 15px; font-weight: 600; color: #f9fafb; }
+header p.verdict.good { color: #86efac; }
+header p.verdict.bad { color: #fca5a5; }
 .ok-banner { background: #f0fdf4; border: 1px solid #bbf7d0; border-radius: 6px; padding: 8px 14px; color: #166534; }
 .figs { display: flex; flex-wrap: wrap; gap: 16px; }
 figure { margin: 6px 0; }
@@ -1188,8 +1239,10 @@ std::string Builder::ablation_section() {
 std::string Builder::build(std::vector<Flag>& flags) {
   load_qa();
   load_trajectories();
+  checks_ = run_checks(config_, work_, session_);
+  for (const Check& c : checks_)
+    if (!c.passed) flag(c.stage, c.name + ": " + c.figure);
   // Sections that raise flags come before the overview that lists them.
-  ground_fit_flags();
   const std::string trajectories = trajectories_section();
   const std::string odometry = odometry_section();
   const std::string accuracy = accuracy_section();
@@ -1208,7 +1261,7 @@ std::string Builder::build(std::vector<Flag>& flags) {
           escape("work dir " + work_.string() +
                  (session_.empty() ? std::string() : " · session " + session_.string()) +
                  " · generated " + utc_now()) +
-          "</p></header>\n";
+          "</p>" + verdict_line() + "</header>\n";
   html += "<nav>";
   for (const auto& [id, label] :
        std::vector<std::pair<std::string, std::string>>{{"overview", "Overview"},
@@ -1234,6 +1287,11 @@ std::string Builder::build(std::vector<Flag>& flags) {
   for (const auto& x : flags_) f.push_back({{"stage", x.stage}, {"message", x.message}});
   qa_.quality()["flags"] = f;
   qa_.quality()["sections"] = sections_;
+  json checks = json::array();
+  for (const Check& c : checks_)
+    checks.push_back({{"stage", c.stage}, {"check", c.name}, {"passed", c.passed}, {"figure", c.figure}, {"file", c.file}});
+  qa_.quality()["checks"] = checks;
+  qa_.quality()["trusted"] = trusted(checks_);
   flags = flags_;
   return html;
 }
@@ -1248,6 +1306,11 @@ void ReportConfig::validate() const {
   if (!(max_rejected_loop_share >= 0.0 && max_rejected_loop_share <= 1.0))
     throw ConfigError("report.max_rejected_loop_share must be in [0, 1]");
   if (!(max_floor_thickness_m > 0.0)) throw ConfigError("report.max_floor_thickness_m must be positive");
+  if (!(max_odometry_failed_share >= 0.0 && max_odometry_failed_share <= 1.0))
+    throw ConfigError("report.max_odometry_failed_share must be in [0, 1]");
+  if (!(max_nis_per_dof > 0.0)) throw ConfigError("report.max_nis_per_dof must be positive");
+  if (!(max_edge_nees_per_dof > 0.0)) throw ConfigError("report.max_edge_nees_per_dof must be positive");
+  if (!(max_ate_path_share > 0.0)) throw ConfigError("report.max_ate_path_share must be positive");
 }
 
 Csv read_csv(const fs::path& path) {
@@ -1323,6 +1386,10 @@ void run(const ReportConfig& config, StageContext& ctx, const fs::path& session)
   const fs::path out = ctx.out / "index.html";
   write_file_atomic(out, html);
   ctx.qa.output(out);
+  // The verdict for make map's summary: the same checks as the page's.
+  const fs::path verdict = ctx.out / "verdict.txt";
+  write_file_atomic(verdict, verdict_text(run_checks(config, ctx.work, s)));
+  ctx.qa.output(verdict);
 }
 
 }  // namespace gs::report

@@ -67,6 +67,11 @@ struct ReportConfig {
   double max_failed_ground_share = 0.2;    // ground fits failed on more than this share of key-frames is marked
   double max_rejected_loop_share = 0.5;    // more than this share of loop candidates rejected is marked
   double max_floor_thickness_m = 0.10;     // a floor whose ground is thicker than this is marked [m]
+  // The verdict's thresholds (verdict.hpp): a check past one says the map is not to be trusted.
+  double max_odometry_failed_share = 0.05;  // ICP failed on more scans than this share (odometry.max_failed_share's default)
+  double max_nis_per_dof = 3.0;             // EKF NIS per dof above this: covariances 3x too small (consistent: 1)
+  double max_edge_nees_per_dof = 3.0;       // odometry edges' NEES per dof above this vs ground truth (calibrated: ~1)
+  double max_ate_path_share = 0.02;         // final ATE above this share of the path (ICP-Odom drifts ~1 %)
   template <class V>
   void visit(V& v) {
     v("icp_residual_spike_factor", icp_residual_spike_factor,
@@ -77,6 +82,14 @@ struct ReportConfig {
       "more than this share of loop candidates rejected is marked");
     v("max_floor_thickness_m", max_floor_thickness_m,
       "a floor whose ground is thicker than this is marked [m]");
+    v("max_odometry_failed_share", max_odometry_failed_share,
+      "verdict: ICP failed on more scans than this share (odometry.max_failed_share's default)");
+    v("max_nis_per_dof", max_nis_per_dof,
+      "verdict: EKF NIS per dof above this means covariances 3x too small (consistent: 1)");
+    v("max_edge_nees_per_dof", max_edge_nees_per_dof,
+      "verdict: odometry edges' NEES per dof above this against ground truth (calibrated: ~1)");
+    v("max_ate_path_share", max_ate_path_share,
+      "verdict: final ATE above this share of the path length (ICP-Odom drifts ~1 %)");
   }
   // ConfigError when a value is out of range.
   void validate() const;

@@ -13,6 +13,7 @@
 #include "pipeline/files.hpp"
 #include "stages/report/report.hpp"
 #include "stages/report/svg.hpp"
+#include "stages/report/verdict.hpp"
 #include "tests/testing.hpp"
 
 #ifdef GS_HAVE_ZLIB
@@ -448,6 +449,50 @@ TEST(ReportStage, RejectsABadThreshold) {
                               " --set report.max_failed_ground_share=2 --log-level warn");
   EXPECT_EQ(r.exit_code, 2) << r.out;
   EXPECT_NE(r.out.find("max_failed_ground_share"), std::string::npos) << r.out;
+}
+
+// ---- The verdict. ----
+
+// Each check against its threshold, from the stages' own QA figures: a run
+// built to fail every one of them, then one that passes them all.
+TEST(Verdict, EveryCheckAgainstItsThreshold) {
+  testing::TempDir dir;
+  const fs::path work = dir / "work";
+  const fs::path session = write_session(dir.path());
+  io::SessionMeta meta = io::read_session_meta(session / "session.yaml");
+  meta.levels = {{0, 0.0}, {1, 3.0}};
+  io::write_session_meta(session / "session.yaml", meta);
+  auto write_run = [&](double failed_scans, double nis, double nees, double floors, double rejected_loops) {
+    write(work / "odometry" / "qa.json",
+          qa_doc("odometry", 1, {{"scans", 101}, {"not_converged_scans", failed_scans}},
+                 {{"nees", {{"mean_per_dof", nees}}}}).dump());
+    write(work / "deskew" / "qa.json", qa_doc("deskew", 1, json::object(), {{"nis_mean_per_dof", nis}}).dump());
+    write(work / "associate" / "qa.json", qa_doc("associate", 1, {{"floors", floors}}).dump());
+    write(work / "loop-close" / "qa.json",
+          qa_doc("loop-close", 1, {{"candidates", 10}, {"rejected", rejected_loops}}).dump());
+  };
+  ReportConfig config;
+  write_run(30, 9.4, 12.0, 1, 8);
+  auto checks = run_checks(config, work, session);
+  ASSERT_EQ(checks.size(), 5u) << verdict_text(checks);
+  for (const Check& c : checks) EXPECT_FALSE(c.passed) << c.stage << ": " << c.figure;
+  EXPECT_FALSE(trusted(checks));
+  const std::string text = verdict_text(checks);
+  EXPECT_EQ(text.rfind("verdict: not trusted (5 of 5 checks failed)\n", 0), 0u) << text;
+  EXPECT_NE(text.find("FAIL odometry: odometry failed: ICP failed on 30 of 100 scans (30.0 %"), std::string::npos) << text;
+  EXPECT_NE(text.find("FAIL associate: floors: 1 floor(s) found, the session states 2 level(s)"), std::string::npos)
+      << text;
+  EXPECT_NE(text.find("[" + (work / "deskew" / "qa.json").string() + "]"), std::string::npos) << text;
+
+  write_run(2, 1.1, 0.9, 2, 3);
+  checks = run_checks(config, work, session);
+  EXPECT_TRUE(trusted(checks)) << verdict_text(checks);
+  EXPECT_EQ(checks.size(), 5u);
+  // A stage that left its folder without a qa.json fails the verdict.
+  fs::create_directories(work / "optimize");
+  checks = run_checks(config, work, session);
+  EXPECT_FALSE(trusted(checks));
+  EXPECT_NE(verdict_text(checks).find("FAIL optimize: stage finished"), std::string::npos);
 }
 
 // ---- In a real browser. ----
