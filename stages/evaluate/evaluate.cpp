@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <array>
 #include <fstream>
+#include <set>
 #include <sstream>
 
 #include "io/json_artifact.hpp"
@@ -175,6 +176,7 @@ Evaluation run(const EvaluateConfig& config, StageContext& ctx) {
       ctx.qa.warn("no trajectory.tum under " + ctx.work.string() + ": nothing to evaluate");
   }
 
+  std::string rpe_unavailable;  // why no relative error fits: the reference path's, the same for every row
   for (const fs::path& file : ground_truth.empty() ? std::vector<fs::path>{} : files) {
     ctx.qa.input(file, "trajectory");
     Row row = evaluate_trajectory(ground_truth, io::read_tum(file), config, false, file);
@@ -187,11 +189,14 @@ Evaluation run(const EvaluateConfig& config, StageContext& ctx) {
     if (row.ate.alignment.degenerate)
       ctx.qa.warn(file.string() + ": the positions are (nearly) collinear; the alignment's "
                   "rotation about that line is arbitrary, so the per-axis and rotation columns are too");
-    if (!row.rpe.reason.empty()) ctx.qa.warn(file.string() + ": relative error: " + row.rpe.reason);
+    // Lengths that do not fit while shorter ones do are no warning (ate.json says which).
+    if (!row.rpe.available) rpe_unavailable = row.rpe.reason;
     log::info(strf("%s (%s): %zu frames, trans %.3f m, rot %.3f deg", row.name.c_str(),
                    row.folder.c_str(), row.matched_frames, row.ate.trans_m, row.ate.rot_deg));
     ev.rows.push_back(std::move(row));
   }
+
+  if (!rpe_unavailable.empty()) ctx.qa.warn("no relative error (RPE): " + rpe_unavailable);
 
   const json doc = to_json(ev);
   const fs::path json_path = ctx.out / "ate.json", md_path = ctx.out / "ate.md";
@@ -320,6 +325,7 @@ std::string table(const Evaluation& ev) {
   std::vector<std::vector<std::string>> rpe = {
       {"Approach", "frames", "path [m]", "segments", "rel. trans [%]", "rel. rot [deg/m]"}};
   std::string notes;
+  std::set<std::string> rpe_reasons;  // the reference path's: said once, not once per row
   for (const Row& r : ev.rows) {
     std::vector<std::string> cells = {r.name};
     for (double v : columns_of(r.ate)) cells.push_back(strf("%.3f", v));
@@ -328,7 +334,7 @@ std::string table(const Evaluation& ev) {
                    std::to_string(r.rpe.segments),
                    r.rpe.available ? strf("%.3f", r.rpe.trans_pct) : "n/a",
                    r.rpe.available ? strf("%.4f", r.rpe.rot_deg_per_m) : "n/a"});
-    if (!r.rpe.reason.empty()) notes += "- " + r.name + ": " + r.rpe.reason + "\n";
+    if (!r.rpe.reason.empty() && rpe_reasons.insert(r.rpe.reason).second) notes += "- " + r.rpe.reason + "\n";
     if (r.ate.alignment.degenerate)
       notes += "- " + r.name + ": the path is (nearly) a straight line: the alignment's rotation "
                "about it, hence roll/pitch/yaw, is ill-determined\n";
