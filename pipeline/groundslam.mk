@@ -16,8 +16,8 @@
 # Stages not built yet are skipped and named; the chain goes on with what
 # exists. Before any stage runs, every section is printed (and validated) and
 # the pre-flight check (groundslam-info --check) reads every scan's header.
-# A failing step writes "<exit code> <step>" to WORK/.failed (a stage's
-# message is in WORK/<stage>/error.txt) for scripts/show-results.
+# A failing step writes its exit code, its name and the file with its message
+# (a stage's WORK/<stage>/error.txt) to WORK/.failed for scripts/show-results.
 
 SHELL := /bin/bash
 .DELETE_ON_ERROR:
@@ -103,8 +103,9 @@ FINAL := $(RUNNABLE) $(if $(and $(HAS_GT),$(call built,evaluate)),evaluate) $(if
 done = $(WORK)/$(1)/qa.json
 COMMON = --session $(SESSION) --work $(WORK) --log-level $(LOG_LEVEL) $(if $(THREADS),--threads $(THREADS))
 
-# A failed step: its exit code and name for the summary, and make stops.
-failed = { rc=$$?; echo "$$rc $(1)" > $(WORK)/.failed; exit $$rc; }
+# A failed step: "<exit code><TAB><step><TAB><file with its message>" for
+# the summary, and make stops.
+failed = { rc=$$?; printf '%s\t%s\t%s\n' $$rc "$(1)" "$(2)" > $(WORK)/.failed; exit $$rc; }
 # The record of the last failure goes when a run starts (not in the
 # assemble-floors sub-make, which is part of the run).
 ifeq ($(MAKECMDGOALS),map)
@@ -127,14 +128,14 @@ $(WORK)/.config/%.yaml: FORCE | $(WORK)/.config
 	@$(BIN)/groundslam-$* --session $(SESSION) --work $(WORK) --config $(CONFIG) $(call sets,$*) --print-config \
 	    > $@.tmp.$$$$ 2> $@.err \
 	  && { cmp -s $@.tmp.$$$$ $@ && rm -f $@.tmp.$$$$ || mv -f $@.tmp.$$$$ $@; rm -f $@.err; } \
-	  || { rc=$$?; rm -f $@.tmp.$$$$; cat $@.err >&2; echo "$$rc config of $* ($@.err)" > $(WORK)/.failed; exit $$rc; }
+	  || { rc=$$?; rm -f $@.tmp.$$$$; cat $@.err >&2; (exit $$rc) || $(call failed,config of $*,$@.err); }
 
 # Every scan's header and size, the stamps, the sensor files: a bad file
 # stops the run here, before the odometry reads its way to it.
 preflight: config-check
 	@$(if $(call built,info),$(BIN)/groundslam-info --session $(SESSION) --check --log-level $(LOG_LEVEL) \
 	    2> $(WORK)/.preflight.err || { rc=$$?; cat $(WORK)/.preflight.err >&2; \
-	    echo "$$rc pre-flight ($(WORK)/.preflight.err)" > $(WORK)/.failed; exit $$rc; },\
+	    (exit $$rc) || $(call failed,pre-flight,$(WORK)/.preflight.err); },\
 	  echo "groundslam: pre-flight skipped (groundslam-info is not built)")
 
 $(WORK)/.config:
@@ -145,7 +146,7 @@ define stage_rule
 $(call done,$(1)): $(WORK)/.config/$(1).yaml $(BIN)/groundslam-$(1) $(SESSION_INDEX) \
     $(foreach r,$(reads.$(1)),$(if $(filter $(r),$(FINAL)),$(call done,$(r)))) | $(PREFLIGHT)
 	@echo "groundslam: running $(1)"
-	@$(BIN)/groundslam-$(1) $(COMMON) --config $(WORK)/.config/$(1).yaml || $$(call failed,$(1))
+	@$(BIN)/groundslam-$(1) $(COMMON) --config $(WORK)/.config/$(1).yaml || $$(call failed,$(1),$(WORK)/$(1)/error.txt)
 endef
 $(foreach s,$(filter-out assemble-map,$(FINAL)),$(eval $(call stage_rule,$(s))))
 
@@ -161,12 +162,13 @@ assemble_prereqs = $(WORK)/.config/assemble-map.yaml $(BIN)/groundslam-assemble-
 $(call done,assemble-map): $(assemble_prereqs) | $(PREFLIGHT)
 	@$(MAKE) --no-print-directory -s -f $(GS_MK) assemble-floors
 	@echo "groundslam: running assemble-map (site)"
-	@$(BIN)/groundslam-assemble-map $(COMMON) --config $(WORK)/.config/assemble-map.yaml || $(call failed,assemble-map)
+	@$(BIN)/groundslam-assemble-map $(COMMON) --config $(WORK)/.config/assemble-map.yaml \
+	  || $(call failed,assemble-map,$(WORK)/assemble-map/error.txt)
 
 .PHONY: assemble-floors
 assemble-floors: $(foreach k,$(floor_ids),$(WORK)/assemble-map/floor_$(k).qa.json)
 $(WORK)/assemble-map/floor_%.qa.json: $(assemble_prereqs)
 	@echo "groundslam: running assemble-map --floor $*"
 	@$(BIN)/groundslam-assemble-map $(COMMON) --config $(WORK)/.config/assemble-map.yaml --floor $* \
-	  || $(call failed,assemble-map --floor $*)
+	  || $(call failed,assemble-map --floor $*,$(WORK)/assemble-map/floor_$*.error.txt)
 endif
