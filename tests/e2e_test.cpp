@@ -10,6 +10,7 @@
 #include <set>
 #include <sstream>
 
+#include "io/session.hpp"
 #include "pipeline/files.hpp"
 #include "tests/testing.hpp"
 
@@ -35,11 +36,12 @@ struct MapRun {
   std::string out;
 };
 
-MapRun make_map(const fs::path& session, const fs::path& work, const fs::path& config) {
+MapRun make_map(const fs::path& session, const fs::path& work, const fs::path& config,
+             const std::string& set = "") {
   const std::string cmd = "make --no-print-directory -f " + (gs::testing::source_dir() / "pipeline/groundslam.mk").string() +
                           " map SESSION=" + session.string() + " WORK=" + work.string() +
                           " CONFIG=" + config.string() + " BIN=" + gs::testing::bin("x").parent_path().string() +
-                          " LOG_LEVEL=warn";
+                          " LOG_LEVEL=warn" + (set.empty() ? "" : " SET='" + set + "'");
   const auto r = run(cmd);
   return {r.exit_code, stages_run(r.out), r.out};
 }
@@ -140,6 +142,110 @@ TEST(EndToEnd, ConfigErrorStopsBeforeAnyStage) {
   EXPECT_NE(r.exit_code, 0);
   EXPECT_NE(r.out.find("no_such_key"), std::string::npos) << r.out;
   EXPECT_TRUE(r.ran.empty()) << r.out;
+}
+
+// The top-level `make map-only` (make map without the build step): the
+// chain, the summary, and the failing step's exit code.
+MapRun make_map_top(const fs::path& session, const fs::path& work, const std::string& set = "") {
+  const fs::path build = gs::testing::bin("x").parent_path().parent_path();
+  const std::string cmd = "make --no-print-directory -C " + gs::testing::source_dir().string() +
+                          " map-only SESSION=" + session.string() + " WORK=" + work.string() +
+                          " BUILD=" + build.string() + " LOG_LEVEL=warn" + (set.empty() ? "" : " SET='" + set + "'");
+  const auto r = run(cmd);
+  return {r.exit_code, stages_run(r.out), r.out};
+}
+
+// make's own exit code is 2 whatever failed; the plugin hands on the stage's.
+int expected_exit(int stage_code) {
+  const fs::path plugin = gs::testing::bin("x").parent_path().parent_path() / "lib" / "groundslam_make_exit.so";
+  return fs::exists(plugin) ? stage_code : 2;
+}
+
+bool chain_built() {
+  for (const char* s : {"info", "deskew", "odometry", "keyframe-export", "ground-fit", "associate", "optimize",
+                        "loop-close", "assemble-map", "evaluate", "report"})
+    if (!built(s)) return false;
+  return true;
+}
+
+// A scan truncated deep in the recording: the pre-flight stops the run before
+// any stage, make exits 3, and the summary names the file.
+TEST(EndToEnd, PreflightStopsATruncatedScanWithExit3) {
+  if (!built("info") || !built("odometry")) GTEST_SKIP() << "info or odometry is not built yet";
+  TempDir dir;
+  const fs::path session = gs::testing::write_box_session(dir.path(), 12);
+  const fs::path scan = session / "lidar" / "000010.pcd";
+  fs::resize_file(scan, fs::file_size(scan) - 100);
+  const auto r = make_map_top(session, dir / "work");
+  EXPECT_EQ(r.exit_code, expected_exit(3)) << r.out;
+  EXPECT_TRUE(r.ran.empty()) << r.out;  // not even deskew
+  EXPECT_NE(r.out.find("FAILED: pre-flight (exit 3)"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("000010.pcd: truncated"), std::string::npos) << r.out;
+  EXPECT_EQ(r.out.find("Entering directory"), std::string::npos) << r.out;
+}
+
+// --print-config runs the stage's own validation: an invalid value is exit 2
+// there, and through make, before any stage writes a thing.
+TEST(EndToEnd, PrintConfigRejectsAnInvalidValue) {
+  if (!built("odometry")) GTEST_SKIP() << "odometry is not built yet";
+  TempDir dir;
+  const fs::path session = gs::testing::write_box_session(dir.path(), 2);
+  const auto direct = run(gs::testing::bin("odometry").string() + " --session " + session.string() + " --work " +
+                          (dir / "w1").string() + " --set odometry.icp.max_iterations=-3 --print-config");
+  EXPECT_EQ(direct.exit_code, 2) << direct.out;
+  EXPECT_NE(direct.out.find("max_iterations"), std::string::npos) << direct.out;
+  EXPECT_FALSE(fs::exists(dir / "w1" / "odometry")) << direct.out;
+
+  const auto r = make_map_top(session, dir / "work", "odometry.icp.max_iterations=-3");
+  EXPECT_EQ(r.exit_code, expected_exit(2)) << r.out;
+  EXPECT_TRUE(r.ran.empty()) << r.out;
+  EXPECT_NE(r.out.find("FAILED: config of odometry (exit 2)"), std::string::npos) << r.out;
+  EXPECT_FALSE(fs::exists(dir / "work" / "odometry" / "config.yaml")) << r.out;
+}
+
+// A session that states three levels in a one-floor box: the verdict says not
+// to trust the map, in the report and in make map's summary; then SET reruns
+// exactly the stages of its sections.
+TEST(EndToEnd, VerdictFlagsARunBuiltToFailAndSetRerunsItsStages) {
+  if (!chain_built()) GTEST_SKIP() << "the whole chain is not built yet";
+  TempDir dir;
+  const fs::path session = gs::testing::write_box_session(dir.path(), 4);
+  auto meta = gs::io::read_session_meta(session / "session.yaml");
+  meta.levels = {{0, 0.0}, {1, 3.0}, {2, 6.0}};
+  gs::io::write_session_meta(session / "session.yaml", meta);
+  const fs::path work = dir / "work";
+
+  const auto first = make_map_top(session, work);
+  ASSERT_EQ(first.exit_code, expected_exit(4)) << first.out;  // every stage ran, the map is not to be trusted
+  EXPECT_TRUE(first.ran.count("report")) << first.out;
+  EXPECT_NE(first.out.find("verdict: not trusted"), std::string::npos) << first.out;
+  EXPECT_NE(first.out.find("FAIL associate: floors: "), std::string::npos) << first.out;
+  EXPECT_NE(first.out.find("floor(s) found, the session states 3 level(s)"), std::string::npos) << first.out;
+  EXPECT_NE(first.out.find("QA report: "), std::string::npos) << first.out;
+  EXPECT_NE(first.out.find("site:"), std::string::npos) << first.out;
+  const std::string html = gs::read_file(work / "report" / "index.html");
+  EXPECT_NE(html.find("Do not trust this map"), std::string::npos);
+  const auto qa = nlohmann::json::parse(gs::read_file(work / "report" / "qa.json"));
+  EXPECT_FALSE(qa["quality"]["trusted"].get<bool>());
+
+  // SET on the report's section reruns the report only; on evaluate's, evaluate and the report.
+  const auto report_only = make_map_top(session, work, "report.max_nis_per_dof=2.5");
+  ASSERT_EQ(report_only.exit_code, expected_exit(4)) << report_only.out;
+  EXPECT_EQ(report_only.ran, std::set<std::string>{"report"}) << report_only.out;
+  const auto same = make_map_top(session, work, "report.max_nis_per_dof=2.5");
+  EXPECT_TRUE(same.ran.empty()) << same.out;
+  const auto two = make_map_top(session, work, "report.max_nis_per_dof=2.5 evaluate.rpe_step_frames=5");
+  ASSERT_EQ(two.exit_code, expected_exit(4)) << two.out;
+  EXPECT_EQ(two.ran, (std::set<std::string>{"evaluate", "report"})) << two.out;
+  // Back to no SET: the same two again (their sections are back to CONFIG's).
+  const auto back = make_map_top(session, work);
+  EXPECT_EQ(back.ran, (std::set<std::string>{"evaluate", "report"})) << back.out;
+  EXPECT_EQ(back.out.find("Nothing to be done"), std::string::npos) << back.out;
+
+  // A SET for no stage is a usage error.
+  const auto typo = make_map_top(session, work, "odometri.icp.max_iterations=3");
+  EXPECT_NE(typo.exit_code, 0);
+  EXPECT_NE(typo.out.find("no stage named 'odometri'"), std::string::npos) << typo.out;
 }
 
 TEST(EndToEnd, MapsRunsEverySessionAndSummarizes) {
