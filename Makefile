@@ -59,7 +59,7 @@ test: build
 	@cd $(BUILD) && { ctest --output-on-failure -j$(JOBS) --timeout 1200 2>&1 | tee make-test.log; \
 	  rc=$${PIPESTATUS[0]}; skipped=$$(grep -c '(Skipped)' make-test.log); \
 	  if [ "$$skipped" -gt 0 ]; then echo; echo "make test: $$skipped test(s) skipped, not passed:"; \
-	    grep '(Skipped)' make-test.log | sed 's/^ */  /'; \
+	    grep '(Skipped)' make-test.log | sed 's/^[[:space:]]*/  /'; \
 	    [ -d $(ROOT)/../shared/data ] || echo "  (../shared/data is absent: the real-data tests skip; README.md, Status, says which claims rest on them)"; fi; \
 	  exit $$rc; }
 
