@@ -1249,7 +1249,7 @@ std::string Builder::build(std::vector<Flag>& flags) {
   const std::string ablation = ablation_section();
   std::string side_view;
   const std::string ground = section("ground", "Ground residual map", rasters_sections(side_view));
-  const std::string floors = section("floors", "Floors, side view", side_view);
+  const std::string floors = section("floors", "Floors: side views, and each floor from above", side_view);
   const std::string loops = loops_section();
   const std::string details = details_section();
   const std::string head = overview();

@@ -394,10 +394,15 @@ TEST(ReportStage, WritesThePageAndItsQa) {
   EXPECT_EQ(qa["stage"], "report");
   EXPECT_EQ(qa["counts"]["trajectories"], 4);  // ground truth, ICP-Odom*, ICP-Odom, Ground-Odom
   EXPECT_GE(qa["counts"]["plots"].get<int>(), 8);
-  // The thresholds crossed: the residual spikes, 30 % failed ground fits, floor 0's 0.14 m thick ground.
+  // The thresholds crossed: the residual spikes, 30 % failed ground fits, floor 0's 0.14 m thick
+  // ground, and loop-close's folder without a qa.json (the verdict's "stage finished").
   std::set<std::string> flagged;
   for (const auto& f : qa["quality"]["flags"]) flagged.insert(f["stage"].get<std::string>());
-  EXPECT_EQ(flagged, (std::set<std::string>{"odometry", "ground-fit", "assemble-map"}));
+  EXPECT_EQ(flagged, (std::set<std::string>{"odometry", "ground-fit", "assemble-map", "loop-close"}));
+  EXPECT_FALSE(qa["quality"]["trusted"].get<bool>());
+  EXPECT_NE(html.find("Do not trust this map"), std::string::npos);
+  EXPECT_NE(read(work / "report" / "verdict.txt").find("FAIL ground-fit: ground fits: no ground fit on 9 of 30"),
+            std::string::npos);
   for (const auto& [k, v] : qa["quality"]["sections"].items()) EXPECT_EQ(v, "shown") << k;
 }
 
