@@ -9,6 +9,10 @@ BIN := $(abspath $(BUILD))/bin
 ROOT := $(abspath .)
 DEMO ?= $(ROOT)/demo
 
+# Sub-makes do not announce their directories (make map prints the stages'
+# own lines and its summary only).
+MAKEFLAGS += --no-print-directory
+
 # $(groundslam-exit CODE): make exits with CODE (pipeline/make_exit.cpp);
 # absent until the first build, when a failed `make map` exits 2.
 MAKE_EXIT_PLUGIN := $(wildcard $(abspath $(BUILD))/lib/groundslam_make_exit.so)
@@ -78,8 +82,12 @@ map: map-only
 map-only: map-chain
 	@$(if $(MAP_EXIT:0=),$(groundslam-exit $(MAP_EXIT))exit $(MAP_EXIT))
 MAP_EXIT = $(firstword $(file <$(abspath $(WORK))/.exit))
+ifneq ($(filter map map-only map-chain,$(MAKECMDGOALS)),)
+  ifeq ($(and $(SESSION),$(WORK)),)
+    $(error usage: make map SESSION=DIR WORK=DIR [CONFIG=FILE] [SET="section.key=value ..."])
+  endif
+endif
 map-chain: $(if $(filter map,$(MAKECMDGOALS)),build)
-	@test -n "$(SESSION)" -a -n "$(WORK)" || { echo "usage: make map SESSION=DIR WORK=DIR [CONFIG=FILE] [SET=\"section.key=value ...\"]"; exit 2; }
 	@mkdir -p "$(WORK)"; rm -f "$(WORK)/.exit"; rc=0; \
 	  $(MAKE) --no-print-directory -f pipeline/groundslam.mk map SESSION="$(SESSION)" WORK="$(WORK)" \
 	    $(if $(CONFIG),CONFIG="$(CONFIG)") $(if $(SET),SET="$(SET)") BIN="$(BIN)" || rc=$$?; \
