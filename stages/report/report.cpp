@@ -1386,9 +1386,18 @@ void run(const ReportConfig& config, StageContext& ctx, const fs::path& session)
   const fs::path out = ctx.out / "index.html";
   write_file_atomic(out, html);
   ctx.qa.output(out);
-  // The verdict for make map's summary: the same checks as the page's.
+  // The verdict for make map's summary: the same checks as the page's, then
+  // the page's other thresholds crossed ("flag" lines: worth a look, not a verdict).
+  const std::vector<Check> checks = run_checks(config, ctx.work, s);
+  std::string text = verdict_text(checks);
+  for (const Flag& f : flags) {
+    const bool from_check = std::any_of(checks.begin(), checks.end(), [&](const Check& c) {
+      return !c.passed && f.stage == c.stage && f.message == c.name + ": " + c.figure;
+    });
+    if (!from_check) text += "flag " + f.stage + ": " + f.message + "\n";
+  }
   const fs::path verdict = ctx.out / "verdict.txt";
-  write_file_atomic(verdict, verdict_text(run_checks(config, ctx.work, s)));
+  write_file_atomic(verdict, text);
   ctx.qa.output(verdict);
 }
 

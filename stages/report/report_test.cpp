@@ -401,8 +401,9 @@ TEST(ReportStage, WritesThePageAndItsQa) {
   EXPECT_EQ(flagged, (std::set<std::string>{"odometry", "ground-fit", "assemble-map", "loop-close"}));
   EXPECT_FALSE(qa["quality"]["trusted"].get<bool>());
   EXPECT_NE(html.find("Do not trust this map"), std::string::npos);
-  EXPECT_NE(read(work / "report" / "verdict.txt").find("FAIL ground-fit: ground fits: no ground fit on 9 of 30"),
-            std::string::npos);
+  const std::string verdict = read(work / "report" / "verdict.txt");
+  EXPECT_NE(verdict.find("FAIL ground-fit: ground fits: no ground fit on 9 of 30"), std::string::npos) << verdict;
+  EXPECT_NE(verdict.find("\nflag assemble-map: floor 0: ground 0.140 m thick"), std::string::npos) << verdict;
   for (const auto& [k, v] : qa["quality"]["sections"].items()) EXPECT_EQ(v, "shown") << k;
 }
 

@@ -46,8 +46,10 @@ inline bool trusted(const std::vector<Check>& checks) {
   return true;
 }
 
-// WORK/report/verdict.txt: "verdict: trusted | not trusted (K of N checks
-// failed)", then one line per check: "FAIL|ok <stage>: <name>: <figure> [file]".
+// The head of WORK/report/verdict.txt: "verdict: trusted | not trusted (K of
+// N checks failed)", then one line per check: "FAIL|ok <stage>: <name>:
+// <figure> [file]". The report stage appends the page's other thresholds
+// crossed as "flag <stage>: <message>" lines.
 std::string verdict_text(const std::vector<Check>& checks);
 
 }  // namespace gs::report
