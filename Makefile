@@ -33,6 +33,7 @@ help:
 	@echo "  make map         map one session: SESSION=DIR WORK=DIR [CONFIG=FILE] [SET=...]; exit: the failing stage's code, 4 when the verdict fails"
 	@echo "  make map-only    make map without the build step"
 	@echo "  make maps        map every session under SESSIONS=DIR into OUT=DIR (-j parallel, -k past failures)"
+	@echo "  make maps-only   make maps without the build step"
 	@echo "  make bench       odometry speed and memory (BENCH_PRESET=garage|garage-small)"
 	@echo "  make ablation    the paper's four variants on SESSION into WORK (WORK/ablation.md)"
 	@echo "  make clean       remove BUILD"
@@ -42,11 +43,15 @@ help:
 	@echo "  WORK=DIR         the work dir: one folder per stage, WORK/report/index.html"
 	@echo "  CONFIG=FILE      YAML config, one section per stage (default: config/default.yaml, config/kitti.yaml for KITTI)"
 	@echo "  SET=\"s.k=v ...\"  override config keys (section = stage); reruns exactly the stages concerned"
-	@echo "  SESSIONS=DIR OUT=DIR  make maps' input and output folders"
-	@echo "  BUILD=DIR        build folder (default build)   BUILD_TYPE=Release|Debug|RelWithDebInfo"
+	@echo "  SESSIONS=DIR     make maps: the folder searched for sessions (session.yaml or times.txt, any depth)"
+	@echo "  OUT=DIR          make maps: one work dir per session, OUT/<session>/"
+	@echo "  BUILD=DIR        build folder (default build)"
+	@echo "  BUILD_TYPE=T     CMAKE_BUILD_TYPE of a new build folder (default Release)"
 	@echo "  JOBS=N           build and test jobs (default: the cores, nproc)"
-	@echo "  THREADS=N        threads per stage (default: all cores)   LOG_LEVEL=debug|info|warn|error|quiet"
-	@echo "  DEMO=DIR         make demo's folder (default demo/)   BENCH_PRESET=NAME  make bench's preset"
+	@echo "  THREADS=N        threads per stage (default: all cores)"
+	@echo "  LOG_LEVEL=L      the stages' log level: debug | info | warn | error | quiet (default info)"
+	@echo "  DEMO=DIR         make demo's folder (default demo/)"
+	@echo "  BENCH_PRESET=P   make bench's simulated preset (default garage)"
 
 deps:
 	@scripts/install-deps
