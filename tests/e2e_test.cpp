@@ -184,6 +184,28 @@ TEST(EndToEnd, PreflightStopsATruncatedScanWithExit3) {
   EXPECT_EQ(r.out.find("Entering directory"), std::string::npos) << r.out;
 }
 
+// A scan whose header and size are right but whose points are all NaN
+// passes the pre-flight and stops the odometry: make exits with its 3, and
+// the summary names the stage and carries its message (WORK/odometry/error.txt).
+TEST(EndToEnd, AFailingStagesExitCodeAndMessagePassThrough) {
+  if (!built("info") || !built("deskew") || !built("odometry")) GTEST_SKIP() << "info, deskew or odometry is not built yet";
+  TempDir dir;
+  const fs::path session = gs::testing::write_box_session(dir.path(), 4);
+  const fs::path scan = session / "lidar" / "000002.pcd";
+  std::string bytes = gs::read_file(scan);
+  const size_t data = bytes.find("DATA binary\n") + 12;
+  ASSERT_LT(data, bytes.size());
+  std::fill(bytes.begin() + long(data), bytes.end(), '\xff');  // every float a NaN
+  std::ofstream(scan, std::ios::binary) << bytes;
+  const auto r = make_map_top(session, dir / "work");
+  EXPECT_EQ(r.exit_code, expected_exit(3)) << r.out;
+  EXPECT_TRUE(r.ran.count("odometry")) << r.out;
+  EXPECT_FALSE(r.ran.count("keyframe-export")) << r.out;
+  EXPECT_NE(r.out.find("FAILED: odometry (exit 3)"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("exit 3: " + scan.string()), std::string::npos) << r.out;  // error.txt, in the summary
+  EXPECT_NE(r.out.find((dir / "work" / "odometry" / "error.txt").string()), std::string::npos) << r.out;
+}
+
 // --print-config runs the stage's own validation: an invalid value is exit 2
 // there, and through make, before any stage writes a thing.
 TEST(EndToEnd, PrintConfigRejectsAnInvalidValue) {
