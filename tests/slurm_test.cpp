@@ -225,33 +225,45 @@ TEST(Slurm, MapsOnASingleNodeCluster) {
   MiniSlurm slurm(dir / "slurm");
   if (const std::string why = slurm.start(); !why.empty()) GTEST_SKIP() << "Slurm could not start here: " << why;
 
-  // Three small garage sessions; c has a truncated scan. 110 scans of a
+  // Four small garage sessions: c has a scan of NaNs, which passes the
+  // pre-flight and stops c's odometry job; d a truncated scan, which the
+  // pre-flight stops on the submit host, before any job. 110 scans of a
   // third of the firings: the route's first floor is found from about 100
   // scans on (the ground is seen from 6.7 m ahead, and the route starts by
   // a ramp); the coarse map keeps assemble-map quick.
   const fs::path sessions = dir / "sessions";
-  for (const auto& [name, seed] : std::vector<std::pair<std::string, int>>{{"a", 1}, {"b", 2}, {"c", 3}}) {
+  for (const auto& [name, seed] : std::vector<std::pair<std::string, int>>{{"a", 1}, {"b", 2}, {"c", 3}, {"d", 4}}) {
     const auto r = run(gs::testing::bin("simulate").string() + " --preset garage-small --seed " + std::to_string(seed) +
                        " --set trajectory.max_scans=110 --set sensor.columns=300 --log-level warn --out " +
                        (sessions / name).string());
     ASSERT_EQ(r.exit_code, 0) << r.out;
   }
   const fs::path broken_scan = sessions / "c" / "lidar" / "000012.pcd";
-  ASSERT_TRUE(fs::exists(broken_scan));
-  fs::resize_file(broken_scan, fs::file_size(broken_scan) / 2);
+  std::string bytes = gs::read_file(broken_scan);
+  const size_t data = bytes.find("DATA binary\n") + 12;
+  ASSERT_LT(data, bytes.size()) << broken_scan;
+  std::fill(bytes.begin() + long(data), bytes.end(), '\xff');  // every float a NaN, the size unchanged
+  std::ofstream(broken_scan, std::ios::binary) << bytes;
+  const fs::path truncated_scan = sessions / "d" / "lidar" / "000012.pcd";
+  ASSERT_TRUE(fs::exists(truncated_scan));
+  fs::resize_file(truncated_scan, fs::file_size(truncated_scan) / 2);
   std::ofstream(dir / "config.yaml") << "assemble-map:\n  voxel_m: 0.2\n  octree_resolution_m: 0.4\n  max_ray_m: 15.0\n";
 
   int local_rc = 0, slurm_rc = 0;
   const std::string local = make_maps(sessions, dir / "local", "local", &local_rc);
   EXPECT_NE(local_rc, 0) << local;
   const std::string first = make_maps(sessions, dir / "slurm-out", "slurm", &slurm_rc);
-  EXPECT_NE(slurm_rc, 0) << first;  // c failed
+  EXPECT_NE(slurm_rc, 0) << first;  // c and d failed
   EXPECT_NE(first.find("  a: ok"), std::string::npos) << first;
   EXPECT_NE(first.find("  b: ok"), std::string::npos) << first;
   EXPECT_NE(first.find("ATE"), std::string::npos) << first;
   const std::regex c_failed("  c: FAILED \\(exit [0-9]+, [0-9]+ s\\) in [a-z-]+: [^\n]*" + broken_scan.string() +
                             "[^\n]*\\[" + (dir / "slurm-out" / "c" / "logs").string() + "/[a-z-]+\\.log\\]");
   EXPECT_TRUE(std::regex_search(first, c_failed)) << first;
+  const std::regex d_failed("  d: FAILED \\(exit 3, [0-9]+ s\\) in pre-flight: [^\n]*" + truncated_scan.string() +
+                            "[^\n]*\\[" + (dir / "slurm-out" / "d" / "logs" / "plan.log").string() + "\\]");
+  EXPECT_TRUE(std::regex_search(first, d_failed)) << first;
+  EXPECT_TRUE(submitted(dir / "slurm-out" / "d").empty()) << first;
   for (const char* s : {"a", "b"}) {
     EXPECT_TRUE(submitted(dir / "slurm-out" / s).count("assemble-map-floor")) << s;  // the floors as an array
     EXPECT_TRUE(fs::exists(dir / "slurm-out" / s / "logs" / "report.log")) << s;
@@ -270,6 +282,8 @@ TEST(Slurm, MapsOnASingleNodeCluster) {
   // c is not done: submitted again, from the stage that failed on.
   EXPECT_FALSE(submitted(dir / "slurm-out" / "c").count("deskew")) << again;
   EXPECT_TRUE(submitted(dir / "slurm-out" / "c").count("odometry")) << again;
+  EXPECT_TRUE(submitted(dir / "slurm-out" / "d").empty()) << again;  // the pre-flight stops it again
+  EXPECT_NE(again.find("groundslam: d: not submitted"), std::string::npos) << again;
   // The names squeue shows: gs:<session>:<stage>.
   std::ifstream jobs(dir / "slurm-out" / "a" / "logs" / "jobs");
   std::string stage, id;
