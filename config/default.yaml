@@ -5,7 +5,7 @@
 simulate:
   seed: 1  # random seed (cars, beam errors, noise); --seed overrides
   world:  # the site
-    site: "garage"  # garage | campus
+    site: "garage"  # garage | garage-helix | warehouse | campus
     levels: 3  # garage levels, 0 on top, driven downwards
     level_height_m: 3.0  # floor-to-floor height [m]
     slab_thickness_m: 0.3  # floor / ceiling slab thickness [m]
@@ -15,9 +15,12 @@ simulate:
     campus_hill_height_m: 3.0  # campus: height of the road's crest [m]
     campus_hill_length_m: 80.0  # campus: length of the gradually sloped section [m]
     campus_buildings: 24  # campus: number of box buildings
+    level_heights_m: []  # garage-helix: floor-to-floor height of each pair of levels, top down; empty: level_height_m
+    warehouse_split_m: 1.2  # warehouse: height of the upper floor above the lower [m]
   sensor:  # the LiDAR
     beams: 64  # number of beams (rings)
-    vertical_angles_deg: []  # nominal beam elevations; empty: uniform over the fov
+    layout: "uniform"  # uniform over the fov | hdl64: two blocks of 32 (+2..-8.33 deg, -8.83..-24.33 deg)
+    vertical_angles_deg: []  # nominal beam elevations; empty: from the layout
     fov_up_deg: 2.0  # elevation of the top beam when uniform [deg]
     fov_down_deg: -24.8  # elevation of the bottom beam when uniform [deg]
     columns: 1800  # firings per revolution
@@ -27,6 +30,7 @@ simulate:
     spin: "ccw"  # ccw | cw seen from above
     start_azimuth_deg: 180.0  # azimuth of a sweep's first firing [deg]
     motion_distortion: true  # each firing from the pose at its own time
+    point_time: true  # write per-point time t (false: raw sweeps without t, like KITTI raw)
     mount_xyz_m: [1.2, 0.0, 1.8]  # LiDAR origin in the base frame [m]
     mount_rpy_deg: [0.0, 0.0, 0.0]  # LiDAR roll, pitch, yaw on the base [deg]
   errors:  # the LiDAR's errors
@@ -41,6 +45,8 @@ simulate:
     elevation_spread_deg: 0.05  # 1 sigma per-beam true - reported elevation [deg]
     dropout_grazing: 0.5  # dropout probability at grazing incidence
     dropout_power: 4.0  # dropout probability = grazing*(a/90deg)^power
+    dropout_random: 0.0  # extra dropout probability of any return (rain, dark targets)
+    azimuth_spread_deg: 0.0  # 1 sigma per-beam true - reported azimuth [deg]
   trajectory:  # the route and its timing
     speed_mps: 4.0  # cruising speed in the aisles [m/s]
     ramp_speed_mps: 3.0  # speed on ramps [m/s]
@@ -48,15 +54,25 @@ simulate:
     accel_mps2: 0.8  # speed changes at most this fast [m/s^2]
     corner_speed: 0.5  # speed through a 90 deg turn, relative to the aisle speed
     still_s: 2.0  # standing still at the start and the end [s]
+    start_still_s: -1.0  # standing still at the start [s]; -1: still_s; 0: the first scan already at cruise speed
+    stops: 0  # stops in the middle of the drive (a vehicle waiting at a barrier)
+    stop_s: 6.0  # length of each stop [s]
     loop_each_level: true  # garage: a loop on every level (false: the shortest route)
     max_scans: 0  # simulate only the first N scans (0: the whole route)
   imu:  # the IMU
-    enabled: true  # write imu.csv
+    enabled: true  # write imu.csv (the session's imu.present)
     rate_hz: 100.0  # sample rate [Hz]
+    grade: "custom"  # custom: the terms below | ideal | tactical | industrial | consumer (replaces them)
     gyro_noise: 0.002  # 1 sigma white noise per sample [rad/s]
     accel_noise: 0.02  # 1 sigma white noise per sample [m/s^2]
     gyro_bias: 0.001  # 1 sigma of the constant per-axis bias [rad/s]
     accel_bias: 0.02  # 1 sigma of the constant per-axis bias [m/s^2]
+    gyro_bias_walk: 0.0  # bias random walk [rad/s/sqrt(s)]
+    accel_bias_walk: 0.0  # bias random walk [m/s^2/sqrt(s)]
+    scale_factor_sigma: 0.0  # 1 sigma per-axis scale-factor error (fraction)
+    misalignment_sigma_deg: 0.0  # 1 sigma axis misalignment (non-orthogonality) [deg]
+    g_sensitivity: 0.0  # gyro bias per unit of specific force [rad/s per m/s^2]
+    time_offset_s: 0.0  # IMU clock - LiDAR clock: the truth at t is stamped t + offset [s]
     mount_xyz_m: [0.4, 0.1, 0.5]  # IMU origin in the base frame [m]
     mount_rpy_deg: [0.0, 0.0, 90.0]  # IMU roll, pitch, yaw on the base [deg]
   wheel:  # wheel odometry
@@ -64,6 +80,14 @@ simulate:
     rate_hz: 100.0  # sample rate [Hz]
     scale_error: 0.01  # measured = (1 + scale_error) * true + noise
     noise_mps: 0.02  # 1 sigma white noise per sample [m/s]
+    slip_events: 0  # wheel slip windows: at start-up, then at the foot of each ramp
+    slip_s: 1.5  # length of a slip window [s]
+    slip_ratio: 0.3  # reading = (1 + slip_ratio) * reading within a window (spinning wheels)
+    quantum_mps: 0.0  # readings rounded to multiples of this (encoder resolution) [m/s]; 0: none
+  vehicle:  # vibration and suspension
+    vibration_deg: 0.0  # RMS roll and pitch vibration (engine, rough floor) [deg]
+    vibration_hz: 12.0  # main vibration frequency [Hz]
+    suspension_deg_per_mps2: 0.0  # body pitch per m/s^2 of longitudinal and roll per m/s^2 of lateral acceleration [deg]
 
 deskew:
   mode: "auto"  # auto | imu | cv | off (auto: imu with IMU or wheel data, off for deskewed scans, cv otherwise)
