@@ -19,6 +19,26 @@ set(CMAKE_POSITION_INDEPENDENT_CODE ON)
 
 option(GROUNDSLAM_BUILD_TESTS "Build the unit and end-to-end tests" ON)
 option(GROUNDSLAM_BUILD_BENCH "Build the benchmarks" ON)
+option(GROUNDSLAM_SANITIZE "Build everything with AddressSanitizer and UBSan (make sanitize)" OFF)
+option(GROUNDSLAM_FUZZ "Also build the libFuzzer targets of tests/fuzz (clang; implies GROUNDSLAM_SANITIZE)" OFF)
+
+if(GROUNDSLAM_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
+    message(FATAL_ERROR "GROUNDSLAM_FUZZ needs clang (libFuzzer): configure with -DCMAKE_CXX_COMPILER=clang++")
+  endif()
+  set(GROUNDSLAM_SANITIZE ON)
+  add_compile_options(-fsanitize=fuzzer-no-link)
+endif()
+if(GROUNDSLAM_SANITIZE)
+  add_compile_options(-fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer -g1)
+  add_link_options(-fsanitize=address,undefined)
+  # Eigen switches to its own aligned allocator under ASan (it cannot know
+  # ASan's malloc aligns), while Debian's Ceres, built without ASan, uses
+  # malloc/free for the same Eigen objects: memory allocated on one side
+  # is freed on the other. glibc's and ASan's malloc both align to 16 bytes,
+  # Eigen's alignment here (SSE2), so Eigen is told so and both sides agree.
+  add_compile_definitions(EIGEN_MALLOC_ALREADY_ALIGNED=1)
+endif()
 
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(yaml-cpp REQUIRED)
@@ -67,4 +87,7 @@ add_subdirectory(io)
 add_subdirectory(stages)
 if(GROUNDSLAM_BUILD_TESTS)
   add_subdirectory(tests)
+endif()
+if(GROUNDSLAM_FUZZ)
+  add_subdirectory(tests/fuzz)
 endif()

@@ -60,3 +60,18 @@ ablation: build
 
 clean:
 	rm -rf $(BUILD)
+
+# The readers under libFuzzer with ASan + UBSan (clang; scripts/install-deps
+# --fuzz): every target FUZZ_SECONDS, the corpus and crashes in
+# $(SAN_BUILD)/fuzz-corpus and fuzz-crashes. FUZZ_TARGETS: a subset.
+# `make sanitize`: the readers', writers' and solver's tests under ASan + UBSan.
+SAN_BUILD ?= build-san
+FUZZ_SECONDS ?= 120
+FUZZ_TARGETS ?=
+.PHONY: fuzz sanitize
+fuzz:
+	@scripts/install-deps --fuzz
+	@JOBS=$(JOBS) scripts/sanitizers fuzz $(SAN_BUILD) $(FUZZ_SECONDS) $(FUZZ_TARGETS)
+sanitize:
+	@scripts/install-deps --fuzz
+	@JOBS=$(JOBS) scripts/sanitizers test $(SAN_BUILD)

@@ -12,4 +12,4 @@ target_include_directories(groundslam_io PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(groundslam_io PUBLIC groundslam_pipeline)
 groundslam_warnings(groundslam_io)
 
-groundslam_test(io_test SOURCES io_test.cpp LIBS groundslam_io)
+groundslam_test(io_test SOURCES io_test.cpp readers_regression_test.cpp LIBS groundslam_io)

@@ -413,12 +413,15 @@ TEST(Pcd, HeaderPointsDisagreeingWithWidthTimesHeightIsAnError) {
   EXPECT_INPUT_ERROR(io::read_pcd(dir / "lies.pcd"), dir / "lies.pcd", "lies about its point count");
 }
 
-TEST(Pcd, HeaderClaimingFewerPointsThanTheDataHoldsIsAnError) {
+TEST(Pcd, DataBeyondTheDeclaredPointsIsIgnored) {
+  // PCL's writer pads its binary data; the declared points are what is read.
   TempDir dir;
   std::string s = xyz_header(2, "binary");
-  for (int k = 0; k < 5; ++k) append_raw(s, 1.f, 2.f, 3.f);
-  write_text(dir / "lies.pcd", s);
-  EXPECT_INPUT_ERROR(io::read_pcd(dir / "lies.pcd"), dir / "lies.pcd", "lies about its point count");
+  for (int k = 0; k < 5; ++k) append_raw(s, 1.f, 2.f, float(k));
+  write_text(dir / "pad.pcd", s);
+  const PointCloud c = io::read_pcd(dir / "pad.pcd");
+  ASSERT_EQ(c.size(), 2u);
+  EXPECT_EQ(c.xyz[1].z(), 1.f);
 }
 
 TEST(Pcd, ToleratesALineBreakAfterBinaryData) {

@@ -6,6 +6,8 @@
 #include <nlohmann/json.hpp>
 #include <string>
 
+#include "pipeline/json_int.hpp"  // gs::json_int, gs::json_ints: range-checked integer fields
+
 namespace gs::io {
 
 // Reads a JSON artifact and checks its schema name and version; InputError

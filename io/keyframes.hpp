@@ -100,8 +100,8 @@ inline Keyframes read_keyframes(const std::filesystem::path& file) {
   try {
     for (const auto& k : doc.at("keyframes")) {
       Keyframe kf;
-      kf.id = k.at("id").get<int>();
-      kf.scan = k.at("scan").get<int>();
+      kf.id = json_int(k, "id", file, "key-frame " + std::to_string(out.keyframes.size()), 0);
+      kf.scan = json_int(k, "scan", file, "key-frame " + std::to_string(kf.id), 0);
       kf.stamp = k.at("stamp").get<double>();
       kf.T_world_kf = pose_from_json(k.at("T_world_kf"), file, "key-frame " + std::to_string(kf.id));
       if (kf.id != int(out.keyframes.size()))
@@ -110,8 +110,8 @@ inline Keyframes read_keyframes(const std::filesystem::path& file) {
     }
     for (const auto& e : doc.at("edges")) {
       KeyframeEdge edge;
-      edge.from = e.at("from").get<int>();
-      edge.to = e.at("to").get<int>();
+      edge.from = json_int(e, "from", file, "edge " + std::to_string(out.edges.size()), 0);
+      edge.to = json_int(e, "to", file, "edge " + std::to_string(out.edges.size()), 0);
       const std::string where = "edge " + std::to_string(edge.from) + "->" + std::to_string(edge.to);
       if (edge.from < 0 || edge.to < 0 || edge.from >= int(out.keyframes.size()) ||
           edge.to >= int(out.keyframes.size()))

@@ -1,6 +1,7 @@
 #include "io/pcd.hpp"
 
 #include <algorithm>
+#include <atomic>
 #include <charconv>
 #include <cstdint>
 #include <cmath>
@@ -13,6 +14,7 @@
 #include "io/text.hpp"
 #include "pipeline/errors.hpp"
 #include "pipeline/files.hpp"
+#include "pipeline/log.hpp"
 
 // Binary PCD, PLY and KITTI .bin are read in the host's byte order, which is
 // little-endian on every machine this project targets (x86-64, aarch64).
@@ -151,8 +153,9 @@ std::vector<uint16_t> to_ring(const std::vector<double>& v, const fs::path& path
 PointCloud columns_from_binary(const std::vector<Field>& fields, const ColumnPlan& plan,
                                const Layout& layout, size_t n, const fs::path& path) {
   PointCloud cloud;
+  if (n == 0) return cloud;  // no values to gather (and no pointer arithmetic on empty buffers)
   cloud.xyz.resize(n);
-  float* xyz = n ? cloud.xyz[0].data() : nullptr;
+  float* xyz = cloud.xyz[0].data();
   const int axes[3] = {plan.x, plan.y, plan.z};
   for (int a = 0; a < 3; ++a) {
     const int i = axes[a];
@@ -419,6 +422,17 @@ PointCloud read_pcd_ascii(const PcdHeader& h, const ColumnPlan& plan, const std:
   return cloud;
 }
 
+// One warning per process (a stage run), naming the first such file; later
+// files are ignored silently. A line break after the data is not reported.
+void note_trailing_bytes(const fs::path& path, std::string_view tail, size_t points,
+                         size_t record_size) {
+  static std::atomic<bool> reported{false};
+  if (tail.find_first_not_of("\r\n") == std::string_view::npos || reported.exchange(true)) return;
+  log::warn(format("%s: %zu bytes after the declared data (POINTS %zu of %zu bytes), ignored as "
+                   "PCL's writer pads its files; further files like it are not reported",
+                   path.c_str(), tail.size(), points, record_size));
+}
+
 PointCloud read_pcd_binary(const PcdHeader& h, const ColumnPlan& plan, const std::string& bytes,
                            const fs::path& path) {
   const size_t have = bytes.size() - h.data_offset;
@@ -431,16 +445,12 @@ PointCloud read_pcd_binary(const PcdHeader& h, const ColumnPlan& plan, const std
     throw InputError(path, format("truncated: POINTS %zu of %zu bytes need %zu bytes of data, the "
                                   "file holds %zu",
                                   h.points, h.record_size, need, have));
-  // A line break some writers append after the data is no point; anything
-  // else beyond the declared points means the header does not describe the data.
-  const std::string_view tail(bytes.data() + h.data_offset + need, have - need);
-  const bool only_line_break = tail.size() < h.record_size &&
-                               tail.find_first_not_of("\r\n") == std::string_view::npos;
-  if (have > need && !only_line_break)
-    throw InputError(path, format("header lies about its point count: POINTS %zu of %zu bytes "
-                                  "need %zu bytes of data, the file holds %zu (%.1f points)",
-                                  h.points, h.record_size, need, have,
-                                  double(have) / double(h.record_size)));
+  // PCL's writer pads the data after the last point (its mmap'd file is
+  // rounded up); the declared points are read and the rest ignored, with one
+  // warning per run. Fewer bytes than declared stay an error (above).
+  if (have > need)
+    note_trailing_bytes(path, std::string_view(bytes).substr(h.data_offset + need), h.points,
+                        h.record_size);
   Layout layout;
   const char* data = bytes.data() + h.data_offset;
   for (const Field& f : h.fields) {
@@ -449,6 +459,8 @@ PointCloud read_pcd_binary(const PcdHeader& h, const ColumnPlan& plan, const std
   }
   return columns_from_binary(h.fields, plan, layout, h.points, path);
 }
+
+constexpr size_t kLzfMaxExpansion = 88;
 
 PointCloud read_pcd_compressed(const PcdHeader& h, const ColumnPlan& plan,
                                const std::string& bytes, const fs::path& path,
@@ -473,6 +485,15 @@ PointCloud read_pcd_compressed(const PcdHeader& h, const ColumnPlan& plan,
   if (have - 8 < compressed)
     throw InputError(path, format("truncated: compressed block of %u bytes, the file holds %zu",
                                   compressed, have - 8));
+  // LZF's longest reference (3 bytes) yields 264 bytes: a block cannot
+  // expand more than 88 times, so a header asking for more lies, and is
+  // refused before the buffer is allocated.
+  if ((need + kLzfMaxExpansion - 1) / kLzfMaxExpansion > compressed)
+    throw InputError(path, format("header lies about its point count: POINTS %zu of %zu bytes "
+                                  "need %zu bytes, more than a compressed block of %u bytes can "
+                                  "hold (LZF expands at most %zu times)",
+                                  h.points, h.record_size, need, compressed, kLzfMaxExpansion));
+  if (need == 0) return {};
   buffer.resize(need);
   const auto* in = reinterpret_cast<const uint8_t*>(bytes.data() + h.data_offset + 8);
   if (!detail::lzf_decompress(in, compressed, buffer.data(), need))
@@ -738,8 +759,16 @@ PointCloud read_ply(const fs::path& path, CloudReadStats* stats) {
     }
     if (e.has_list && !ascii)
       throw InputError(path, "element '" + e.name + "' before the vertices has list properties");
-    skip_bytes += e.count * e.record_size;
-    skip_lines += e.count;
+    if (!ascii) {
+      // Checked against the file's size before any sum can overflow.
+      const size_t have = bytes.size() - std::min(pos, bytes.size());
+      if (e.record_size && e.count > (have - std::min(skip_bytes, have)) / e.record_size)
+        throw InputError(path, format("truncated: element '%s' of %zu records of %zu bytes needs "
+                                      "more than the %zu bytes the file holds",
+                                      e.name.c_str(), e.count, e.record_size, have));
+      skip_bytes += e.count * e.record_size;
+    }
+    skip_lines = std::min(skip_lines, SIZE_MAX - e.count) + e.count;  // saturates
   }
   if (!vertex) throw InputError(path, "PLY file has no vertex element");
   if (vertex->has_list) throw InputError(path, "vertex element has list properties");
@@ -750,7 +779,7 @@ PointCloud read_ply(const fs::path& path, CloudReadStats* stats) {
   PointCloud cloud;
   if (!ascii) {
     const size_t have = bytes.size() - std::min(pos, bytes.size());
-    if (n > have / vertex->record_size)
+    if (n > (have - skip_bytes) / vertex->record_size)
       throw InputError(path, format("truncated: %zu vertices of %zu bytes need more than the %zu "
                                     "bytes the file holds",
                                     n, vertex->record_size, have));

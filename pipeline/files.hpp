@@ -29,8 +29,16 @@ class AtomicFile {
   bool committed_ = false;
 };
 
-// Writes `content` to `path` atomically.
+// Creates `dir` and its parents; InputError naming it and the system's
+// reason (e.g. Permission denied) when it cannot.
+void create_folder(const std::filesystem::path& dir);
+// Writes `content` to `path` atomically. A folder or file the system refuses
+// is an InputError (exit 3) naming it and the system's reason.
+
 void write_file_atomic(const std::filesystem::path& path, const std::string& content);
+// Removes the temporaries `*.tmp.<pid>` under `dir` that a killed run left:
+// those whose pid is no running process. Returns how many.
+size_t remove_stale_temporaries(const std::filesystem::path& dir);
 // Reads a whole file; InputError naming the file when it cannot be read.
 std::string read_file(const std::filesystem::path& path);
 

@@ -1,6 +1,9 @@
 #include "pipeline/files.hpp"
 
 #include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <fstream>
 
 #include "pipeline/errors.hpp"
 #include "pipeline/qa.hpp"
@@ -72,4 +75,50 @@ TEST(Qa, RecordsInputsAndValidatesAgainstSchema) {
   EXPECT_EQ(gs::testing::schema_errors(full, "qa.schema.json"), "");
   full.erase("timing");
   EXPECT_NE(gs::testing::schema_errors(full, "qa.schema.json"), "");
+}
+
+TEST(Files, StaleTemporariesOfDeadProcessesAreRemovedLiveOnesKept) {
+  gs::testing::TempDir dir;
+  // A pid that is no process: past the kernel's pid_max (at most 2^22).
+  const std::string dead = std::to_string((1 << 22) + 17);
+  const std::string alive = std::to_string(::getppid());
+  gs::write_file_atomic(dir / "map.pcd", "done");
+  std::ofstream(dir / ("map.pcd.tmp." + dead)) << "partial";
+  fs::create_directories(dir / "sub");
+  std::ofstream(dir / "sub" / ("kf_000001.pcd.tmp." + dead)) << "partial";
+  std::ofstream(dir / ("qa.json.tmp." + alive)) << "a concurrent run";
+  std::ofstream(dir / "notes.tmp.txt") << "not ours";
+  EXPECT_EQ(gs::remove_stale_temporaries(dir.path()), 2u);
+  EXPECT_FALSE(fs::exists(dir / ("map.pcd.tmp." + dead)));
+  EXPECT_FALSE(fs::exists(dir / "sub" / ("kf_000001.pcd.tmp." + dead)));
+  EXPECT_TRUE(fs::exists(dir / ("qa.json.tmp." + alive)));
+  EXPECT_TRUE(fs::exists(dir / "notes.tmp.txt"));
+  EXPECT_TRUE(fs::exists(dir / "map.pcd"));
+}
+
+TEST(Files, AFolderThatCannotBeCreatedIsAnInputErrorWithTheSystemsReason) {
+  gs::testing::TempDir dir;
+  gs::write_file_atomic(dir / "file", "x");
+  try {
+    gs::write_file_atomic(dir / "file" / "out.txt", "hello");  // a file where a folder should be
+    FAIL() << "no error";
+  } catch (const gs::InputError& e) {
+    EXPECT_NE(std::string(e.what()).find((dir / "file").string()), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("cannot create the folder: "), std::string::npos) << e.what();
+  }
+}
+
+TEST(Files, AFolderWithoutWritePermissionIsAnInputErrorSayingSo) {
+  if (::geteuid() == 0) GTEST_SKIP() << "running as root, which may write any folder: permission test skipped";
+  gs::testing::TempDir dir;
+  fs::create_directories(dir / "ro");
+  fs::permissions(dir / "ro", fs::perms::owner_read | fs::perms::owner_exec);
+  try {
+    gs::write_file_atomic(dir / "ro" / "out.txt", "hello");
+    ADD_FAILURE() << "no error";
+  } catch (const gs::InputError& e) {
+    EXPECT_NE(std::string(e.what()).find((dir / "ro").string()), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("Permission denied"), std::string::npos) << e.what();
+  }
+  fs::permissions(dir / "ro", fs::perms::owner_all);
 }

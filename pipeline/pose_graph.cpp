@@ -14,6 +14,7 @@
 #include <stdexcept>
 
 #include "pipeline/errors.hpp"
+#include "pipeline/json_int.hpp"
 #include "pipeline/plane.hpp"
 
 namespace gs::pose_graph {
@@ -1162,8 +1163,8 @@ std::vector<RelativeEdge> edges_from(const nlohmann::json& a, const std::filesys
   std::vector<RelativeEdge> out;
   for (const auto& e : a) {
     RelativeEdge edge;
-    edge.from = e.at("from").get<int>();
-    edge.to = e.at("to").get<int>();
+    edge.from = json_int(e, "from", file, kind + " edge " + std::to_string(out.size()));
+    edge.to = json_int(e, "to", file, kind + " edge " + std::to_string(out.size()));
     const std::string where = kind + " edge " + std::to_string(edge.from) + "->" + std::to_string(edge.to);
     edge.T_from_to = pose_from(e.at("T_from_to"), file, where);
     edge.cov = mat_from<6, 6>(e.at("cov"), file, where + " cov");
@@ -1229,14 +1230,14 @@ Graph graph_from_json(const nlohmann::json& j, const std::filesystem::path& file
     g.loops = edges_from(j.at("loops"), file, "loop");
     for (const auto& l : j.at("landmarks")) {
       PlaneLandmark lm;
-      lm.id = l.at("id").get<int>();
-      lm.anchor = l.at("anchor").get<int>();
-      lm.floor = l.at("floor").get<int>();
+      lm.id = json_int(l, "id", file, "landmark " + std::to_string(g.landmarks.size()));
       const std::string where = "landmark " + std::to_string(lm.id);
+      lm.anchor = json_int(l, "anchor", file, where);
+      lm.floor = json_int(l, "floor", file, where);
       lm.cp_anchor = mat_from<3, 1>(l.at("cp_anchor"), file, where + " cp_anchor");
       for (const auto& o : l.at("observations")) {
         PlaneObservation ob;
-        ob.keyframe = o.at("keyframe").get<int>();
+        ob.keyframe = json_int(o, "keyframe", file, where);
         ob.cp_kf = mat_from<3, 1>(o.at("cp_kf"), file, where + " cp_kf");
         ob.cov = mat_from<3, 3>(o.at("cov"), file, where + " cov");
         lm.observations.push_back(ob);
@@ -1246,7 +1247,7 @@ Graph graph_from_json(const nlohmann::json& j, const std::filesystem::path& file
     if (j.contains("tilts"))
       for (const auto& t : j.at("tilts")) {
         TiltObservation o;
-        o.keyframe = t.at("keyframe").get<int>();
+        o.keyframe = json_int(t, "keyframe", file, "tilt prior");
         o.up_kf = mat_from<3, 1>(t.at("up_kf"), file, "tilt prior up_kf");
         o.up_world = mat_from<3, 1>(t.at("up_world"), file, "tilt prior up_world");
         o.sigma_rad = t.at("sigma_deg").get<double>() / kRadToDeg;

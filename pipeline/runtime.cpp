@@ -106,10 +106,14 @@ int run_stage(int argc, char** argv, const StageSpec& spec, const ConfigHooks& h
     if (spec.needs_work) {
       ctx.work = fs::absolute(work).lexically_normal();
       ctx.out = ctx.work / spec.name;
-      fs::create_directories(ctx.out);
+      create_folder(ctx.out);
+      if (const size_t stale = remove_stale_temporaries(ctx.out))
+        log::info(strf("removed %zu temporary file(s) a killed run left in %s", stale, ctx.out.c_str()));
       qa_path = ctx.artifact("qa.json");
       // The QA file is the stage's done-marker: gone until this run succeeds.
-      fs::remove(qa_path);
+      std::error_code ec;
+      fs::remove(qa_path, ec);
+      if (ec) throw InputError(qa_path, "cannot remove the previous run's QA file: " + ec.message());
       write_file_atomic(ctx.artifact("config.yaml"), hooks.yaml());
     }
     ctx.qa.doc()["started_at"] = utc_now();
@@ -134,6 +138,14 @@ int run_stage(int argc, char** argv, const StageSpec& spec, const ConfigHooks& h
   } catch (const InputError& e) {
     log::error(e.what());
     return kExitBadInput;
+  } catch (const fs::filesystem_error& e) {
+    // The system refused a file operation: permissions, a read-only or full
+    // disk are the environment's problem (exit 3), anything else ours.
+    const std::errc c = std::errc(e.code().value());
+    const bool environment = c == std::errc::permission_denied || c == std::errc::read_only_file_system ||
+                             c == std::errc::no_space_on_device || c == std::errc::operation_not_permitted;
+    log::error(std::string(environment ? "" : "internal error: ") + e.what());
+    return environment ? kExitBadInput : kExitInternal;
   } catch (const std::exception& e) {
     log::error(std::string("internal error: ") + e.what());
     return kExitInternal;

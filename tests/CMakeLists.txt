@@ -11,6 +11,10 @@ groundslam_test(e2e_test SOURCES e2e_test.cpp LIBS groundslam_io)
 # PCLConfig.cmake drags in VTK, whose targets fail to configure without MPI.
 pkg_check_modules(PCL_IO QUIET IMPORTED_TARGET pcl_io)
 find_package(octomap QUIET)
+# io::read_pcd against PCL's own writer (PCL only in that translation unit).
+if(PCL_IO_FOUND)
+  groundslam_test(pcl_pcd_test SOURCES pcl_pcd_test.cpp LIBS groundslam_io PkgConfig::PCL_IO)
+endif()
 if(PCL_IO_FOUND AND octomap_FOUND)
   groundslam_test(maps_readback_test SOURCES maps_readback_test.cpp LIBS groundslam_io PkgConfig::PCL_IO ${OCTOMAP_LIBRARIES})
   target_include_directories(maps_readback_test SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS})

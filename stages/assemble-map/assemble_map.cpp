@@ -392,11 +392,16 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
     const io::Keyframes kfs = io::read_keyframes(kf_file);
     ctx.qa.input(floors_file, "floors");
     std::vector<int> kf_floor(kfs.keyframes.size(), -1);
-    for (const json& f : floors.at("floors")) {
-      for (int k : f.at("keyframes").get<std::vector<int>>())
-        if (k >= 0 && size_t(k) < kf_floor.size()) kf_floor[size_t(k)] = f.at("id").get<int>();
-      if (ctx.floor && f.at("id").get<int>() == *ctx.floor)
-        floor_plane = {{"normal", f.at("normal")}, {"offset_m", f.at("height_m")}, {"from", "floors.json (associate)"}};
+    try {
+      for (const json& f : floors.at("floors")) {
+        const int id = json_int(f, "id", floors_file, "floor", 0);
+        for (int k : json_ints(f.at("keyframes"), floors_file, "floor " + std::to_string(id) + ": \"keyframes\""))
+          if (k >= 0 && size_t(k) < kf_floor.size()) kf_floor[size_t(k)] = id;
+        if (ctx.floor && id == *ctx.floor)
+          floor_plane = {{"normal", f.at("normal")}, {"offset_m", f.at("height_m")}, {"from", "floors.json (associate)"}};
+      }
+    } catch (const json::exception& e) {
+      throw InputError(floors_file, std::string("malformed floors: ") + e.what());
     }
     size_t k = 0;
     for (size_t s = 0; s < n_scans && !kfs.keyframes.empty(); ++s) {
@@ -408,9 +413,13 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
       const fs::path g = ctx.work / st / "keyframes_optimized.json";
       if (!ctx.floor || !fs::exists(g)) continue;
       const json doc = io::read_artifact(g, "groundslam.keyframes_optimized", 1);
-      for (const json& l : doc.at("landmarks"))
-        if (!l.at("floor").is_null() && l.at("floor").get<int>() == *ctx.floor)
-          floor_plane = {{"normal", l.at("normal_world")}, {"offset_m", l.at("offset_m")}, {"from", std::string(st)}};
+      try {
+        for (const json& l : doc.at("landmarks"))
+          if (!l.at("floor").is_null() && json_int(l, "floor", g, "landmark") == *ctx.floor)
+            floor_plane = {{"normal", l.at("normal_world")}, {"offset_m", l.at("offset_m")}, {"from", std::string(st)}};
+      } catch (const json::exception& e) {
+        throw InputError(g, std::string("malformed optimized key-frames: ") + e.what());
+      }
       break;
     }
   } else if (ctx.floor) {

@@ -331,7 +331,7 @@ std::vector<Observation> read_planes(const fs::path& file) {
     for (const json& k : doc.at("keyframes")) {
       if (k.at("rejected").get<bool>()) continue;
       Observation o;
-      o.keyframe = k.at("id").get<int>();
+      o.keyframe = json_int(k, "id", file, "key-frame", 0);
       const std::string where = "key-frame " + std::to_string(o.keyframe);
       o.cp_kf = io::matrix_from_json<3, 1>(k.at("cp_lidar"), file, where + " cp_lidar");
       o.cov = io::matrix_from_json<3, 3>(k.at("cov"), file, where + " cov");

@@ -5,7 +5,7 @@
 # so they are found and linked explicitly. Only the .cpp files that read or
 # write bags include ROS headers (bag_import.cpp, bag_fixture.cpp).
 set(GS_ROS1_LIBS rosbag_storage roscpp_serialization rostime cpp_common console_bridge roslz4
-    class_loader ament_index_cpp rcutils rcpputils boost_filesystem)
+    class_loader ament_index_cpp rcutils rcpputils boost_filesystem bz2)
 set(GS_ROS1_LINK "")
 foreach(lib ${GS_ROS1_LIBS})
   find_library(GS_ROS1_${lib} NAMES ${lib} REQUIRED)
@@ -19,8 +19,9 @@ target_include_directories(groundslam_ros1 SYSTEM INTERFACE
   /usr/include/rcpputils /usr/include/ament_index_cpp)
 target_link_libraries(groundslam_ros1 INTERFACE ${GS_ROS1_LINK})
 
-add_library(groundslam_import STATIC import.cpp point_time.cpp bag_import.cpp pcd_import.cpp)
+add_library(groundslam_import STATIC import.cpp point_time.cpp bag_import.cpp bag_check.cpp pcd_import.cpp)
 target_link_libraries(groundslam_import PUBLIC groundslam_io PRIVATE groundslam_ros1)
 groundslam_warnings(groundslam_import)
 groundslam_stage(import SOURCES main.cpp LIBS groundslam_import CLI11::CLI11)
 groundslam_test(import_test SOURCES import_test.cpp bag_fixture.cpp LIBS groundslam_import groundslam_ros1)
+groundslam_test(bag_check_test SOURCES bag_check_test.cpp bag_fixture.cpp LIBS groundslam_import groundslam_ros1)

@@ -20,6 +20,7 @@
 #include "pipeline/errors.hpp"
 #include "pipeline/files.hpp"
 #include "pipeline/log.hpp"
+#include "stages/import/bag_check.hpp"
 #include "stages/import/import_detail.hpp"
 
 namespace gs::import {
@@ -36,6 +37,8 @@ const std::string kTwistType = "geometry_msgs/TwistStamped";
 // rosbag's exceptions (all ros::Exception) become InputErrors naming the bag.
 void open_bag(rosbag::Bag& bag, const fs::path& path) {
   if (!fs::is_regular_file(path)) throw InputError(path, "no such bag file");
+  // rosbag trusts every length and offset in the file: checked first.
+  detail::check_bag_records(path);
   try {
     bag.open(path.string(), rosbag::bagmode::Read);
   } catch (const rosbag::BagUnindexedException&) {

@@ -87,8 +87,8 @@ std::vector<OdometryEdge> read_odometry_edges(const fs::path& file) {
     size_t n = 0;
     for (const json& e : doc.at("edges")) {
       OdometryEdge edge;
-      edge.from = e.at("from").get<int>();
-      edge.to = e.at("to").get<int>();
+      edge.from = json_int(e, "from", file, strf("edge %zu", n), 0);
+      edge.to = json_int(e, "to", file, strf("edge %zu", n), 0);
       const std::string where = strf("edge %zu (%d->%d)", n, edge.from, edge.to);
       edge.T_from_to = io::pose_from_json(e.at("T_from_to"), file, where);
       edge.cov = io::matrix_from_json<6, 6>(e.at("cov"), file, where + " cov");

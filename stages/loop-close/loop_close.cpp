@@ -260,9 +260,11 @@ Result run(const LoopCloseConfig& config, StageContext& ctx) {
     const json floors = io::read_artifact(floors_file, "groundslam.floors", 1);
     ctx.qa.input(floors_file, "floors");
     try {
-      for (const json& f : floors.at("floors"))
-        for (int k : f.at("keyframes").get<std::vector<int>>())
-          if (k >= 0 && size_t(k) < floor_of.size()) floor_of[size_t(k)] = f.at("id").get<int>();
+      for (const json& f : floors.at("floors")) {
+        const int id = json_int(f, "id", floors_file, "floor", 0);
+        for (int k : json_ints(f.at("keyframes"), floors_file, "floor " + std::to_string(id) + ": \"keyframes\""))
+          if (k >= 0 && size_t(k) < floor_of.size()) floor_of[size_t(k)] = id;
+      }
     } catch (const json::exception& e) {
       throw InputError(floors_file, std::string("malformed floors: ") + e.what());
     }

@@ -37,7 +37,7 @@ std::vector<GroundObservation> read_planes(const fs::path& file) {
     for (const json& k : doc.at("keyframes")) {
       if (k.at("rejected").get<bool>()) continue;
       GroundObservation o;
-      o.keyframe = k.at("id").get<int>();
+      o.keyframe = json_int(k, "id", file, "key-frame", 0);
       const std::string where = "key-frame " + std::to_string(o.keyframe);
       o.cp_kf = io::matrix_from_json<3, 1>(k.at("cp_lidar"), file, where + " cp_lidar");
       o.cov = io::matrix_from_json<3, 3>(k.at("cov"), file, where + " cov");
@@ -58,11 +58,12 @@ std::vector<LandmarkMembership> read_landmarks(const fs::path& file) {
   try {
     for (const json& l : doc.at("landmarks")) {
       LandmarkMembership m;
-      m.id = l.at("id").get<int>();
-      m.anchor = l.at("anchor_keyframe").get<int>();
-      m.floor = l.at("floor").is_null() ? -1 : l.at("floor").get<int>();
+      m.id = json_int(l, "id", file, "landmark", 0);
+      const std::string where = "landmark " + std::to_string(m.id);
+      m.anchor = json_int(l, "anchor_keyframe", file, where, 0);
+      m.floor = l.at("floor").is_null() ? -1 : json_int(l, "floor", file, where, 0);
       m.cp_anchor = io::matrix_from_json<3, 1>(l.at("cp_anchor"), file, "landmark " + std::to_string(m.id));
-      m.keyframes = l.at("keyframes").get<std::vector<int>>();
+      m.keyframes = json_ints(l.at("keyframes"), file, where + ": \"keyframes\"", 0);
       out.push_back(m);
     }
   } catch (const json::exception& e) {
@@ -75,8 +76,10 @@ std::vector<std::pair<int, std::vector<int>>> read_floors(const fs::path& file) 
   const json doc = io::read_artifact(file, "groundslam.floors", 1);
   std::vector<std::pair<int, std::vector<int>>> out;
   try {
-    for (const json& f : doc.at("floors"))
-      out.emplace_back(f.at("id").get<int>(), f.at("landmarks").get<std::vector<int>>());
+    for (const json& f : doc.at("floors")) {
+      const int id = json_int(f, "id", file, "floor", 0);
+      out.emplace_back(id, json_ints(f.at("landmarks"), file, "floor " + std::to_string(id) + ": \"landmarks\"", 0));
+    }
   } catch (const json::exception& e) {
     throw InputError(file, std::string("malformed floors: ") + e.what());
   }
