@@ -48,6 +48,11 @@ struct Field {
   size_t offset = 0;  // binary: byte offset in the point record; ascii: token index
 };
 
+// PCL's packed colours: `rgb` (TYPE F) and `rgba` (TYPE U) hold the bytes
+// 0xAARRGGBB, not a number; kept bit for bit in a float column. PCL's ascii
+// writer prints them as the uint32.
+bool packed_colour(const Field& f) { return f.size == 4 && (f.name == "rgb" || f.name == "rgba"); }
+
 // Where each column of the cloud comes from (-1: absent).
 struct ColumnPlan {
   int x = -1, y = -1, z = -1;
@@ -113,6 +118,7 @@ void gather_typed(const char* base, size_t in_stride, size_t n, Out* out, size_t
 template <class Out>
 void gather(const Field& f, const char* base, size_t in_stride, size_t n, Out* out,
             size_t out_stride = 1) {
+  if (packed_colour(f)) return gather_typed<float>(base, in_stride, n, out, out_stride);
   switch (f.kind) {
     case Kind::float_:
       if (f.size == 4) return gather_typed<float>(base, in_stride, n, out, out_stride);
@@ -373,6 +379,7 @@ PointCloud read_pcd_ascii(const PcdHeader& h, const ColumnPlan& plan, const std:
   for (int i : {plan.x, plan.y, plan.z, plan.time, plan.intensity, plan.ring}) wanted.push_back(i);
   for (int i : plan.extra) wanted.push_back(i);
   std::vector<std::vector<double>> values(wanted.size());
+  std::vector<std::vector<float>> packed(wanted.size());  // packed colours, bit for bit
   for (size_t w = 0; w < wanted.size(); ++w)
     if (wanted[w] >= 0) values[w].reserve(std::min(h.points, bytes.size() / 2));
 
@@ -392,10 +399,19 @@ PointCloud read_pcd_ascii(const PcdHeader& h, const ColumnPlan& plan, const std:
       if (wanted[w] < 0) continue;
       const Field& f = h.fields[wanted[w]];
       double v;
+      long long bits;
+      if (packed_colour(f) && detail::parse_int(tokens[f.offset], bits) && bits >= 0 && bits <= 0xffffffffll) {
+        const uint32_t u = uint32_t(bits);
+        float c;
+        std::memcpy(&c, &u, 4);
+        packed[w].push_back(c);
+        continue;
+      }
       if (!detail::parse_double(tokens[f.offset], v))
         throw InputError(path, at_line(line_no) + "field '" + f.name + "': '" +
                                    std::string(tokens[f.offset]) + "' is not a number");
-      values[w].push_back(v);
+      if (packed_colour(f)) packed[w].push_back(float(v));
+      else values[w].push_back(v);
     }
     ++n;
   }
@@ -417,7 +433,10 @@ PointCloud read_pcd_ascii(const PcdHeader& h, const ColumnPlan& plan, const std:
   if (plan.ring >= 0) cloud.ring = to_ring(values[5], path);
   for (size_t e = 0; e < plan.extra.size(); ++e) {
     const auto& v = values[6 + e];
-    cloud.extra.emplace_back(h.fields[plan.extra[e]].name, std::vector<float>(v.begin(), v.end()));
+    if (packed_colour(h.fields[plan.extra[e]]))
+      cloud.extra.emplace_back(h.fields[plan.extra[e]].name, std::move(packed[6 + e]));
+    else
+      cloud.extra.emplace_back(h.fields[plan.extra[e]].name, std::vector<float>(v.begin(), v.end()));
   }
   return cloud;
 }
@@ -591,6 +610,11 @@ void append_ascii(std::string& out, const std::vector<OutColumn>& cols, size_t n
       std::to_chars_result r;
       if (cols[i].type == 'U') {
         r = std::to_chars(buf, buf + sizeof buf, static_cast<const uint16_t*>(cols[i].data)[k]);
+      } else if (cols[i].name == "rgb" || cols[i].name == "rgba") {
+        // Packed colour bytes, as PCL's ascii writer prints them.
+        uint32_t bits;
+        std::memcpy(&bits, static_cast<const float*>(cols[i].data) + k, 4);
+        r = std::to_chars(buf, buf + sizeof buf, bits);
       } else {
         // Shortest text that reads back as the same float.
         r = std::to_chars(buf, buf + sizeof buf, static_cast<const float*>(cols[i].data)[k]);

@@ -3,6 +3,7 @@
 #include <yaml-cpp/yaml.h>
 
 #include <algorithm>
+#include <climits>
 #include <cmath>
 #include <map>
 #include <stdexcept>
@@ -121,7 +122,7 @@ std::string meta_problem(const SessionMeta& m) {
   if (l.type != "spinning" && l.type != "other")
     return "'lidar.type' must be spinning or other, got '" + l.type + "'";
   if (l.spin != "ccw" && l.spin != "cw") return "'lidar.spin' must be ccw or cw, got '" + l.spin + "'";
-  if (l.beams < 0) return "'lidar.beams' must be >= 0 (0: unknown)";
+  if (l.beams < 0 || l.beams > 65536) return "'lidar.beams' must be 0..65536 (0: unknown; rings are 16-bit)";
   if (l.columns < 0) return "'lidar.columns' must be >= 0 (0: unknown)";
   if (!(l.rate_hz > 0.0) || !std::isfinite(l.rate_hz)) return "'lidar.rate_hz' must be > 0";
   const std::pair<const char*, double> non_negative[] = {
@@ -588,7 +589,8 @@ std::vector<int> read_scan_levels(const Session& session) {
       throw InputError(csv, at_line(l + 1) + format("scan %lld, expected %zu (one row per scan, "
                                                     "in order)",
                                                     scan, levels.size()));
-    if (level < -1) throw InputError(csv, at_line(l + 1) + "level must be >= 0, or -1 on a ramp");
+    if (level < -1 || level > INT_MAX)
+      throw InputError(csv, at_line(l + 1) + "level must be an index >= 0, or -1 on a ramp");
     levels.push_back(int(level));
   }
   if (levels.size() != session.size())

@@ -10,6 +10,7 @@
 
 #include <cmath>
 #include <cstring>
+#include <fstream>
 
 #include "io/pcd.hpp"
 #include "tests/testing.hpp"
@@ -32,14 +33,25 @@ pcl::PointCloud<pcl::PointXYZI> xyzi_cloud(int n) {
   return c;
 }
 
+// The header line starting with `key`.
+std::string header_line(const fs::path& f, const std::string& key) {
+  std::ifstream in(f);
+  std::string line;
+  while (std::getline(in, line))
+    if (line.rfind(key, 0) == 0) return line;
+  return "";
+}
+
 enum class Writer { ascii, binary, compressed };
 
 template <class Cloud>
 void save(const fs::path& f, const Cloud& c, Writer w) {
   pcl::PCDWriter writer;
-  if (w == Writer::ascii) ASSERT_EQ(writer.writeASCII(f.string(), c, 8), 0);
-  if (w == Writer::binary) ASSERT_EQ(writer.writeBinary(f.string(), c), 0);
-  if (w == Writer::compressed) ASSERT_EQ(writer.writeBinaryCompressed(f.string(), c), 0);
+  int rc = 0;
+  if (w == Writer::ascii) rc = writer.writeASCII(f.string(), c, 8);
+  if (w == Writer::binary) rc = writer.writeBinary(f.string(), c);
+  if (w == Writer::compressed) rc = writer.writeBinaryCompressed(f.string(), c);
+  ASSERT_EQ(rc, 0) << f;
 }
 
 const Writer kWriters[] = {Writer::ascii, Writer::binary, Writer::compressed};
@@ -92,12 +104,12 @@ TEST(PclPcd, OrganisedCloudWithNanPointsDropsAndCountsThem) {
 }
 
 TEST(PclPcd, PackedRgbAndPaddingFieldsAreReadOrSkipped) {
-  // A cloud with a `_` padding field of 4 bytes between z and rgb, as PCL
-  // writes point types with padding: built as a PCLPointCloud2 and written
-  // by PCL's generic writer in each encoding.
+  // PointXYZRGB has padding after z and after rgb (a 32-byte record); PCL's
+  // binary writers name it `_` in the header.
   TempDir dir;
   pcl::PointCloud<pcl::PointXYZRGB> rgb;
-  for (int k = 0; k < 50; ++k) {
+  for (int k = 0; k < 200; ++k) {
+    // Alpha 255 and red >= 128 make the float's bits a NaN: kept bit for bit.
     pcl::PointXYZRGB p(uint8_t(k), uint8_t(2 * k), uint8_t(255 - k));
     p.x = float(k);
     p.y = 2.f;
@@ -106,23 +118,17 @@ TEST(PclPcd, PackedRgbAndPaddingFieldsAreReadOrSkipped) {
   }
   pcl::PCLPointCloud2 blob;
   pcl::toPCLPointCloud2(rgb, blob);
-  // PCL's XYZRGB record: x y z, 4 padding bytes, rgb, 12 padding bytes.
-  bool have_pad = false;
-  for (const auto& f : blob.fields) have_pad |= f.name == "_";
-  if (!have_pad) {
-    pcl::PCLPointField pad;
-    pad.name = "_";
-    pad.offset = 12;
-    pad.datatype = pcl::PCLPointField::UINT8;
-    pad.count = 4;
-    blob.fields.push_back(pad);
-  }
   for (int w = 0; w < 3; ++w) {
     const fs::path f = dir / (std::string("rgb_") + kNames[w] + ".pcd");
     pcl::PCDWriter writer;
-    if (w == 0) ASSERT_EQ(writer.writeASCII(f.string(), blob), 0);
-    if (w == 1) ASSERT_EQ(writer.writeBinary(f.string(), blob), 0);
-    if (w == 2) ASSERT_EQ(writer.writeBinaryCompressed(f.string(), blob), 0);
+    const int rc = w == 0 ? writer.writeASCII(f.string(), blob)
+                   : w == 1 ? writer.writeBinary(f.string(), blob)
+                            : writer.writeBinaryCompressed(f.string(), blob);
+    ASSERT_EQ(rc, 0);
+    // PCL's binary writer names the padding `_` (FIELDS x y z _ rgb _).
+    if (w == 1) {
+      EXPECT_EQ(header_line(f, "FIELDS"), "FIELDS x y z _ rgb _");
+    }
     const gs::PointCloud g = gs::io::read_pcd(f);
     ASSERT_EQ(g.size(), rgb.size()) << kNames[w];
     const std::vector<float>* packed = nullptr;
@@ -135,18 +141,27 @@ TEST(PclPcd, PackedRgbAndPaddingFieldsAreReadOrSkipped) {
       EXPECT_EQ(g.xyz[k], Eigen::Vector3f(float(k), 2.f, -3.f)) << kNames[w];
       uint32_t bits;
       std::memcpy(&bits, &(*packed)[k], 4);
-      EXPECT_EQ(bits & 0xffffffu, rgb[k].rgba & 0xffffffu) << kNames[w] << " point " << k;
+      EXPECT_EQ(bits, rgb[k].rgba) << kNames[w] << " point " << k;
     }
   }
 }
 
 TEST(PclPcd, PclReadsWhatWeWriteAndWeReadPclsPaddedBinary) {
-  // Whatever PCL's binary writer appends after the data (its mmap'd file
-  // is sized to the page), the declared points are read.
+  // PCL's generic (PCLPointCloud2) binary writer pads the file after the
+  // data, as in the public KITTI-raw PCDs; the declared points are read.
   TempDir dir;
   const auto c = xyzi_cloud(123);
-  save(dir / "pcl.pcd", c, Writer::binary);
+  pcl::PCLPointCloud2 blob;
+  pcl::toPCLPointCloud2(c, blob);
+  ASSERT_EQ(pcl::PCDWriter().writeBinary((dir / "pcl.pcd").string(), blob), 0);
   EXPECT_EQ(gs::io::read_pcd(dir / "pcl.pcd").size(), c.size());
+  const std::string text = [&] {
+    std::ifstream in(dir / "pcl.pcd", std::ios::binary);
+    return std::string((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  }();
+  EXPECT_EQ(header_line(dir / "pcl.pcd", "COUNT"), "COUNT 1 1 1 4 1 12");  // x y z _ intensity _: 32 bytes
+  const size_t data = text.find("DATA binary\n") + 12;
+  EXPECT_GT(text.size(), data + c.size() * 32) << "PCL no longer pads: this test's premise changed";
   gs::PointCloud ours;
   for (const auto& p : c) ours.xyz.emplace_back(p.x, p.y, p.z);
   for (auto e : {gs::io::PcdEncoding::ascii, gs::io::PcdEncoding::binary, gs::io::PcdEncoding::binary_compressed}) {
