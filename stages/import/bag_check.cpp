@@ -58,7 +58,7 @@ class BagFile {
   uint64_t size() const { return size_; }
 
   [[noreturn]] void fail(uint64_t offset, const std::string& what) const {
-    throw InputError(path_, "offset " + std::to_string(offset) + ": " + what + " (not a valid ROS 1 bag)");
+    throw InputError(path_, "offset " + std::to_string(offset) + ": " + what + " (truncated or damaged bag)");
   }
 
   // n bytes at `pos`, which the caller has checked lie inside the file.
@@ -236,11 +236,11 @@ std::set<uint32_t> check_chunk(const BagFile& f, const Record& chunk, std::set<u
 void check_bag_records(const fs::path& path) {
   const BagFile f(path);
   const size_t magic = sizeof kMagic - 1;
-  if (f.size() < magic) f.fail(0, "too short for the line '#ROSBAG V2.0'");
-  const std::string head = f.bytes(0, magic);
-  if (head.compare(0, 9, "#ROSBAG V") != 0) f.fail(0, "does not start with '#ROSBAG V'");
+  const std::string head = f.bytes(0, std::min<uint64_t>(magic, f.size()));
+  if (head.compare(0, 9, "#ROSBAG V") != 0)
+    throw InputError(path, "offset 0: not a bag: does not start with '#ROSBAG V2.0'");
   if (head != kMagic) {
-    const std::string version = head.substr(9, head.find('\n') == std::string::npos ? 3 : head.find('\n') - 9);
+    const std::string version = head.substr(9, std::min<size_t>(3, head.size() - 9));
     throw InputError(path, "ROS bag format version " + version + ": only version 2.0 (ROS 1 since 2010) is read");
   }
   const auto read = [&](uint64_t pos, uint64_t n) { return f.bytes(pos, n); };

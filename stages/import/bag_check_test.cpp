@@ -170,7 +170,7 @@ TEST(BagCheck, OtherFormatVersionsAndNonBagsAreErrors) {
   const fs::path old = write_all(dir / "old.bag", "#ROSBAG V1.2\n" + std::string(100, '\0'));
   EXPECT_BAG_ERROR(old, "version 1.2");
   const fs::path text = write_all(dir / "text.bag", "hello, this is not a bag\n");
-  EXPECT_BAG_ERROR(text, "does not start with '#ROSBAG V'");
+  EXPECT_BAG_ERROR(text, "offset 0: not a bag: does not start with '#ROSBAG V2.0'");
   const fs::path empty = write_all(dir / "empty.bag", "");
   EXPECT_BAG_ERROR(empty, "offset 0");
 }
