@@ -14,7 +14,8 @@ nlohmann::json read_artifact(const fs::path& path, const std::string& schema, in
   nlohmann::json doc;
   try {
     doc = nlohmann::json::parse(text);
-  } catch (const nlohmann::json::parse_error& e) {
+  } catch (const nlohmann::json::exception& e) {
+    // parse_error, and out_of_range for a number beyond a double (1e1110).
     throw InputError(path, std::string("not valid JSON: ") + e.what());
   }
   if (!doc.is_object()) throw InputError(path, "not a JSON artifact: the top level is not an object");

@@ -160,3 +160,15 @@ TEST(JsonInt, KeyframeIdOf1e20IsAnInputError) {
       R"({"schema":"groundslam.keyframes","version":1,"keyframes":[],"edges":[{"from":-5e300,"to":0}]})");
   EXPECT_INPUT_ERROR(io::read_keyframes(g), g, "edge 0: \"from\"");
 }
+
+TEST(JsonArtifactRegression, ANumberBeyondADoubleIsAnInputError) {
+  // Found by fuzz_json (crash-7f9accb5...): nlohmann's parser throws
+  // out_of_range, not parse_error, for 1e1110; it escaped as an internal error.
+  TempDir dir;
+  const fs::path f = write_bytes(
+      dir / "edges.json",
+      R"({"schema":"groundslam.odometry_edges","version":1,"edges":[{"fr[Ato":1,"T_from_to":[1,0,0,0,0,0,1],)"
+      R"("cov":[1e1110,0,0,0,0,0,1e-4,0,}])");
+  EXPECT_INPUT_ERROR(io::read_artifact(f, "groundslam.odometry_edges", 1), f, "not valid JSON: ");
+  EXPECT_INPUT_ERROR(io::read_artifact(f, "groundslam.odometry_edges", 1), f, "number overflow");
+}
