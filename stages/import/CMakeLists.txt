@@ -7,7 +7,7 @@
 # bags are read by our own code (ros2_bag.cpp, mcap.cpp, cdr.cpp) with
 # Debian's sqlite3, zstd and lz4.
 set(GS_ROS1_LIBS rosbag_storage roscpp_serialization rostime cpp_common console_bridge roslz4
-    class_loader ament_index_cpp rcutils rcpputils boost_filesystem)
+    class_loader ament_index_cpp rcutils rcpputils boost_filesystem bz2)
 set(GS_ROS1_LINK "")
 foreach(lib ${GS_ROS1_LIBS})
   find_library(GS_ROS1_${lib} NAMES ${lib} REQUIRED)
@@ -27,10 +27,11 @@ find_library(GS_LZ4 NAMES lz4 REQUIRED)
 add_library(groundslam_ros2_deps INTERFACE)
 target_link_libraries(groundslam_ros2_deps INTERFACE ${GS_SQLITE3} ${GS_ZSTD} ${GS_LZ4})
 
-add_library(groundslam_import STATIC import.cpp point_time.cpp bag_common.cpp ros1_bag.cpp ros2_bag.cpp mcap.cpp
-            cdr.cpp pcd_import.cpp)
+add_library(groundslam_import STATIC import.cpp point_time.cpp bag_common.cpp ros1_bag.cpp bag_check.cpp ros2_bag.cpp
+            mcap.cpp cdr.cpp pcd_import.cpp)
 target_link_libraries(groundslam_import PUBLIC groundslam_io PRIVATE groundslam_ros1 groundslam_ros2_deps)
 groundslam_warnings(groundslam_import)
 groundslam_stage(import SOURCES main.cpp LIBS groundslam_import CLI11::CLI11)
 groundslam_test(import_test SOURCES import_test.cpp ros2_import_test.cpp bag_fixture.cpp ros2_fixture.cpp
                 LIBS groundslam_import groundslam_ros1 groundslam_ros2_deps)
+groundslam_test(bag_check_test SOURCES bag_check_test.cpp bag_fixture.cpp LIBS groundslam_import groundslam_ros1)
