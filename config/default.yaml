@@ -120,9 +120,12 @@ odometry:
   failure_sigma_deskew_rotation_deg: 0.1  # ... and of its rotation [deg]
   prediction_tilt_sigma_deg: 0.0  # > 0: each registration is fused with deskew's roll and pitch increment over the scan, of this 1 sigma (the EKF's is ~0.004 deg per scan on garage against the ICP's 0.01-0.016); 0: off [deg]
   prediction_gate_chi2: 27.86  # with deskew's prediction: an ICP estimate whose squared Mahalanobis distance from it (the prediction's and the ICP's covariance) is beyond this is a failed scan, flagged off_prediction (chi-square, 6 dof: 27.86 is p = 1e-4; 0: no gate)
+  prediction_gate_history: true  # the gate asks a third opinion, the ICP's own last increment at constant velocity: when it sides with the ICP against deskew's prediction, the prediction loses (prediction_overruled)
   min_overlap: 0.3  # share of registered points matched to the map below this: flagged low_overlap
   min_inliers: 200  # fewer ICP inliers: flagged few_inliers
-  max_failed_share: 0.05  # share of not-converged scans above this: a loud qa.json warning (the run still finishes)
+  keep_supported_unconverged: true  # without deskew's prediction: an ICP that ran out of iterations keeps its estimate when at least min_overlap of its points matched the map (flag unconverged), instead of the constant-velocity guess and a wiped map
+  max_failed_share: 0.05  # share of failed scans (not converged, off the prediction) above this: the odometry is unreliable, exit 4, the chain stops (see allow_unreliable)
+  allow_unreliable: false  # true: an unreliable odometry finishes anyway, with an ODOMETRY UNRELIABLE warning in qa.json
   icp:  # scan-to-map point-to-plane ICP
     max_iterations: 30  # Gauss-Newton iterations at most
     max_correspondence_distance_m: 1.0  # nearest map point farther away: no match [m]
