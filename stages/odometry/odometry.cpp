@@ -249,7 +249,8 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     io::correct_vertical_angle(p.raw, config.vertical_angle_correction_deg);
     p.ms = ms_since(t0);
   };
-  auto finish = [&](size_t k, const Vector6d& twist, PreparedScan& p) {
+  // keep_raw: the raw scan stays for a second compensation (constant velocity).
+  auto finish = [&](size_t k, const Vector6d& twist, PreparedScan& p, bool keep_raw) {
     const Clock::time_point t0 = Clock::now();
     p.twist = Vector6d::Zero();
     PointCloud scan;
@@ -260,30 +261,66 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
       p.twist = twist;
       scan = compensate(p.raw, SweepMotion::constant_velocity(twist));
     } else {
-      scan = std::move(p.raw);
+      scan = keep_raw ? p.raw : std::move(p.raw);
     }
-    p.raw = PointCloud();
+    if (!keep_raw) p.raw = PointCloud();
     range_filter(scan, config.min_range_m, config.max_range_m, p.points);
     if (p.points.size() < 10)
       throw InputError(session.scan_files[k], strf("scan %zu: only %zu points within %.1f .. %.1f m", k,
                                                    p.points.size(), config.min_range_m, config.max_range_m));
     p.source = voxel_downsample(p.points, config.icp_voxel_m);
+    p.ms += ms_since(t0);
+  };
+  auto prepare_map = [&](PreparedScan& p) {
+    const Clock::time_point t0 = Clock::now();
     map.prepare_scan(p.points, noise, p.map_points, p.map_covariances);
     p.ms += ms_since(t0);
   };
-  // Scan k+1 is read in a second thread while scan k is registered; unless
-  // the compensation needs scan k's estimate (constant velocity), it is
-  // compensated there too. `ahead` is declared after the buffers it fills:
-  // it is waited for first.
+  // Scan k+1 is read and compensated in a second thread while scan k is
+  // registered. At constant velocity the twist it is compensated with is the
+  // last one known then (of T_{k-2,k-1}); once scan k+1's own increment is
+  // registered, it is compensated again with that increment's twist and
+  // registered once more (recompensate_cv). `ahead` is declared after the
+  // buffers it fills: it is waited for first.
+  const bool recompensate = cv && config.recompensate_cv;
   std::array<PreparedScan, 2> prepared;
   std::future<void> ahead;
-  auto prepare_ahead = [&](size_t k) {
-    ahead = std::async(std::launch::async, [&, k] {
+  auto prepare_ahead = [&](size_t k, const Vector6d& twist) {
+    ahead = std::async(std::launch::async, [&, k, twist] {
       read(k, prepared[k % 2]);
-      if (!cv) finish(k, Vector6d::Zero(), prepared[k % 2]);
+      finish(k, twist, prepared[k % 2], recompensate);
+      if (!recompensate) prepare_map(prepared[k % 2]);
     });
   };
-  prepare_ahead(0);
+  prepare_ahead(0, Vector6d::Zero());
+
+  // Constant velocity, once scan k's increment is known: compensate the scan
+  // with that increment's own twist and register it again from there (fine
+  // pass). Compensating with the previous increment's twist alone feeds each
+  // registration's error into the next scan's distortion: with the stamp at
+  // the sweep's start, a twist error δ/dt shifts the compensated scan by
+  // about δ/2, so the increments' errors follow ε_k = -ε_{k-1}/2 + ε_{k-2}/2,
+  // whose root -1 never decays (LiDAR-only garage: 0.13 m median error per
+  // scan against 0.013 m uncompensated). With the scan's own twist the error
+  // contracts (roots of modulus ≈ 0.6 with the two-scan lag of reading ahead).
+  auto recompensate_and_register = [&](size_t k, double dt, PreparedScan& scan, ScanStats& st,
+                                       Eigen::Isometry3d& T_prev_curr, Matrix6d& cov) {
+    finish(k, dt > 0 ? Vector6d(se3_log(T_prev_curr) / dt) : Vector6d::Zero(), scan, false);
+    if (st.converged) {
+      const Clock::time_point t0 = Clock::now();
+      const IcpResult again = register_point_to_plane(scan.source, map.index(), T_prev_curr, config.icp, noise);
+      st.ms_icp += ms_since(t0);
+      st.iterations += again.iterations;
+      if (again.converged) {
+        T_prev_curr = again.T_target_source;
+        cov = calibrate_covariance(again.covariance, config.covariance);
+        st.residual_m = again.rms_m;
+        st.inliers = again.inliers;
+        st.overlap = scan.source.empty() ? 0.0 : double(again.inliers) / double(scan.source.size());
+      }
+    }
+    prepare_map(scan);
+  };
 
   for (size_t k = 0; k < n; ++k) {
     const Clock::time_point t0 = Clock::now();
@@ -292,17 +329,17 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     st.stamp = session.stamps[k];
     PreparedScan& scan = prepared[k % 2];
     ahead.get();
-    if (cv) finish(k, twist_prev, scan);
-    if (k + 1 < n) prepare_ahead(k + 1);
+    if (k + 1 < n) prepare_ahead(k + 1, twist_prev);
     st.point_time = scan.point_time;
     st.azimuth_coverage = scan.azimuth_coverage;
     st.points_in = scan.points_in;
     st.points_used = int(scan.source.size());
-    st.ms_read = scan.ms;
-    out.twists.push_back(scan.twist);
     const std::vector<Eigen::Vector3d>& source = scan.source;
 
     if (k == 0) {
+      if (recompensate) prepare_map(scan);
+      st.ms_read = scan.ms;
+      out.twists.push_back(scan.twist);
       map.maintain(scan.map_points, scan.map_covariances);
       st.overlap = 1.0;
       st.map_points = int(map.size());
@@ -366,8 +403,11 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     } else if (deskew.present() && config.prediction_tilt_sigma_deg > 0) {
       fuse_prediction_tilt(T_prev_curr_guess, config.prediction_tilt_sigma_deg * kDeg, &T_prev_curr, &cov);
     }
+    if (recompensate) recompensate_and_register(k, dt, scan, st, T_prev_curr, cov);
+    st.ms_read = scan.ms;
+    out.twists.push_back(scan.twist);
     if (icp.settled) add_flag(st.flag, "settled");
-    if (icp.inliers < config.min_inliers) add_flag(st.flag, "few_inliers");
+    if (st.inliers < config.min_inliers) add_flag(st.flag, "few_inliers");
     if (st.overlap < config.min_overlap) add_flag(st.flag, "low_overlap");
     st.sigma_pos_m = std::sqrt(std::max(0.0, cov.bottomRightCorner<3, 3>().trace()));
 
@@ -381,7 +421,10 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
                           turn_rate_deg_s > config.limits.max_turn_rate_deg_s;
       if (beyond) add_flag(st.flag, "motion_limit");
       velocity_prev = velocity;
-      twist_prev = se3_log(T_prev_curr) / dt;
+      // The history (the constant-velocity prediction, and the prediction
+      // gate's third opinion) is made of accepted registrations only: a scan
+      // that kept a prediction must not vouch for that prediction.
+      if (st.converged) twist_prev = se3_log(T_prev_curr) / dt;
     }
 
     // 4. The map into L_k (eqs. 5–6: T_{k,k-1} = T_{k-1,k}⁻¹ with the

@@ -138,6 +138,7 @@ struct OdometryConfig {
   // (KISS-ICP keeps every estimate). On a LiDAR-only garage 8 % of the scans
   // failed so, each wipe leaving the next scans a map of a few scans.
   bool keep_supported_unconverged = true;      // no deskew: an unconverged ICP with overlap >= min_overlap keeps its estimate (flag unconverged)
+  bool recompensate_cv = true;                 // constant velocity: each scan compensated again with its own increment and re-registered
   int min_inliers = 200;                       // fewer ICP inliers: flagged few_inliers
   double max_failed_share = 0.05;              // more failed scans than this share: exit 4 (unreliable)
   bool allow_unreliable = false;               // true: a run beyond max_failed_share finishes with a loud warning
@@ -175,6 +176,10 @@ struct OdometryConfig {
       "sides with the ICP against deskew's prediction, the prediction loses (prediction_overruled)");
     v("min_overlap", min_overlap,
       "share of registered points matched to the map below this: flagged low_overlap");
+    v("recompensate_cv", recompensate_cv,
+      "constant-velocity compensation (no deskew motion): once a scan is registered it is "
+      "compensated again with its own increment's twist and registered once more; with only the "
+      "previous increment's twist the errors oscillate undamped from scan to scan");
     v("min_inliers", min_inliers, "fewer ICP inliers: flagged few_inliers");
     v("keep_supported_unconverged", keep_supported_unconverged,
       "without deskew's prediction: an ICP that ran out of iterations keeps its estimate when at "

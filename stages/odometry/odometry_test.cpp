@@ -103,7 +103,7 @@ TEST(Odometry, BoxSessionFollowsTheGroundTruthWithValidOutputs) {
   for (const auto& t : twists) EXPECT_EQ(t.norm(), 0.0);
 }
 
-TEST(Odometry, ConstantVelocityCompensationRecordsThePreviousMotion) {
+TEST(Odometry, ConstantVelocityCompensationRecordsTheScansOwnMotion) {
   TempDir dir;
   const fs::path session = gs::testing::write_box_session(dir.path(), 6);
   const fs::path work = dir / "work";
@@ -114,15 +114,41 @@ TEST(Odometry, ConstantVelocityCompensationRecordsThePreviousMotion) {
   const auto est = gs::io::read_tum(work / "odometry" / "trajectory.tum");
   const auto twists = gs::io::read_scan_twists(work / "odometry" / "scan_motion.csv");
   ASSERT_EQ(twists.size(), 6u);
-  // Scan k was compensated with ξ = Log(T_{k-2,k-1}) / dt; none for the first two.
+  // Scan k is finally compensated with its own increment's twist,
+  // ξ = Log(T_{k-1,k}) / dt (recompensate_cv; the re-registration then moves
+  // the estimate by a fraction of a millimetre); none for the first scan.
   EXPECT_EQ(twists[0].norm(), 0.0);
-  EXPECT_EQ(twists[1].norm(), 0.0);
-  for (size_t k = 2; k < est.size(); ++k) {
-    const double dt = est[k - 1].stamp - est[k - 2].stamp;
-    const gs::Vector6d expected = gs::se3_log(est[k - 2].T.inverse() * est[k - 1].T) / dt;
-    EXPECT_LT((twists[k] - expected).norm(), 1e-5) << "scan " << k;
+  for (size_t k = 1; k < est.size(); ++k) {
+    const double dt = est[k].stamp - est[k - 1].stamp;
+    const gs::Vector6d own = gs::se3_log(est[k - 1].T.inverse() * est[k].T) / dt;
+    EXPECT_LT((twists[k] - own).norm(), 0.01) << "scan " << k;
     EXPECT_GT(twists[k][3], 1.0) << "scan " << k;  // moving forward
   }
+}
+
+// LiDAR-only (issue 15): a 16-beam drive through the small garage without
+// IMU or wheel, compensated at constant velocity, stays within 1 % of its
+// path (before the re-compensation with each scan's own twist: 34.9 m on a
+// 101 m path on the whole preset).
+TEST(Odometry, SixteenBeamDriveWithoutImuStaysWithinOnePercentOfItsPath) {
+  TempDir dir;
+  const fs::path session = dir / "s";
+  const auto sim = gs::testing::run(gs::testing::bin("simulate").string() + " --preset garage-small --seed 5 --out " +
+                                    session.string() + " --log-level warn --set imu.enabled=false " +
+                                    "--set wheel.enabled=false --set trajectory.max_scans=160 2>&1");
+  ASSERT_EQ(sim.exit_code, 0) << sim.out;
+  const fs::path work = dir / "work";
+  const auto res = gs::testing::run(odometry_cmd(session, work));
+  ASSERT_EQ(res.exit_code, 0) << res.out;
+  const auto est = gs::io::read_tum(work / "odometry" / "trajectory.tum");
+  const auto gt = gs::io::read_tum(session / "ground_truth.tum");
+  ASSERT_EQ(est.size(), gt.size());
+  double path_m = 0;
+  for (size_t k = 1; k < gt.size(); ++k) path_m += (gt[k].T.translation() - gt[k - 1].T.translation()).norm();
+  ASSERT_GT(path_m, 30.0);
+  const auto [trans_m, rot_deg] = max_absolute_error(est, gt);
+  EXPECT_LT(trans_m, 0.01 * path_m) << "path " << path_m << " m";
+  EXPECT_LT(rot_deg, 1.0);
 }
 
 TEST(Odometry, RangeBasedMaintenanceAlsoTracks) {
