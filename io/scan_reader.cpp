@@ -85,9 +85,31 @@ SweepMotion ScanReader::motion(size_t i) const {
 }
 
 PointCloud ScanReader::read(size_t i, CloudReadStats* stats) const {
-  PointCloud raw = read_scan(session_, i, stats);
+  CloudReadStats own;
+  CloudReadStats& st = stats ? *stats : own;
+  PointCloud raw = read_scan(session_, i, &st);
   correct_vertical_angle(raw, vertical_correction_deg_);
-  return compensate(raw, motion(i));
+  const SweepMotion m = motion(i);
+  const bool moved = raw.has_time() && !m.is_identity();
+  {
+    const std::lock_guard<std::mutex> lock(tally_->mutex);
+    CompensationCounts& c = tally_->counts;
+    ++(st.point_time == "azimuth" ? c.time_azimuth : st.point_time == "none" ? c.time_none : c.time_recorded);
+    ++(moved ? c.compensated : c.uncompensated);
+    if (st.point_time == "azimuth" && st.azimuth_coverage < 0.9) ++c.partial_sweep;
+  }
+  return compensate(raw, m);
+}
+
+CompensationCounts ScanReader::counts() const {
+  const std::lock_guard<std::mutex> lock(tally_->mutex);
+  return tally_->counts;
+}
+
+std::map<std::string, size_t> CompensationCounts::qa_counts() const {
+  return {{"scans_time_recorded", time_recorded}, {"scans_time_azimuth", time_azimuth},
+          {"scans_time_none", time_none},         {"scans_compensated", compensated},
+          {"scans_uncompensated", uncompensated}, {"scans_partial_sweep", partial_sweep}};
 }
 
 }  // namespace gs::io

@@ -6,6 +6,9 @@
 #pragma once
 
 #include <filesystem>
+#include <map>
+#include <memory>
+#include <mutex>
 #include <string>
 #include <vector>
 
@@ -25,6 +28,18 @@ void correct_vertical_angle(PointCloud& cloud, double correction_deg);
 void write_scan_twists(const std::filesystem::path& csv, const std::vector<Vector6d>& twists);
 std::vector<Vector6d> read_scan_twists(const std::filesystem::path& csv);
 
+// How the scans a stage read were compensated, counted as they were read
+// (issue 15: from what happened, not from the session's flags): their
+// per-point time (recorded, from the azimuth, none), whether a motion moved
+// them to their stamp, and the azimuth-timed ones whose azimuths cover less
+// than 90 % of a sweep (a sector LiDAR, a cropped scan).
+struct CompensationCounts {
+  size_t time_recorded = 0, time_azimuth = 0, time_none = 0;
+  size_t compensated = 0, uncompensated = 0, partial_sweep = 0;
+  // As qa.json counts: scans_time_recorded, …, scans_partial_sweep.
+  std::map<std::string, size_t> qa_counts() const;
+};
+
 class ScanReader {
  public:
   // Picks the motion: WORK/deskew/motion.tum when present, else
@@ -41,6 +56,8 @@ class ScanReader {
   SweepMotion motion(size_t i) const;
   // Scan i in the LiDAR frame at its stamp. Thread-safe.
   PointCloud read(size_t i, CloudReadStats* stats = nullptr) const;
+  // Of every read() so far (a scan read twice counts twice).
+  CompensationCounts counts() const;
 
  private:
   Session session_;
@@ -49,6 +66,11 @@ class ScanReader {
   std::vector<double> motion_times_s_;               // deskew: pose table
   std::vector<Eigen::Isometry3d> motion_poses_;
   std::vector<Vector6d> twists_;                     // odometry: per scan
+  struct Tally {
+    std::mutex mutex;
+    CompensationCounts counts;
+  };
+  std::shared_ptr<Tally> tally_ = std::make_shared<Tally>();  // shared by copies, locked by read()
 };
 
 }  // namespace gs::io

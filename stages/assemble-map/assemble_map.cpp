@@ -510,6 +510,7 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
   ctx.qa.count("octree_occupied_leaves", double(os.occupied_leaves));
   ctx.qa.count("octree_free_leaves", double(os.free_leaves));
   ctx.qa.count("octree_rays", double(os.rays));
+  for (const auto& [key, value] : reader.counts().qa_counts()) ctx.qa.count(key, double(value));  // how the scans were compensated
   ctx.qa.count("octree_max_nodes", double(os.max_nodes));
   ctx.qa.count("octree_max_batch_cells", double(os.max_batch_cells));
   json& q = ctx.qa.quality();

@@ -447,6 +447,7 @@ Result run(const KeyframeExportConfig& config, StageContext& ctx) {
   ctx.qa.count("scans", double(n));
   ctx.qa.count("keyframes", double(nk));
   ctx.qa.count("edges", double(result.keyframes.edges.size()));
+  for (const auto& [key, value] : reader.counts().qa_counts()) ctx.qa.count(key, double(value));  // how the scans were compensated
   json& q = ctx.qa.quality();
   double sum = 0;
   int max_size = 0, min_size = result.map_sizes.empty() ? 0 : result.map_sizes.front();
