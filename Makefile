@@ -20,7 +20,7 @@ ifneq ($(MAKE_EXIT_PLUGIN),)
   load $(MAKE_EXIT_PLUGIN)
 endif
 
-.PHONY: all help deps build test demo map map-only map-chain maps maps-only bench ablation matrix clean
+.PHONY: all help deps build test demo demo-chain map map-only map-chain maps maps-only maps-chain bench ablation matrix clean
 
 all: build
 
@@ -77,10 +77,14 @@ test: build
 
 # The main job on the embedded default: a simulated multi-floor garage
 # through every stage that exists.
-demo: build
-	@if [ ! -f $(DEMO)/session/session.yaml ]; then \
-	  $(BIN)/groundslam-simulate --preset garage-demo --seed 1 --out $(DEMO)/session || exit $$?; fi
-	@$(MAKE) --no-print-directory map-only SESSION=$(DEMO)/session WORK=$(DEMO)/work
+demo: demo-chain
+	@$(if $(DEMO_EXIT:0=),$(groundslam-exit $(DEMO_EXIT))exit $(DEMO_EXIT))
+DEMO_EXIT = $(firstword $(file <$(abspath $(DEMO))/work/.exit))
+demo-chain: build
+	@mkdir -p $(DEMO)/work; if [ ! -f $(DEMO)/session/session.yaml ]; then \
+	  $(BIN)/groundslam-simulate --preset garage-demo --seed 1 --out $(DEMO)/session || \
+	  { echo $$? > $(DEMO)/work/.exit; exit 0; }; fi; \
+	  $(MAKE) --no-print-directory map-chain SESSION=$(DEMO)/session WORK=$(DEMO)/work
 
 # make map: the chain (pipeline/groundslam.mk), the summary
 # (scripts/show-results), then make exits with the failing step's code,
@@ -103,20 +107,27 @@ map-chain: $(if $(filter map,$(MAKECMDGOALS)),build)
 	  [ $$rc -eq 0 ] && grep -q "^verdict: not trusted" "$(WORK)/report/verdict.txt" 2>/dev/null && rc=4; \
 	  scripts/show-results "$(WORK)" "$(SESSION)" "$(BIN)"; echo $$rc > "$(WORK)/.exit"
 
-maps: build
-	@$(MAKE) --no-print-directory maps-only SESSIONS="$(SESSIONS)" OUT="$(OUT)" $(if $(CONFIG),CONFIG="$(CONFIG)") ENGINE="$(ENGINE)"
+maps: maps-only
 
 # ENGINE=local: the sessions as make targets on this machine (-j, -k);
 # ENGINE=slurm: every stage of every session a Slurm job (scripts/slurm-maps).
+# make exits with the code of the first session (in name order) that failed,
+# its failing step's own (OUT/<session>/.failed), recorded in OUT/.exit.
 ENGINE ?= local
-# maps without the build step (the tests run it while the build is in use).
-maps-only:
+# maps-only: without the build step (the tests run it while the build is in use).
+maps-only: maps-chain
+	@$(if $(MAPS_EXIT:0=),$(groundslam-exit $(MAPS_EXIT))exit $(MAPS_EXIT))
+MAPS_EXIT = $(firstword $(file <$(abspath $(OUT))/.exit))
+maps-chain: $(if $(filter maps,$(MAKECMDGOALS)),build)
 	@test -n "$(SESSIONS)" -a -n "$(OUT)" -a \( "$(ENGINE)" = local -o "$(ENGINE)" = slurm \) || \
 	  { echo "usage: make maps SESSIONS=DIR OUT=DIR [CONFIG=FILE] [ENGINE=local|slurm]"; exit 2; }
-	@rc=0; $(if $(filter slurm,$(ENGINE)),scripts/slurm-maps "$(SESSIONS)" "$(OUT)" "$(CONFIG)" "$(BIN)",\
+	@mkdir -p "$(OUT)"; rm -f "$(OUT)/.exit"; rc=0; \
+	  $(if $(filter slurm,$(ENGINE)),scripts/slurm-maps "$(SESSIONS)" "$(OUT)" "$(CONFIG)" "$(BIN)",\
 	  $(MAKE) --no-print-directory -f pipeline/maps.mk SESSIONS="$(SESSIONS)" OUT="$(OUT)" \
 	  $(if $(CONFIG),CONFIG="$(CONFIG)") BIN="$(BIN)") || rc=$$?; \
-	  scripts/maps-summary "$(SESSIONS)" "$(OUT)"; exit $$rc
+	  scripts/maps-summary "$(SESSIONS)" "$(OUT)"; \
+	  if [ $$rc -ne 0 ]; then for f in "$(OUT)"/*/.failed; do \
+	    if [ -s "$$f" ]; then read -r rc _ < "$$f"; break; fi; done; fi; echo $$rc > "$(OUT)/.exit"
 
 # Benchmarks (speed and memory are measured here, never in timed tests).
 # BENCH_PRESET=garage-small for a quick run.

@@ -281,7 +281,7 @@ TEST(EndToEnd, MapsRunsEverySessionAndSummarizes) {
                           " -k -j2 maps-only SESSIONS=" + (dir / "sessions").string() + " OUT=" + (dir / "out").string() +
                           " BIN=" + gs::testing::bin("x").parent_path().string();
   const auto r = run(cmd);
-  EXPECT_NE(r.exit_code, 0) << r.out;  // one session failed
+  EXPECT_EQ(r.exit_code, 3) << r.out;  // one session failed, on bad input: its step's own code
   EXPECT_NE(r.out.find("a_box-session: ok"), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("b_box-session: ok"), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("broken_box-session: FAILED"), std::string::npos) << r.out;

@@ -5,8 +5,10 @@
 //   1. read the raw scan, correct the vertical angle (io::correct_vertical_angle),
 //      compensate it to its stamp (pipeline/motion.hpp) with
 //        - WORK/deskew/motion.tum when deskew ran in imu mode, else
-//        - a constant velocity ξ = Log(T_{k-2,k-1}) / (s_{k-1} - s_{k-2}) from the
-//          previous estimate (zero for the first scans), else
+//        - a constant velocity: first ξ = Log(T_{k-2,k-1}) / (s_{k-1} - s_{k-2})
+//          (read ahead, the last twist known then; zero for the first
+//          scans), then, once T_{k-1,k} is registered, its own twist, and the
+//          scan registered again (recompensate_cv), else
 //        - nothing, for already compensated scans (KITTI) or scans without
 //          per-point time;
 //   2. predict T_{k-1,k}: the deskew motion between the stamps, or constant
