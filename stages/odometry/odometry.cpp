@@ -280,7 +280,8 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
   // registered. At constant velocity the twist it is compensated with is the
   // last one known then (of T_{k-2,k-1}); once scan k+1's own increment is
   // registered, it is compensated again with that increment's twist and
-  // registered once more (recompensate_cv). `ahead` is declared after the
+  // registered once more (recompensate_cv; without it, the scan is
+  // compensated on this thread with the last twist). `ahead` is declared after the
   // buffers it fills: it is waited for first.
   const bool recompensate = cv && config.recompensate_cv;
   std::array<PreparedScan, 2> prepared;
@@ -288,6 +289,7 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
   auto prepare_ahead = [&](size_t k, const Vector6d& twist) {
     ahead = std::async(std::launch::async, [&, k, twist] {
       read(k, prepared[k % 2]);
+      if (cv && !recompensate) return;  // compensated on the main thread, with the latest twist
       finish(k, twist, prepared[k % 2], recompensate);
       if (!recompensate) prepare_map(prepared[k % 2]);
     });
@@ -329,6 +331,10 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     st.stamp = session.stamps[k];
     PreparedScan& scan = prepared[k % 2];
     ahead.get();
+    if (cv && !recompensate) {
+      finish(k, twist_prev, scan, false);
+      prepare_map(scan);
+    }
     if (k + 1 < n) prepare_ahead(k + 1, twist_prev);
     st.point_time = scan.point_time;
     st.azimuth_coverage = scan.azimuth_coverage;
