@@ -122,9 +122,11 @@ odometry:
   prediction_gate_chi2: 27.86  # with deskew's prediction: an ICP estimate whose squared Mahalanobis distance from it (the prediction's and the ICP's covariance) is beyond this is a failed scan, flagged off_prediction (chi-square, 6 dof: 27.86 is p = 1e-4; 0: no gate)
   prediction_gate_history: true  # the gate asks a third opinion, the ICP's own last increment at constant velocity: when it sides with the ICP against deskew's prediction, the prediction loses (prediction_overruled)
   min_overlap: 0.3  # share of registered points matched to the map below this: flagged low_overlap
+  recompensate_cv: true  # constant-velocity compensation (no deskew motion): once a scan is registered it is compensated again with its own increment's twist and registered once more; with only the previous increment's twist the errors oscillate undamped from scan to scan
   min_inliers: 200  # fewer ICP inliers: flagged few_inliers
   keep_supported_unconverged: true  # without deskew's prediction: an ICP that ran out of iterations keeps its estimate when at least min_overlap of its points matched the map (flag unconverged), instead of the constant-velocity guess and a wiped map
   max_failed_share: 0.05  # share of failed scans (not converged, off the prediction) above this: the odometry is unreliable, exit 4, the chain stops (see allow_unreliable)
+  lidar_only_fallback: true  # when more than max_failed_share of the scans failed against deskew's prediction, the odometry runs again without deskew's motion (constant velocity, LiDAR only) and keeps that run if fewer of its scans failed; qa.json says so
   allow_unreliable: false  # true: an unreliable odometry finishes anyway, with an ODOMETRY UNRELIABLE warning in qa.json
   icp:  # scan-to-map point-to-plane ICP
     max_iterations: 30  # Gauss-Newton iterations at most

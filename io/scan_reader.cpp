@@ -60,7 +60,15 @@ std::vector<Vector6d> read_scan_twists(const fs::path& csv) {
 ScanReader::ScanReader(Session session, const fs::path& work, double vertical_correction_deg)
     : session_(std::move(session)), vertical_correction_deg_(vertical_correction_deg) {
   const fs::path deskew = work / "deskew" / "motion.tum", odometry = work / "odometry" / "scan_motion.csv";
-  if (fs::exists(deskew)) {
+  // The odometry writes scan_motion.csv exactly when it did not compensate
+  // with deskew's motion (no deskew motion, or deskew's prediction rejected).
+  if (fs::exists(odometry)) {
+    twists_ = read_scan_twists(odometry);
+    if (twists_.size() != session_.size())
+      throw InputError(odometry, std::to_string(twists_.size()) + " twists for " +
+                                     std::to_string(session_.size()) + " scans");
+    source_ = "odometry/scan_motion.csv";
+  } else if (fs::exists(deskew)) {
     for (const StampedPose& p : read_tum(deskew)) {
       motion_times_s_.push_back(p.stamp);
       motion_poses_.push_back(p.T);
@@ -69,12 +77,6 @@ ScanReader::ScanReader(Session session, const fs::path& work, double vertical_co
         motion_times_s_.back() < session_.stamps.back())
       throw InputError(deskew, "does not cover the session's scan stamps");
     source_ = "deskew/motion.tum";
-  } else if (fs::exists(odometry)) {
-    twists_ = read_scan_twists(odometry);
-    if (twists_.size() != session_.size())
-      throw InputError(odometry, std::to_string(twists_.size()) + " twists for " +
-                                     std::to_string(session_.size()) + " scans");
-    source_ = "odometry/scan_motion.csv";
   }
 }
 

@@ -42,9 +42,10 @@ struct CompensationCounts {
 
 class ScanReader {
  public:
-  // Picks the motion: WORK/deskew/motion.tum when present, else
-  // WORK/odometry/scan_motion.csv, else none (scans already compensated, or
-  // without per-point time). InputError when a motion file is malformed or
+  // Picks the motion the odometry compensated with: WORK/odometry/scan_motion.csv
+  // when present (the odometry writes it exactly when it did not use deskew's
+  // motion), else WORK/deskew/motion.tum, else none (scans already
+  // compensated, or without per-point time). InputError when a motion file is malformed or
   // does not cover the session.
   ScanReader(Session session, const std::filesystem::path& work, double vertical_correction_deg = 0.0);
 

@@ -201,7 +201,7 @@ void OdometryConfig::validate() const {
 }
 
 OdometryResult run_odometry(const io::Session& session, const fs::path& work,
-                            const OdometryConfig& config) {
+                            const OdometryConfig& config, bool ignore_deskew) {
   const io::LidarModel& lidar = session.meta.lidar;
   const PointNoise noise = session_noise(lidar);
   const size_t n = session.size();
@@ -210,7 +210,7 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
   const fs::path motion_file = work / "deskew" / "motion.tum";
   const std::string mode = deskew_mode(work);
   DeskewMotion deskew;
-  if (fs::exists(motion_file)) deskew = read_deskew_motion(motion_file, session);
+  if (fs::exists(motion_file) && !ignore_deskew) deskew = read_deskew_motion(motion_file, session);
   OdometryResult out;
   // Raw sweeps: with recorded time, or with the azimuth time io::read_scan gives them.
   const bool raw_sweeps = io::point_time_of(lidar) != io::PointTime::none && mode != "off";

@@ -144,6 +144,10 @@ struct OdometryConfig {
   int min_inliers = 200;                       // fewer ICP inliers: flagged few_inliers
   double max_failed_share = 0.05;              // more failed scans than this share: exit 4 (unreliable)
   bool allow_unreliable = false;               // true: a run beyond max_failed_share finishes with a loud warning
+  // A diverged EKF (industrial IMU on a vibrating van: 53 % of the scans off
+  // its prediction, which ran metres from the truth) must not take the
+  // odometry with it: the LiDAR alone tracks such a drive (issue 15).
+  bool lidar_only_fallback = true;             // deskew's prediction failed > max_failed_share of the scans: rerun without it (constant velocity)
   IcpConfig icp = default_icp();               // scan-to-map registration
   SlidingMapConfig sliding_map = default_sliding_map();  // the sensor-centric sliding map
   CovarianceCalibration covariance = default_calibration();  // Censi's covariance scaled and floored
@@ -190,6 +194,10 @@ struct OdometryConfig {
     v("max_failed_share", max_failed_share,
       "share of failed scans (not converged, off the prediction) above this: the odometry is "
       "unreliable, exit 4, the chain stops (see allow_unreliable)");
+    v("lidar_only_fallback", lidar_only_fallback,
+      "when more than max_failed_share of the scans failed against deskew's prediction, the "
+      "odometry runs again without deskew's motion (constant velocity, LiDAR only) and keeps that "
+      "run if fewer of its scans failed; qa.json says so");
     v("allow_unreliable", allow_unreliable,
       "true: an unreliable odometry finishes anyway, with an ODOMETRY UNRELIABLE warning in qa.json");
     v.section("icp", icp, "scan-to-map point-to-plane ICP");
@@ -262,8 +270,9 @@ GateVerdict judge_prediction(double d2_icp_prediction, double d2_icp_history, do
 
 // Scan-to-map odometry over a whole session. `work` holds deskew/motion.tum
 // when deskew ran in imu mode. Throws InputError on a bad scan.
+// ignore_deskew: as if deskew had not run (LiDAR only, constant velocity).
 OdometryResult run_odometry(const io::Session& session, const std::filesystem::path& work,
-                            const OdometryConfig& config);
+                            const OdometryConfig& config, bool ignore_deskew = false);
 
 // NEES of relative-pose estimates against ground truth: e = Log(T_gt⁻¹ T_est)
 // (right perturbation), NEES = eᵀ Σ⁻¹ e, 6 dof. Mean over the edges.

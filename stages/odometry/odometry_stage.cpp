@@ -117,6 +117,38 @@ void write_scans_csv(const fs::path& file, const std::vector<ScanStats>& scans) 
 
 }  // namespace
 
+namespace {
+
+size_t failed_scans(const OdometryResult& r) {
+  return size_t(std::count_if(r.scans.begin(), r.scans.end(), [](const ScanStats& s) { return !s.converged; }));
+}
+
+// The odometry with deskew's prediction, and, when that failed on more than
+// max_failed_share of the scans, again without it (lidar_only_fallback): the
+// run with fewer failed scans is kept, and qa.json says which and why.
+OdometryResult run_with_fallback(const io::Session& session, const OdometryConfig& config, StageContext& ctx) {
+  OdometryResult r = run_odometry(session, ctx.work, config);
+  const size_t n = r.scans.size(), failed = failed_scans(r);
+  if (r.compensation != "deskew/motion.tum" || !config.lidar_only_fallback || n < 2 ||
+      double(failed) <= config.max_failed_share * double(n - 1))
+    return r;
+  log::warn(strf("%zu of %zu scans failed against deskew's prediction: running again LiDAR-only", failed, n - 1));
+  OdometryResult lidar_only = run_odometry(session, ctx.work, config, true);
+  const size_t failed_lidar_only = failed_scans(lidar_only);
+  const bool keep = failed_lidar_only < failed;
+  ctx.qa.quality()["deskew_prediction_rejected"] = {
+      {"failed_scans_with_deskew", failed}, {"failed_scans_lidar_only", failed_lidar_only}, {"kept", keep ? "lidar_only" : "deskew"}};
+  ctx.qa.warn(strf("DESKEW PREDICTION REJECTED: %zu of %zu scans failed against deskew's IMU + wheel prediction "
+                   "(its filter diverged or its noise model does not fit this IMU: see deskew's qa.json); "
+                   "LiDAR-only at constant velocity %zu failed: %s",
+                   failed, n - 1, failed_lidar_only,
+                   keep ? "kept the LiDAR-only run (its scan motion is odometry/scan_motion.csv)"
+                        : "kept the run with deskew"));
+  return keep ? lidar_only : r;
+}
+
+}  // namespace
+
 void run(const OdometryConfig& config, StageContext& ctx) {
   config.validate();
   const Clock::time_point t0 = Clock::now();
@@ -139,7 +171,7 @@ void run(const OdometryConfig& config, StageContext& ctx) {
   if (fs::exists(ctx.work / "deskew" / "deskew.json"))
     ctx.qa.input(ctx.work / "deskew" / "deskew.json", "deskew report");
 
-  const OdometryResult r = run_odometry(session, ctx.work, config);
+  const OdometryResult r = run_with_fallback(session, config, ctx);
   const double wall_ms = ms_since(t0);
 
   io::write_tum(trajectory_file, r.trajectory);
