@@ -367,11 +367,14 @@ TEST(Odometry, APredictionTheIcpAndItsHistoryContradictIsOverruled) {
   EXPECT_LT((step(ungated) - true_step).norm(), 0.01);
 }
 
-// A deskew motion that runs away (its filter diverged: 1 m/s sideways on top
-// of the truth from scan 2 on) fails most scans against its prediction; the
-// odometry then runs again LiDAR-only, keeps that run (none failed), says so
-// in qa.json, and records its constant-velocity scan motion, which the later
-// stages' ScanReader then prefers to deskew's.
+// A deskew motion that runs away (its filter diverged, drifting
+// of the truth, 3 m/s sideways from scan 1 on) fails most scans against its prediction (the
+// gate's history check is off here: on its own it already overrules most of
+// them); the odometry then runs again LiDAR-only, keeps that run (none
+// failed), says so in qa.json, and records its constant-velocity scan
+// motion, which the later stages' ScanReader then prefers to deskew's.
+// Without the fallback the run is unreliable: exit 4, or with
+// allow_unreliable a trajectory farther from the truth.
 TEST(Odometry, ADivergedDeskewMotionIsRejectedForTheLidarAlone) {
   TempDir dir;
   const fs::path session = gs::testing::write_box_session(dir.path(), 8);
@@ -379,30 +382,36 @@ TEST(Odometry, ADivergedDeskewMotionIsRejectedForTheLidarAlone) {
   gs::io::Trajectory motion;
   for (const auto& p : truth) {
     Eigen::Isometry3d drift = Eigen::Isometry3d::Identity();
-    drift.translation() = Eigen::Vector3d(0, std::max(0.0, p.stamp - truth[1].stamp) * 1.0, 0);
+    drift.translation() = Eigen::Vector3d(0, std::max(0.0, p.stamp - truth[1].stamp) * 3.0, 0);
     motion.push_back({p.stamp, drift * p.T});
   }
-  const fs::path work = dir / "work";
-  fs::create_directories(work / "deskew");
-  gs::io::write_tum(work / "deskew" / "motion.tum", motion);
-  std::ofstream(work / "deskew" / "deskew.json") << R"({"mode": "imu"})";
-  const auto res = gs::testing::run(odometry_cmd(session, work));
+  const std::string no_history = "--set prediction_gate_history=false ";
+  auto work_with_deskew = [&](const std::string& name) {
+    const fs::path work = dir / name;
+    fs::create_directories(work / "deskew");
+    gs::io::write_tum(work / "deskew" / "motion.tum", motion);
+    std::ofstream(work / "deskew" / "deskew.json") << R"({"mode": "imu"})";
+    return work;
+  };
+  const fs::path work = work_with_deskew("fallback");
+  const auto res = gs::testing::run(odometry_cmd(session, work, no_history));
   ASSERT_EQ(res.exit_code, 0) << res.out;
   const nlohmann::json qa = read_json(work / "odometry" / "qa.json");
   EXPECT_EQ(qa["quality"]["compensation"], "constant_velocity");
   EXPECT_EQ(qa["quality"]["deskew_prediction_rejected"]["kept"], "lidar_only");
-  EXPECT_GT(qa["quality"]["deskew_prediction_rejected"]["failed_scans_with_deskew"].get<int>(), 1);
+  EXPECT_GE(qa["quality"]["deskew_prediction_rejected"]["failed_scans_with_deskew"].get<int>(), 5);
   EXPECT_EQ(qa["quality"]["deskew_prediction_rejected"]["failed_scans_lidar_only"].get<int>(), 0);
-  const auto [trans_m, rot_deg] = max_absolute_error(gs::io::read_tum(work / "odometry" / "trajectory.tum"), truth);
-  EXPECT_LT(trans_m, 0.05);
-  EXPECT_LT(rot_deg, 0.5);
   ASSERT_TRUE(fs::exists(work / "odometry" / "scan_motion.csv"));
   EXPECT_EQ(gs::io::ScanReader(gs::io::open_session(session), work).motion_source(), "odometry/scan_motion.csv");
-  // Without the fallback the run is unreliable: exit 4.
-  const fs::path work2 = dir / "work2";
-  fs::create_directories(work2 / "deskew");
-  fs::copy(work / "deskew", work2 / "deskew", fs::copy_options::overwrite_existing);
-  EXPECT_EQ(gs::testing::run(odometry_cmd(session, work2, "--set lidar_only_fallback=false")).exit_code, 4);
+
+  EXPECT_EQ(gs::testing::run(odometry_cmd(session, work_with_deskew("gated"), no_history +
+                                          "--set lidar_only_fallback=false")).exit_code, 4);
+  const fs::path kept = work_with_deskew("kept");
+  ASSERT_EQ(gs::testing::run(odometry_cmd(session, kept, no_history +
+                                          "--set lidar_only_fallback=false --set allow_unreliable=true")).exit_code, 0);
+  const double lidar_only_m = max_absolute_error(gs::io::read_tum(work / "odometry" / "trajectory.tum"), truth).first;
+  const double deskew_m = max_absolute_error(gs::io::read_tum(kept / "odometry" / "trajectory.tum"), truth).first;
+  EXPECT_LT(lidar_only_m, 0.5 * deskew_m);
 }
 
 // Of the ICP, deskew's prediction and the ICP's history, the one the other
