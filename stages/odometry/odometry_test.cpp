@@ -367,8 +367,8 @@ TEST(Odometry, APredictionTheIcpAndItsHistoryContradictIsOverruled) {
   EXPECT_LT((step(ungated) - true_step).norm(), 0.01);
 }
 
-// A deskew motion that runs away (its filter diverged, drifting
-// of the truth, 3 m/s sideways from scan 1 on) fails most scans against its prediction (the
+// A deskew motion that runs away (its filter diverged: 3 m/s sideways on top
+// of the truth from scan 1 on) fails most scans against its prediction (the
 // gate's history check is off here: on its own it already overrules most of
 // them); the odometry then runs again LiDAR-only, keeps that run (none
 // failed), says so in qa.json, and records its constant-velocity scan
