@@ -9,6 +9,8 @@
 #include <exception>
 #include <fstream>
 #include <limits>
+#include <map>
+#include <unordered_map>
 
 #include "io/json_artifact.hpp"
 #include "io/keyframes.hpp"
@@ -41,6 +43,11 @@ void AssembleMapConfig::validate() const {
   require(thickness_voxel_m > 0, "thickness_voxel_m must be > 0");
   require(raster_cell_m > 0, "raster_cell_m must be > 0");
   require(raster_max_cells >= 8, "raster_max_cells must be >= 8");
+  require(fusion_column_m > 0, "fusion_column_m must be > 0");
+  require(fusion_sigma_ratio >= 1.01, "fusion_sigma_ratio must be >= 1.01");
+  require(range_sigma_m > 0, "range_sigma_m must be > 0");
+  require(elevation_sigma_deg >= 0, "elevation_sigma_deg must be >= 0");
+  require(bowl_far_m > bowl_near_m && bowl_near_m > 0, "bowl_far_m must be > bowl_near_m > 0");
 }
 
 namespace {
@@ -64,26 +71,134 @@ void VoxelCentroids::add(const Eigen::Vector3d& p) {
   ++cell.n;
 }
 
-std::vector<Eigen::Vector3d> VoxelCentroids::centroids() const {
+std::vector<std::pair<uint64_t, Eigen::Vector3d>> VoxelCentroids::keyed_centroids() const {
   std::vector<std::pair<uint64_t, Eigen::Vector3d>> kc;
   kc.reserve(cells_.size());
   const double voxel_m = 1.0 / inv_;
   cells_.for_each([&](uint64_t k, const Cell& c) {
     kc.emplace_back(k, voxel_corner(k, voxel_m) + Eigen::Vector3d(c.sum[0], c.sum[1], c.sum[2]) / double(c.n));
   });
+  return kc;
+}
+
+namespace {
+std::vector<Eigen::Vector3d> sorted_by_key(std::vector<std::pair<uint64_t, Eigen::Vector3d>> kc) {
   std::sort(kc.begin(), kc.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
   std::vector<Eigen::Vector3d> out;
   out.reserve(kc.size());
   for (const auto& e : kc) out.push_back(e.second);
   return out;
 }
+}  // namespace
 
-Thickness ground_thickness(const std::vector<Eigen::Vector3d>& points, const Eigen::Vector3d& n, double d,
-                           double band_m, double voxel_m) {
+std::vector<Eigen::Vector3d> VoxelCentroids::centroids() const { return sorted_by_key(keyed_centroids()); }
+
+double SigmaModel::normal_m(double range_m_, double cos_incidence) const {
+  const double c2 = std::min(1.0, cos_incidence * cos_incidence);
+  const double along_range = range_m * range_m * c2;                                   // (σ_r cos α)²
+  const double across = range_m_ * range_m_ * elevation_rad * elevation_rad * (1.0 - c2);  // (r σ_θ sin α)²
+  return std::sqrt(along_range + across);
+}
+
+MapVoxels::MapVoxels(double voxel_m, std::vector<FloorPlane> planes, double band_m, SigmaModel sigma,
+                     double sigma_ratio, double column_m)
+    : voxel_m_(voxel_m),
+      inv_(1.0 / voxel_m),
+      column_m_(column_m > 0 ? column_m : voxel_m),
+      band_m_(band_m),
+      planes_(std::move(planes)),
+      sigma_(sigma),
+      inv_log_bin_(1.0 / std::log(std::sqrt(sigma_ratio))),
+      other_(voxel_m) {
+  if (planes_.size() > 255) planes_.resize(255);
+}
+
+void MapVoxels::add(const Eigen::Vector3d& p, const Eigen::Vector3d& origin) {
+  if (planes_.empty()) return other_.add(p);
+  const Eigen::Vector3d f = (p * inv_).array().floor();
+  const Eigen::Vector3d centre = (f.array() + 0.5).matrix() * voxel_m_;
+  size_t k = 0;
+  while (k < planes_.size() && std::abs(planes_[k].normal.dot(centre) - planes_[k].offset_m) > band_m_) ++k;
+  if (k == planes_.size()) return other_.add(p);
+  // A ground return: its σ bin (σ_n ≥ ~1e-9 m, so the bin fits int16 for ratios ≥ 1.01).
+  const Eigen::Vector3d ray = p - origin;
+  const double range_m = ray.norm();
+  const double cos_a = range_m > 0 ? std::abs(planes_[k].normal.dot(ray)) / range_m : 1.0;
+  const double sigma_m = std::max(1e-9, sigma_.normal_m(range_m, cos_a));
+  const int bin = int(std::clamp(std::floor(std::log(sigma_m) * inv_log_bin_), -32000.0, 32000.0));
+  ++ground_points_;
+  GroundCell& c = ground_[voxel_key(f.cast<int>())];
+  c.plane = uint8_t(k);
+  if (bin < c.bin) {  // a better bin: the old best becomes the next, or both are dropped
+    const bool shift = c.bin != INT16_MAX && bin == c.bin - 1;
+    for (int j = 0; j < 3; ++j) c.sum[1][j] = shift ? c.sum[0][j] : 0.0f, c.sum[0][j] = 0.0f;
+    c.n[1] = shift ? c.n[0] : 0, c.n[0] = 0;
+    c.bin = int16_t(bin);
+  }
+  const int j = bin - c.bin;
+  if (j > 1) return;
+  const Eigen::Vector3d r = p - f * voxel_m_;  // within the voxel
+  c.sum[j][0] += float(r.x()), c.sum[j][1] += float(r.y()), c.sum[j][2] += float(r.z());
+  ++c.n[j];
+}
+
+namespace {
+struct BestBin {
+  int16_t bin = INT16_MAX;
+};
+}  // namespace
+
+// A ground voxel's column: the column_m cell of its centre's x, y and the floor (in place of z).
+uint64_t MapVoxels::column_key(uint64_t voxel, uint8_t plane) const {
+  const Eigen::Vector3d c = voxel_corner(voxel, voxel_m_).array() + 0.5 * voxel_m_;
+  const Eigen::Vector2i xy = (c.head<2>() / column_m_).array().floor().cast<int>();
+  return voxel_key(Eigen::Vector3i(xy.x(), xy.y(), int(plane)));
+}
+
+std::vector<Eigen::Vector3d> MapVoxels::centroids(FusionStats* stats) const {
+  FusionStats st;
+  if (planes_.empty()) {
+    if (stats) *stats = st;
+    return other_.centroids();
+  }
+  FlatTable<BestBin> best(ground_.size() / 4);
+  ground_.for_each([&](uint64_t k, const GroundCell& c) {
+    BestBin& b = best[column_key(k, c.plane)];
+    b.bin = std::min(b.bin, c.bin);
+  });
+  std::vector<std::pair<uint64_t, Eigen::Vector3d>> kc = other_.keyed_centroids();
+  ground_.for_each([&](uint64_t k, const GroundCell& c) {
+    const int top = best.find(column_key(k, c.plane))->bin + 1;  // the last bin kept
+    Eigen::Vector3d sum = Eigen::Vector3d::Zero();
+    uint32_t n = 0;
+    for (int j = 0; j < 2; ++j)
+      if (c.bin + j <= top) sum += Eigen::Vector3d(c.sum[j][0], c.sum[j][1], c.sum[j][2]), n += c.n[j];
+    if (n == 0) return;
+    kc.emplace_back(k, voxel_corner(k, voxel_m_) + sum / double(n));
+    st.kept_points += n;
+    ++st.kept_voxels;
+  });
+  st.ground_points = ground_points_;
+  st.ground_voxels = ground_.size();
+  st.columns = best.size();
+  if (stats) *stats = st;
+  return sorted_by_key(std::move(kc));
+}
+
+std::vector<Eigen::Vector3d> ground_points(const std::vector<Eigen::Vector3d>& points, const Eigen::Vector3d& n,
+                                           double d, double band_m, double voxel_m) {
   VoxelCentroids v(voxel_m);
   for (const auto& p : points)
     if (std::abs(n.dot(p) - d) <= band_m) v.add(p);
-  const std::vector<Eigen::Vector3d> g = v.centroids();
+  return v.centroids();
+}
+
+Thickness ground_thickness(const std::vector<Eigen::Vector3d>& points, const Eigen::Vector3d& n, double d,
+                           double band_m, double voxel_m) {
+  return plane_thickness(ground_points(points, n, d, band_m, voxel_m), n, d);
+}
+
+Thickness plane_thickness(const std::vector<Eigen::Vector3d>& g, const Eigen::Vector3d& n, double d) {
   Thickness t;
   t.points = int(g.size());
   t.normal = n;
@@ -103,6 +218,65 @@ Thickness ground_thickness(const std::vector<Eigen::Vector3d>& points, const Eig
   t.normal = nf;
   t.offset_m = nf.dot(mean);
   return t;
+}
+
+namespace {
+double median(std::vector<double> v) {
+  if (v.empty()) return std::numeric_limits<double>::quiet_NaN();
+  const size_t m = v.size() / 2;
+  std::nth_element(v.begin(), v.begin() + long(m), v.end());
+  if (v.size() % 2) return v[m];
+  return 0.5 * (v[m] + *std::max_element(v.begin(), v.begin() + long(m)));
+}
+// 2-D points bucketed by cells of the radius: whether any is within it of q
+// looks at the 3 × 3 cells around q's.
+class PathGrid {
+ public:
+  PathGrid(const std::vector<Eigen::Vector2d>& pts, double radius_m) : r_(radius_m) {
+    for (const auto& p : pts) cells_[key(cell(p.x()), cell(p.y()))].push_back(p);
+  }
+  bool any_within(const Eigen::Vector2d& q) const {
+    const int64_t cx = cell(q.x()), cy = cell(q.y());
+    for (int64_t dx = -1; dx <= 1; ++dx)
+      for (int64_t dy = -1; dy <= 1; ++dy) {
+        const auto it = cells_.find(key(cx + dx, cy + dy));
+        if (it == cells_.end()) continue;
+        for (const auto& p : it->second)
+          if ((p - q).squaredNorm() <= r_ * r_) return true;
+      }
+    return false;
+  }
+
+ private:
+  int64_t cell(double v) const { return int64_t(std::floor(v / r_)); }
+  static int64_t key(int64_t x, int64_t y) { return x * 73856093 ^ y * 19349663; }
+  double r_;
+  std::unordered_map<int64_t, std::vector<Eigen::Vector2d>> cells_;
+};
+}  // namespace
+
+Bowl bowl_metric(const std::vector<Eigen::Vector3d>& ground, const Eigen::Vector3d& n_in, double d,
+                 const std::vector<Eigen::Vector3d>& path, double near_m, double far_m) {
+  Bowl b;
+  b.near_m = near_m, b.far_m = far_m;
+  if (path.empty()) return b;
+  // Horizontal: coordinates (e1, e2) in the plane ⟂ n.
+  const Eigen::Vector3d n = n_in.normalized();
+  const Eigen::Vector3d e1 = n.unitOrthogonal(), e2 = n.cross(e1);
+  std::vector<Eigen::Vector2d> path_2d;
+  path_2d.reserve(path.size());
+  for (const auto& k : path) path_2d.emplace_back(e1.dot(k), e2.dot(k));
+  const PathGrid near_grid(path_2d, near_m), far_grid(path_2d, far_m);
+  std::vector<double> near, far;
+  for (const auto& p : ground) {
+    const Eigen::Vector2d q(e1.dot(p), e2.dot(p));
+    if (near_grid.any_within(q)) near.push_back(n.dot(p) - d);
+    else if (!far_grid.any_within(q)) far.push_back(n.dot(p) - d);
+  }
+  b.near_points = int(near.size()), b.far_points = int(far.size());
+  b.near_median_m = median(near), b.far_median_m = median(far);
+  if (!near.empty() && !far.empty()) b.bowl_m = b.far_median_m - b.near_median_m;
+  return b;
 }
 
 namespace {
@@ -385,6 +559,8 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
   // Floors: the key-frames of each floor; a scan goes with its last key-frame.
   std::vector<int> scan_floor(n_scans, -1);
   json floor_plane;  // normal, offset of floor K
+  std::map<int, FloorPlane> planes;  // every floor's plane: the optimized landmark's, else associate's
+  std::vector<Eigen::Vector3d> floor_path;  // floor K's key-frame positions under the final poses (the bowl's centre)
   const fs::path floors_file = ctx.work / "associate" / "floors.json";
   const fs::path kf_file = ctx.work / "keyframe-export" / "keyframes.json";
   if (fs::exists(floors_file) && fs::exists(kf_file)) {
@@ -399,6 +575,8 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
           if (k >= 0 && size_t(k) < kf_floor.size()) kf_floor[size_t(k)] = id;
         if (ctx.floor && id == *ctx.floor)
           floor_plane = {{"normal", f.at("normal")}, {"offset_m", f.at("height_m")}, {"from", "floors.json (associate)"}};
+        planes[id] = {id, io::matrix_from_json<3, 1>(f.at("normal"), floors_file, "floor normal").normalized(),
+                      f.at("height_m").get<double>()};
       }
     } catch (const json::exception& e) {
       throw InputError(floors_file, std::string("malformed floors: ") + e.what());
@@ -408,15 +586,23 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
       while (k + 1 < kfs.keyframes.size() && kfs.keyframes[k + 1].scan <= int(s)) ++k;
       scan_floor[s] = kf_floor[k];
     }
-    // The optimized plane of the floor, when there is one.
+    for (size_t i = 0; i < kfs.keyframes.size(); ++i)
+      if (ctx.floor && kf_floor[i] == *ctx.floor && kfs.keyframes[i].scan >= 0 && size_t(kfs.keyframes[i].scan) < n_scans)
+        floor_path.push_back(traj[size_t(kfs.keyframes[i].scan)].T.translation());
+    // The optimized planes of the floors, when there are.
     for (const char* st : {"loop-close", "optimize"}) {
       const fs::path g = ctx.work / st / "keyframes_optimized.json";
-      if (!ctx.floor || !fs::exists(g)) continue;
+      if (!fs::exists(g)) continue;
       const json doc = io::read_artifact(g, "groundslam.keyframes_optimized", 1);
       try {
-        for (const json& l : doc.at("landmarks"))
-          if (!l.at("floor").is_null() && json_int(l, "floor", g, "landmark") == *ctx.floor)
+        for (const json& l : doc.at("landmarks")) {
+          if (l.at("floor").is_null()) continue;
+          const int id = json_int(l, "floor", g, "landmark");
+          if (ctx.floor && id == *ctx.floor)
             floor_plane = {{"normal", l.at("normal_world")}, {"offset_m", l.at("offset_m")}, {"from", std::string(st)}};
+          planes[id] = {id, io::matrix_from_json<3, 1>(l.at("normal_world"), g, "landmark normal").normalized(),
+                        l.at("offset_m").get<double>()};
+        }
       } catch (const json::exception& e) {
         throw InputError(g, std::string("malformed optimized key-frames: ") + e.what());
       }
@@ -434,7 +620,14 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
   std::vector<size_t> todo;
   for (size_t s = 0; s < n_scans; ++s)
     if (!ctx.floor || scan_floor[s] == *ctx.floor) todo.push_back(s);
-  VoxelCentroids map(config.voxel_m);
+  // Ground fusion: floor K's plane (the site: every floor's); none fuses every return.
+  std::vector<FloorPlane> fusion_planes;
+  if (config.ground_fusion == "nearest")
+    for (const auto& [id, plane] : planes)
+      if (!ctx.floor || id == *ctx.floor) fusion_planes.push_back(plane);
+  const SigmaModel sigma{config.range_sigma_m, config.elevation_sigma_deg * M_PI / 180.0};
+  MapVoxels map(config.voxel_m, fusion_planes, config.ground_band_m, sigma, config.fusion_sigma_ratio,
+                config.fusion_column_m);
   Octree octree(config.octree_resolution_m, config.max_ray_m, config.octree_batch_scans);
   Result result;
   Progress progress(ctx.floor ? strf("assembling floor %d", *ctx.floor) : std::string("assembling the site"), todo.size());
@@ -473,7 +666,8 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
     if (error) std::rethrow_exception(error);
     t_read += sw.lap();
     for (int i = 0; i < n; ++i) {
-      for (const auto& p : world[size_t(i)]) map.add(p);
+      const Eigen::Vector3d origin = traj[todo[c0 + size_t(i)]].T.translation();
+      for (const auto& p : world[size_t(i)]) map.add(p, origin);
       result.points += world[size_t(i)].size();
       t_voxels += sw.lap();
       if ((c0 + size_t(i)) % stride == 0) octree.add(keys[size_t(i)]);
@@ -488,7 +682,8 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
   result.scans = used;
   if (used == 0) ctx.qa.warn(ctx.floor ? strf("no scan on floor %d", *ctx.floor) : std::string("no scans"));
 
-  const std::vector<Eigen::Vector3d> pts = map.centroids();
+  FusionStats fusion;
+  const std::vector<Eigen::Vector3d> pts = map.centroids(&fusion);
   result.voxels = pts.size();
   PointCloud cloud;
   cloud.xyz.reserve(pts.size());
@@ -514,6 +709,10 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
   ctx.qa.count("octree_max_batch_cells", double(os.max_batch_cells));
   json& q = ctx.qa.quality();
   q["trajectory"] = source;
+  q["fusion"] = {{"mode", config.ground_fusion}, {"planes", fusion_planes.size()},
+                 {"ground_points", fusion.ground_points}, {"kept_points", fusion.kept_points},
+                 {"ground_voxels", fusion.ground_voxels}, {"kept_voxels", fusion.kept_voxels},
+                 {"columns", fusion.columns}};
   json top = raster_top(pts, config.raster_cell_m, config.raster_max_cells);
   json side = raster_side(pts, config.raster_cell_m, config.raster_max_cells);
   top["kind"] = "top_view";
@@ -525,19 +724,31 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
   q["rasters"] = json::array({top, side});
   if (ctx.floor) {
     const Eigen::Vector3d n = io::matrix_from_json<3, 1>(floor_plane.at("normal"), floors_file, "floor normal").normalized();
-    const Thickness t = ground_thickness(pts, n, floor_plane.at("offset_m").get<double>(), config.ground_band_m,
-                                         config.thickness_voxel_m);
+    const std::vector<Eigen::Vector3d> ground = ground_points(pts, n, floor_plane.at("offset_m").get<double>(),
+                                                              config.ground_band_m, config.thickness_voxel_m);
+    const Thickness t = plane_thickness(ground, n, floor_plane.at("offset_m").get<double>());
+    const Bowl bowl = bowl_metric(ground, t.normal, t.offset_m, floor_path, config.bowl_near_m, config.bowl_far_m);
+    auto number = [](double v) { return std::isfinite(v) ? json(v) : json(); };
     q["floor"] = *ctx.floor;
     q["plane_from"] = floor_plane.at("from");
     q["ground_points"] = t.points;
     q["ground_thickness_m"] = t.rms_m;
     q["ground_normal"] = {t.normal.x(), t.normal.y(), t.normal.z()};
     q["ground_offset_m"] = t.offset_m;
+    q["ground_bowl_m"] = number(bowl.bowl_m);
+    q["bowl"] = {{"near_m", bowl.near_m}, {"far_m", bowl.far_m}, {"path_points", floor_path.size()},
+                 {"near_points", bowl.near_points}, {"far_points", bowl.far_points},
+                 {"near_median_m", number(bowl.near_median_m)}, {"far_median_m", number(bowl.far_median_m)}};
+    if (!std::isfinite(bowl.bowl_m))
+      ctx.qa.warn(strf("floor %d: no bowl metric: %d ground points within %.0f m of its key-frames, %d beyond %.0f m",
+                       *ctx.floor, bowl.near_points, bowl.near_m, bowl.far_points, bowl.far_m));
     json residual = raster_ground_residual(pts, t.normal, t.offset_m, config.ground_band_m, config.raster_cell_m,
                                            config.raster_max_cells);
     residual["floor"] = *ctx.floor;
     q["rasters"].push_back(residual);
-    log::info(strf("floor %d: %zu scans, %zu voxels, ground thickness %.3f m", *ctx.floor, used, pts.size(), t.rms_m));
+    log::info(strf("floor %d: %zu scans, %zu voxels, ground thickness %.3f m, bowl %.3f m (fusion %s: %zu of %zu ground returns kept)",
+                   *ctx.floor, used, pts.size(), t.rms_m, bowl.bowl_m, config.ground_fusion.c_str(),
+                   fusion.kept_points, fusion.ground_points));
   } else {
     // Merge the floors' QA: thickness and the angle between floors (parallelism, Fig. 10).
     json floors = json::array();

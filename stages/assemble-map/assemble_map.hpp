@@ -32,6 +32,7 @@
 #include <string>
 #include <algorithm>
 #include <cstdint>
+#include <limits>
 #include <vector>
 
 #include "pipeline/runtime.hpp"
@@ -51,6 +52,14 @@ struct AssembleMapConfig {
   double thickness_voxel_m = 0.1;      // ground points voxel-centroid filtered at this before the RMS [m]
   double raster_cell_m = 0.25;         // raster cell [m]
   int raster_max_cells = 400;          // the raster's larger side at most this many cells (cell grows)
+  // Range-aware fusion of the ground (issue 18, GroundFusion below).
+  std::string ground_fusion = "nearest";  // nearest: a ground column keeps its least-σ observations; all: every return
+  double fusion_column_m = 0.05;       // ground columns whose returns compete: the map voxel's side (issue 18: "a map voxel's ground points") [m]
+  double fusion_sigma_ratio = 2.0;     // kept: σ within √ratio..ratio of the column's best (σ binned by √ratio)
+  double range_sigma_m = 0.02;         // σ model: range error, 1σ (HDL-32E / VLP-16 datasheets: ±2 cm) [m]
+  double elevation_sigma_deg = 0.1;    // σ model: beam elevation error, 1σ (the order intrinsic calibrations find; KITTI's hand fix is 0.22°) [deg]
+  double bowl_near_m = 5.0;            // bowl metric: ground within this of the floor's key-frames (issue 18's definition) [m]
+  double bowl_far_m = 20.0;            // bowl metric: against ground farther than this from them (issue 18's definition) [m]
   template <class V>
   void visit(V& v) {
     v("voxel_m", voxel_m, "map voxel (one centroid per voxel) [m]");
@@ -65,6 +74,16 @@ struct AssembleMapConfig {
     v("thickness_voxel_m", thickness_voxel_m, "ground points voxel-centroid filtered at this before the RMS [m]");
     v("raster_cell_m", raster_cell_m, "raster cell [m]");
     v("raster_max_cells", raster_max_cells, "the raster's larger side at most this many cells");
+    v.choice("ground_fusion", ground_fusion, {"nearest", "all"},
+             "nearest: a map column's ground points from its least-sigma observations (range, incidence); all: every return");
+    v("fusion_column_m", fusion_column_m, "ground columns whose returns compete: this side in x, y [m]");
+    v("fusion_sigma_ratio", fusion_sigma_ratio,
+      "ground points kept when their sigma is within sqrt(ratio)..ratio of their column's best (sigma binned by sqrt(ratio))");
+    v("range_sigma_m", range_sigma_m, "sigma model: range error, 1 sigma (HDL-32E / VLP-16 datasheets: 2 cm) [m]");
+    v("elevation_sigma_deg", elevation_sigma_deg,
+      "sigma model: beam elevation error, 1 sigma (the order intrinsic calibrations find; KITTI's hand fix is 0.22) [deg]");
+    v("bowl_near_m", bowl_near_m, "bowl metric: median of the ground within this of the floor's key-frames [m]");
+    v("bowl_far_m", bowl_far_m, "bowl metric: minus it from the median farther than this [m]");
   }
   void validate() const;
 };
@@ -149,6 +168,8 @@ class VoxelCentroids {
   void add(const Eigen::Vector3d& p);
   // Sorted by voxel (x, then y, then z index): the same order for the same points.
   std::vector<Eigen::Vector3d> centroids() const;
+  // Unsorted, with their voxel_key (pipeline/registration.hpp).
+  std::vector<std::pair<uint64_t, Eigen::Vector3d>> keyed_centroids() const;
   size_t size() const { return cells_.size(); }
 
  private:
@@ -160,16 +181,96 @@ class VoxelCentroids {
   FlatTable<Cell> cells_;
 };
 
+// Range-aware fusion of the ground (issue 18). A return off a floor is
+// displaced along the floor's normal n by the sensor's errors: a range error
+// e_r by e_r·cos α, a beam elevation error δ by r·δ·sin α (r the range, α the
+// incidence: cos α = |n·u|, u the ray's direction). Far returns, seen at
+// grazing incidence, are displaced most (Laconte et al.'s bias grows with α,
+// the elevation term with r); where a column of the map was also seen from
+// nearer they only fatten the floor and bend it into a bowl. The model that
+// ranks the observations, σ along the normal:
+//   σ_n² = (σ_r cos α)² + (r σ_θ sin α)²
+struct SigmaModel {
+  double range_m = 0.02;        // σ_r
+  double elevation_rad = 0.0;   // σ_θ
+  double normal_m(double range_m, double cos_incidence) const;
+};
+struct FloorPlane {
+  int floor = 0;
+  Eigen::Vector3d normal = Eigen::Vector3d::UnitZ();  // n, up
+  double offset_m = 0.0;                              // d: the plane n·p = d (world)
+};
+struct FusionStats {
+  size_t ground_points = 0, kept_points = 0;  // returns into ground voxels, and those kept
+  size_t ground_voxels = 0, kept_voxels = 0;  // ground voxels, and those with a kept return
+  size_t columns = 0;                         // ground columns (x, y of the voxel, floor)
+};
+// The map's voxels with the ground fused range-aware. A ground voxel: its
+// centre within band_m of a floor's plane; its column: the voxel's x, y and
+// that floor. A column keeps the returns whose σ bin ⌊ln σ_n / ln b⌋
+// (b = √sigma_ratio) is at most one above the column's best bin, so σ_n
+// within b..b² of the least in the column; the column's other returns are
+// dropped. Streaming (one pass over the scans): a ground voxel holds its own
+// best bin and the sums of that bin and the next; the column's best is taken
+// when every scan is in. Every other voxel keeps every return, as
+// VoxelCentroids; with no planes (ground_fusion: all) it is VoxelCentroids.
+class MapVoxels {
+ public:
+  // column_m: the column's side (0: voxel_m).
+  MapVoxels(double voxel_m, std::vector<FloorPlane> planes, double band_m, SigmaModel sigma, double sigma_ratio,
+            double column_m = 0.0);
+  explicit MapVoxels(double voxel_m) : MapVoxels(voxel_m, {}, 0.0, {}, 2.0) {}
+  void add(const Eigen::Vector3d& p_world, const Eigen::Vector3d& origin_world);
+  // Sorted by voxel as VoxelCentroids::centroids; `stats` filled when given.
+  std::vector<Eigen::Vector3d> centroids(FusionStats* stats = nullptr) const;
+
+ private:
+  struct GroundCell {
+    float sum[2][3] = {{0, 0, 0}, {0, 0, 0}};  // [0]: the voxel's best bin, [1]: the next; relative to the corner
+    uint32_t n[2] = {0, 0};
+    int16_t bin = INT16_MAX;  // the voxel's best σ bin
+    uint8_t plane = 0;        // index into planes_
+  };
+  uint64_t column_key(uint64_t voxel, uint8_t plane) const;
+  double voxel_m_, inv_, column_m_, band_m_;
+  std::vector<FloorPlane> planes_;
+  SigmaModel sigma_;
+  double inv_log_bin_;
+  VoxelCentroids other_;
+  FlatTable<GroundCell> ground_;
+  size_t ground_points_ = 0;
+};
+
 struct Thickness {
   int points = 0;                 // ground points (voxel centroids)
   double rms_m = 0.0;             // RMS distance to their plane
   Eigen::Vector3d normal = Eigen::Vector3d::UnitZ();  // fitted, oriented up
   double offset_m = 0.0;          // nᵀ p of the fitted plane
 };
-// Ground points: within band_m of the plane (n, d); voxel-centroid filtered;
-// their least-squares plane (PCA) and the RMS distance to it.
+// Ground points: within band_m of the plane (n, d); voxel-centroid filtered.
+std::vector<Eigen::Vector3d> ground_points(const std::vector<Eigen::Vector3d>& points, const Eigen::Vector3d& n,
+                                           double d, double band_m, double voxel_m);
+// Their least-squares plane (PCA) and the RMS distance to it; (n, d) orients it.
+Thickness plane_thickness(const std::vector<Eigen::Vector3d>& ground, const Eigen::Vector3d& n, double d);
+// ground_points, then plane_thickness.
 Thickness ground_thickness(const std::vector<Eigen::Vector3d>& points, const Eigen::Vector3d& n, double d,
                            double band_m, double voxel_m);
+
+// The bowl metric (issue 18): the median signed residual n·p − d of the
+// ground points farther than far_m from the path minus that of those within
+// near_m, distances horizontal (in the plane ⟂ n) to the nearest path point
+// (the floor's key-frame positions). > 0: the rim above the centre (a bowl,
+// the paper's Fig. 1a), < 0: a dome, 0 on a flat floor. NaN when either
+// set is empty.
+struct Bowl {
+  double near_m = 0, far_m = 0;
+  int near_points = 0, far_points = 0;
+  double near_median_m = std::numeric_limits<double>::quiet_NaN();
+  double far_median_m = std::numeric_limits<double>::quiet_NaN();
+  double bowl_m = std::numeric_limits<double>::quiet_NaN();
+};
+Bowl bowl_metric(const std::vector<Eigen::Vector3d>& ground, const Eigen::Vector3d& n, double d,
+                 const std::vector<Eigen::Vector3d>& path, double near_m, double far_m);
 
 // Rasters: "top" max z per x-y cell, "side" counts per x-z cell.
 nlohmann::json raster_top(const std::vector<Eigen::Vector3d>& points, double cell_m, int max_cells);

@@ -137,6 +137,113 @@ TEST(AssembleMap, VoxelCentroids) {
   }
 }
 
+// The σ model (SigmaModel): along the normal, the range error at normal
+// incidence, the elevation error times the range at grazing incidence.
+TEST(AssembleMap, SigmaAlongTheNormal) {
+  const SigmaModel m{0.02, 0.1 * M_PI / 180};
+  EXPECT_NEAR(m.normal_m(5.0, 1.0), 0.02, 1e-12);
+  EXPECT_NEAR(m.normal_m(30.0, 0.0), 30.0 * 0.1 * M_PI / 180, 1e-12);
+  // A floor seen from 1.8 m: the farther return has the larger σ.
+  auto floor_sigma = [&](double rho) { return m.normal_m(std::hypot(rho, 1.8), 1.8 / std::hypot(rho, 1.8)); };
+  EXPECT_LT(floor_sigma(5.0), floor_sigma(10.0));
+  EXPECT_LT(floor_sigma(10.0), floor_sigma(20.0));
+}
+
+// Range-aware fusion: a ground column keeps its nearest observation (issue
+// 18). Floor z = 0 seen at (10, 0) from 2 m away and from 30 m away, the far
+// return displaced (as a far, biased one is): once in the same voxel, once
+// in the voxel below, in either order of the scans; fusing every return
+// keeps both.
+TEST(AssembleMap, FusionKeepsTheNearestObservationOfAVoxel) {
+  const SigmaModel sigma{0.02, 0.1 * M_PI / 180};
+  const std::vector<FloorPlane> floor = {{0, Eigen::Vector3d::UnitZ(), 0.0}};
+  const Eigen::Vector3d near_origin(12.0, 0.02, 1.8), far_origin(-20.0, 0.02, 1.8);
+  const Eigen::Vector3d near_p(10.02, 0.02, 0.01);
+  for (const double far_z : {0.04, -0.04})
+    for (const bool near_first : {true, false}) {
+      const Eigen::Vector3d far_p(10.02, 0.02, far_z);
+      const Eigen::Vector3d wall(10.02, 0.02, 1.0);  // not ground: kept from any range
+      MapVoxels fused(0.05, floor, 0.2, sigma, 2.0), every(0.05);
+      for (MapVoxels* m : {&fused, &every}) {
+        if (near_first) m->add(near_p, near_origin);
+        m->add(far_p, far_origin);
+        m->add(wall, far_origin);
+        if (!near_first) m->add(near_p, near_origin);
+      }
+      FusionStats st;
+      const auto c = fused.centroids(&st);
+      ASSERT_EQ(c.size(), 2u) << far_z << " " << near_first;
+      EXPECT_NEAR(c[0].z(), 0.01, 1e-6);  // the nearest observation alone
+      EXPECT_NEAR(c[1].z(), 1.0, 1e-6);
+      EXPECT_EQ(st.ground_points, 2u);
+      EXPECT_EQ(st.kept_points, 1u);
+      EXPECT_EQ(st.columns, 1u);
+      const auto all = every.centroids();
+      EXPECT_EQ(all.size(), far_z > 0 ? 2u : 3u);  // every return: the far one too
+      EXPECT_NEAR(all[far_z > 0 ? 0 : 1].z(), far_z > 0 ? 0.025 : 0.01, 1e-6);
+    }
+}
+
+// What a column keeps: σ within √ratio of the best is kept, beyond ratio
+// dropped, across voxels of the column; another column keeps its own best.
+// Range error negligible, so σ = σ_θ · horizontal distance.
+TEST(AssembleMap, FusionKeepsSigmaWithinTheRatio) {
+  const SigmaModel sigma{1e-6, 0.1 * M_PI / 180};
+  MapVoxels m(0.05, {{0, Eigen::Vector3d::UnitZ(), 0.0}}, 0.2, sigma, 2.0);
+  const Eigen::Vector3d p(0.01, 0.01, 0.01), q(1.01, 0.01, 0.01);
+  auto from = [](const Eigen::Vector3d& x, double rho) { return Eigen::Vector3d(x.x() + rho, x.y(), 1.8); };
+  m.add(p + Eigen::Vector3d(0, 0, -0.03), from(p, 10.0));  // 2.5 × the best σ: dropped (voxel below)
+  m.add(p + Eigen::Vector3d(0, 0, 0.02), from(p, 4.8));    // 1.2 ×: kept
+  m.add(p, from(p, 4.0));                                  // the best
+  m.add(q + Eigen::Vector3d(0, 0, 0.02), from(q, 10.0));   // another column: its best, kept
+  FusionStats st;
+  const auto c = m.centroids(&st);
+  ASSERT_EQ(c.size(), 2u);
+  EXPECT_NEAR(c[0].z(), 0.02, 1e-6);  // mean of 0.01 and 0.03
+  EXPECT_NEAR(c[1].z(), 0.03, 1e-6);
+  EXPECT_EQ(st.ground_points, 4u);
+  EXPECT_EQ(st.kept_points, 3u);
+  EXPECT_EQ(st.ground_voxels, 3u);
+  EXPECT_EQ(st.kept_voxels, 2u);
+  EXPECT_EQ(st.columns, 2u);
+}
+
+// The bowl metric: 0 on a flat floor; on a floor bent as z = k ρ² (ρ the
+// horizontal distance to the path, a line along x) the median within 5 m is
+// k·2.5², beyond 20 m (to 30 m) k·25²: the metric is k (25² − 2.5²),
+// whatever the plane's offset; NaN without far ground.
+TEST(AssembleMap, BowlMetric) {
+  std::vector<Eigen::Vector3d> path;
+  for (int j = -50; j <= 450; ++j) path.emplace_back(0.1 * j, 0.0, 1.8);
+  std::vector<Eigen::Vector3d> flat, bent;
+  const double k = 1e-4;
+  for (int i = 0; i < 40; ++i)  // on the path's points: ρ = |y|
+    for (double x = i, y = -29.995; y < 30; y += 0.01) {
+      flat.emplace_back(x, y, 0.3);
+      bent.emplace_back(x, y, k * y * y);
+    }
+  const Bowl f = bowl_metric(flat, Eigen::Vector3d::UnitZ(), 0.3, path, 5.0, 20.0);
+  EXPECT_GT(f.near_points, 1000);
+  EXPECT_GT(f.far_points, 1000);
+  EXPECT_NEAR(f.bowl_m, 0.0, 1e-12);
+  for (const double d : {0.0, 0.04}) {
+    const Bowl b = bowl_metric(bent, Eigen::Vector3d::UnitZ(), d, path, 5.0, 20.0);
+    EXPECT_NEAR(b.bowl_m, k * (25.0 * 25.0 - 2.5 * 2.5), 1e-5) << d;
+    EXPECT_NEAR(b.near_median_m, k * 2.5 * 2.5 - d, 1e-5);
+  }
+  // The dome (the floor bent down) is negative.
+  std::vector<Eigen::Vector3d> dome;
+  for (const auto& p : bent) dome.emplace_back(p.x(), p.y(), -p.z());
+  EXPECT_LT(bowl_metric(dome, Eigen::Vector3d::UnitZ(), 0.0, path, 5.0, 20.0).bowl_m, -0.06);
+  // Nothing beyond 20 m: no number.
+  std::vector<Eigen::Vector3d> narrow;
+  for (const auto& p : flat)
+    if (std::abs(p.y()) < 10) narrow.push_back(p);
+  const Bowl n = bowl_metric(narrow, Eigen::Vector3d::UnitZ(), 0.3, path, 5.0, 20.0);
+  EXPECT_EQ(n.far_points, 0);
+  EXPECT_TRUE(std::isnan(n.bowl_m));
+}
+
 }  // namespace
 }  // namespace gs::assemble_map
 
