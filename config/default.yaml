@@ -320,6 +320,7 @@ report:
   max_failed_ground_share: 0.2  # ground fits failed on more than this share of key-frames is marked
   max_rejected_loop_share: 0.5  # more than this share of loop candidates rejected is marked
   max_floor_thickness_m: 0.1  # a floor whose ground is thicker than this is marked [m]
+  max_bowl_m: 0.01  # a floor whose bowl metric is larger than this (either sign) keeps a bowl (issue 18's target: 1 cm) [m]
   max_odometry_failed_share: 0.05  # verdict: ICP failed on more scans than this share (odometry.max_failed_share's default)
   max_nis_per_dof: 3.0  # verdict: EKF NIS per dof above this means covariances 3x too small (consistent: 1)
   max_edge_nees_per_dof: 3.0  # verdict: odometry edges' NEES per dof above this against ground truth (calibrated: ~1)

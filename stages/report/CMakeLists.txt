@@ -1,5 +1,5 @@
 # groundslam-report: the HTML QA page of a work dir.
-add_library(groundslam_report STATIC svg.cpp report.cpp verdict.cpp)
+add_library(groundslam_report STATIC svg.cpp report.cpp verdict.cpp floors.cpp)
 target_link_libraries(groundslam_report PUBLIC groundslam_io)
 groundslam_warnings(groundslam_report)
 

@@ -17,6 +17,7 @@
 #include "pipeline/errors.hpp"
 #include "pipeline/files.hpp"
 #include "pipeline/log.hpp"
+#include "stages/report/floors.hpp"
 #include "stages/report/svg.hpp"
 #include "stages/report/verdict.hpp"
 
@@ -713,6 +714,7 @@ std::string Builder::rasters_sections(std::string& side_view) {
   };
   std::vector<Named> rasters;
   std::map<int, double> thickness;  // quality.floors[].thickness_m
+  std::map<int, FloorFlatness> flatness;  // quality.floors[].ground_bowl_m (issue 18)
   bool assembled = false;
   for (const auto& s : stages_) {
     if (s.stage != "assemble-map" || s.doc.is_null()) continue;
@@ -746,19 +748,38 @@ std::string Builder::rasters_sections(std::string& side_view) {
       for (auto it = list.begin(); it != list.end(); ++it) add(it.key(), it.value());
     const json floors = q.value("floors", json::array());
     if (floors.is_array())
-      for (const auto& f : floors)
-        if (const auto t = first_number(f, {"thickness_m", "ground_thickness_m"}))
-          thickness[f.contains("floor") && f["floor"].is_number_integer() ? f["floor"].get<int>()
-                                                                          : s.floor.value_or(0)] = *t;
+      for (const auto& f : floors) {
+        const int id = f.contains("floor") && f["floor"].is_number_integer() ? f["floor"].get<int>() : s.floor.value_or(0);
+        if (const auto t = first_number(f, {"thickness_m", "ground_thickness_m"})) thickness[id] = *t;
+        if (!f.is_object() || !f.contains("bowl")) continue;
+        FloorFlatness& b = flatness[id];
+        b.bowl_m = first_number(f, {"ground_bowl_m"});
+        const json detail = f["bowl"].is_object() ? f["bowl"] : json::object();
+        b.near_m = first_number(detail, {"near_m"}).value_or(b.near_m);
+        b.far_m = first_number(detail, {"far_m"}).value_or(b.far_m);
+      }
   }
 
   // signed: distances to a plane, white on it; heights: a top view coloured
   // by z; counts: a side view's points per cell on a log scale, so a few
   // dense cells (walls seen edge-on) do not leave the rest black.
   enum class Style { signed_distance, heights, counts };
+  // Signed rasters share one colour scale across floors (±m: the largest |2 %| or |98 %| of any).
+  auto signed_range = [&](const std::string& kind) {
+    std::vector<std::vector<double>> values;
+    for (const auto& n : rasters) {
+      Raster r;
+      if (n.kind != kind || !parse_raster(n.raw, r).empty()) continue;
+      values.emplace_back();
+      for (const auto& c : r.values)
+        if (c) values.back().push_back(*c);
+    }
+    return shared_signed_range(values);
+  };
   auto render = [&](const std::string& kind, Style style, std::string& body) {
     std::string errors;
     body += "<div class=\"figs\">";
+    const double signed_m = style == Style::signed_distance ? signed_range(kind) : 0.0;
     for (const auto& n : rasters) {
       if (n.kind != kind) continue;
       if (style == Style::heights && !n.floor) continue;  // the site's is drawn under the loops
@@ -779,8 +800,7 @@ std::string Builder::rasters_sections(std::string& side_view) {
       double lo = percentile(v, 0.02), hi = percentile(v, 0.98);
       if (log_scale) lo = 0.0, hi = v.empty() ? 1.0 : *std::max_element(v.begin(), v.end());
       if (style == Style::signed_distance) {  // symmetric about zero, so white is on the plane
-        const double m = std::max({std::abs(lo), std::abs(hi), 1e-3});
-        lo = -m, hi = m;
+        lo = -signed_m, hi = signed_m;
         if (n.floor && !thickness.count(*n.floor) && v.size() >= 2)
           thickness[*n.floor] = percentile(v, 0.95) - percentile(v, 0.05);
       }
@@ -820,21 +840,36 @@ std::string Builder::rasters_sections(std::string& side_view) {
   } else {
     ground += "<p>Distance of the ground points to their floor plane, seen from above (the "
               "paper's Fig. 1): a bowl shows as a ring of one colour around another; a flat "
-              "floor is white.</p>\n";
+              "floor is white. One colour scale for every floor: ±" +
+              num(signed_range("ground_residual"), 3) + " m.</p>\n";
+    const std::string bowl = bowl_sentence(flatness, config_.max_bowl_m);
+    if (!bowl.empty()) ground += "<p>" + escape(bowl) + "</p>\n";
     render("ground_residual", Style::signed_distance, ground);
     sections_["ground_residual"] = "shown";
   }
   // Floor thickness: the figure behind "floors with thick ground".
   if (!thickness.empty()) {
     std::vector<std::vector<Cell>> rows;
+    const bool with_bowl = !flatness.empty();
     for (const auto& [floor, t] : thickness) {
       const bool thick = t > config_.max_floor_thickness_m;
       rows.push_back({std::to_string(floor), Cell(num(t, 3), thick ? "bad" : "")});
+      if (with_bowl) {
+        const auto it = flatness.find(floor);
+        const std::optional<double> b = it == flatness.end() ? std::nullopt : it->second.bowl_m;
+        rows.back().push_back(Cell(b ? num(*b, 3) : "–", b && std::abs(*b) > config_.max_bowl_m ? "bad" : ""));
+      }
       if (thick)
         flag("assemble-map", "floor " + std::to_string(floor) + ": ground " + num(t, 3) +
                                  " m thick, above " + num(config_.max_floor_thickness_m, 3) + " m");
     }
-    ground += table({"floor", "ground thickness [m]"}, rows);
+    std::vector<std::string> head = {"floor", "ground thickness [m]"};
+    if (with_bowl) {
+      const FloorFlatness& f = flatness.begin()->second;
+      head.push_back("bowl [m] (median residual beyond " + num(f.far_m, 0) + " m of the path − within " +
+                     num(f.near_m, 0) + " m)");
+    }
+    ground += table(head, rows);
   }
 
   if (!assembled) {
@@ -1306,6 +1341,7 @@ void ReportConfig::validate() const {
   if (!(max_rejected_loop_share >= 0.0 && max_rejected_loop_share <= 1.0))
     throw ConfigError("report.max_rejected_loop_share must be in [0, 1]");
   if (!(max_floor_thickness_m > 0.0)) throw ConfigError("report.max_floor_thickness_m must be positive");
+  if (!(max_bowl_m > 0.0)) throw ConfigError("report.max_bowl_m must be positive");
   if (!(max_odometry_failed_share >= 0.0 && max_odometry_failed_share <= 1.0))
     throw ConfigError("report.max_odometry_failed_share must be in [0, 1]");
   if (!(max_nis_per_dof > 0.0)) throw ConfigError("report.max_nis_per_dof must be positive");

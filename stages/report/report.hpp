@@ -67,6 +67,7 @@ struct ReportConfig {
   double max_failed_ground_share = 0.2;    // ground fits failed on more than this share of key-frames is marked
   double max_rejected_loop_share = 0.5;    // more than this share of loop candidates rejected is marked
   double max_floor_thickness_m = 0.10;     // a floor whose ground is thicker than this is marked [m]
+  double max_bowl_m = 0.01;                // a floor whose bowl metric is larger than this (either sign) keeps a bowl (issue 18's target: ±1 cm) [m]
   // The verdict's thresholds (verdict.hpp): a check past one says the map is not to be trusted.
   double max_odometry_failed_share = 0.05;  // ICP failed on more scans than this share (odometry.max_failed_share's default)
   double max_nis_per_dof = 3.0;             // EKF NIS per dof above this: covariances 3x too small (consistent: 1)
@@ -82,6 +83,8 @@ struct ReportConfig {
       "more than this share of loop candidates rejected is marked");
     v("max_floor_thickness_m", max_floor_thickness_m,
       "a floor whose ground is thicker than this is marked [m]");
+    v("max_bowl_m", max_bowl_m,
+      "a floor whose bowl metric is larger than this (either sign) keeps a bowl (issue 18's target: 1 cm) [m]");
     v("max_odometry_failed_share", max_odometry_failed_share,
       "verdict: ICP failed on more scans than this share (odometry.max_failed_share's default)");
     v("max_nis_per_dof", max_nis_per_dof,

@@ -11,6 +11,7 @@
 #include "io/session.hpp"
 #include "io/trajectory.hpp"
 #include "pipeline/files.hpp"
+#include "stages/report/floors.hpp"
 #include "stages/report/report.hpp"
 #include "stages/report/svg.hpp"
 #include "stages/report/verdict.hpp"
@@ -275,12 +276,25 @@ void write_work(const fs::path& work) {
     }
   qa(work / "assemble-map" / "qa.json",
      qa_doc("assemble-map", 12.0, {{"floors", 2}},
-            {{"rasters", {top, side}}, {"floors", {{{"floor", 0}, {"ground_thickness_m", 0.14}}, {{"floor", 1}, {"ground_thickness_m", 0.03}}}}}));
+            {{"rasters", {top, side}},
+             {"floors", {{{"floor", 0}, {"ground_thickness_m", 0.14}, {"ground_bowl_m", 0.066},
+                          {"bowl", {{"near_m", 5.0}, {"far_m", 20.0}}}},
+                         {{"floor", 1}, {"ground_thickness_m", 0.03}, {"ground_bowl_m", -0.004},
+                          {"bowl", {{"near_m", 5.0}, {"far_m", 20.0}}}}}}}));
 
   // A per-floor run repeating the site's raster (shown once).
   json floor0 = qa_doc("assemble-map", 4.0, {{"points", 1.2e6}}, {{"rasters", {ground}}});
   floor0["floor"] = 0;
   qa(work / "assemble-map" / "floor_0.qa.json", floor0);
+  // Floor 1: flat within ±1 cm, drawn on floor 0's colour scale.
+  json ground1 = ground;
+  ground1["name"] = "ground residual, floor 1";
+  ground1["floor"] = 1;
+  for (auto& v : ground1["values"])
+    if (!v.is_null()) v = 0.1 * v.get<double>();
+  json floor1 = qa_doc("assemble-map", 4.0, {{"points", 1.0e6}}, {{"rasters", {ground1}}});
+  floor1["floor"] = 1;
+  qa(work / "assemble-map" / "floor_1.qa.json", floor1);
 
   io::write_tum(work / "odometry" / "trajectory.tum", lap(0.004, 0.0004));
   io::write_tum(work / "optimize" / "trajectory.tum", lap(0.0003, 0.0001));
@@ -349,6 +363,31 @@ void write_work(const fs::path& work) {
 
 std::string read(const fs::path& file) { return gs::read_file(file); }
 
+TEST(Floors, BowlInWords) {
+  std::map<int, FloorFlatness> f;
+  f[0].bowl_m = 0.066, f[1].bowl_m = 0.004, f[2] = {};
+  const std::string s = bowl_sentence(f, 0.01);
+  EXPECT_NE(s.find("A bowl remains on floor 0: the ground beyond 20 m of the path lies 6.6 cm above"), std::string::npos) << s;
+  EXPECT_NE(s.find("Floor 1 within it."), std::string::npos) << s;
+  EXPECT_NE(s.find("Floor 2 without a bowl metric"), std::string::npos) << s;
+  f[1].bowl_m = -0.03;
+  EXPECT_NE(bowl_sentence(f, 0.01).find("floors 0 and 1: the ground beyond 20 m of the path lies 6.6 cm above and 3.0 cm below"),
+            std::string::npos) << bowl_sentence(f, 0.01);
+  f[0].bowl_m = 0.005, f[1].bowl_m = -0.009;
+  EXPECT_EQ(bowl_sentence(f, 0.01).rfind("No bowl remains: on every floor", 0), 0u) << bowl_sentence(f, 0.01);
+  EXPECT_EQ(bowl_sentence({{3, {}}}, 0.01), "");  // no floor with a metric: nothing to say
+}
+
+// One colour scale for every floor: the widest floor's 2–98 % range.
+TEST(Floors, SharedSignedRange) {
+  std::vector<double> wide, narrow;
+  for (int i = -100; i <= 100; ++i) wide.push_back(0.001 * i), narrow.push_back(0.0001 * i);
+  EXPECT_NEAR(shared_signed_range({narrow, wide}), 0.096, 1e-9);
+  EXPECT_NEAR(shared_signed_range({wide, narrow}), 0.096, 1e-9);
+  EXPECT_NEAR(shared_signed_range({narrow}), 0.0096, 1e-9);
+  EXPECT_DOUBLE_EQ(shared_signed_range({}), 1e-3);
+}
+
 TEST(ReportStage, WritesThePageAndItsQa) {
   testing::TempDir dir;
   const fs::path work = dir / "work";
@@ -370,6 +409,16 @@ TEST(ReportStage, WritesThePageAndItsQa) {
   EXPECT_NE(html.find("WORK/loop-close/keyframes_optimized.json) over the assembled map"), std::string::npos);
   EXPECT_EQ(html.find("<script"), std::string::npos);  // a page without scripts
   EXPECT_NE(html.find("floor 0: ground 0.140 m thick"), std::string::npos);  // quality.floors[].ground_thickness_m
+  // The bowl in words and in the table (quality.floors[].ground_bowl_m), one colour scale for the floors.
+  EXPECT_NE(html.find("A bowl remains on floor 0: the ground beyond 20 m of the path lies 6.6 cm above the ground "
+                      "within 5 m"), std::string::npos);
+  EXPECT_NE(html.find("Floor 1 within it."), std::string::npos);
+  EXPECT_NE(html.find("bowl [m]"), std::string::npos);
+  EXPECT_NE(html.find("-0.004"), std::string::npos);
+  // Floor 0's range (floor 1's is a tenth of it) sets the scale of both.
+  const size_t scale_at = html.find("One colour scale for every floor: ±");
+  ASSERT_NE(scale_at, std::string::npos);
+  EXPECT_GT(std::stod(html.substr(scale_at + std::string("One colour scale for every floor: ±").size())), 0.1);
   EXPECT_NE(html.find("ICP-Odom"), std::string::npos);
   EXPECT_NE(html.find("0.620"), std::string::npos);  // ATE trans of ICP-Odom
   // Text from the files is escaped: no markup gets through.
