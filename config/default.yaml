@@ -305,7 +305,7 @@ assemble-map:
   ground_fusion: "nearest"  # nearest: a map column's ground points from its least-sigma observations (range, incidence); all: every return
   fusion_column_m: 0.05  # ground columns whose returns compete: this side in x, y [m]
   fusion_sigma_ratio: 2.0  # ground points kept when their sigma is within sqrt(ratio)..ratio of their column's best (sigma binned by sqrt(ratio))
-  range_sigma_m: 0.02  # sigma model: range error, 1 sigma (HDL-32E / VLP-16 datasheets: 2 cm) [m]
+  range_sigma_m: 0.0  # sigma model: range error, 1 sigma; 0: session.yaml's lidar.range_noise_m, else 0.02 (HDL-32E / VLP-16 datasheets) [m]
   elevation_sigma_deg: 0.1  # sigma model: beam elevation error, 1 sigma (the order intrinsic calibrations find; KITTI's hand fix is 0.22) [deg]
   bowl_near_m: 5.0  # bowl metric: median of the ground within this of the floor's key-frames [m]
   bowl_far_m: 20.0  # bowl metric: minus it from the median farther than this [m]

@@ -45,7 +45,7 @@ void AssembleMapConfig::validate() const {
   require(raster_max_cells >= 8, "raster_max_cells must be >= 8");
   require(fusion_column_m > 0, "fusion_column_m must be > 0");
   require(fusion_sigma_ratio >= 1.01, "fusion_sigma_ratio must be >= 1.01");
-  require(range_sigma_m > 0, "range_sigma_m must be > 0");
+  require(range_sigma_m >= 0, "range_sigma_m must be >= 0 (0: from the session)");
   require(elevation_sigma_deg >= 0, "elevation_sigma_deg must be >= 0");
   require(bowl_far_m > bowl_near_m && bowl_near_m > 0, "bowl_far_m must be > bowl_near_m > 0");
 }
@@ -625,7 +625,11 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
   if (config.ground_fusion == "nearest")
     for (const auto& [id, plane] : planes)
       if (!ctx.floor || id == *ctx.floor) fusion_planes.push_back(plane);
-  const SigmaModel sigma{config.range_sigma_m, config.elevation_sigma_deg * M_PI / 180.0};
+  // σ_r: the config's, else the session's sensor model, else the datasheets' 2 cm.
+  const double range_sigma_m = config.range_sigma_m > 0                   ? config.range_sigma_m
+                               : session.meta.lidar.range_noise_m > 0 ? session.meta.lidar.range_noise_m
+                                                                        : 0.02;
+  const SigmaModel sigma{range_sigma_m, config.elevation_sigma_deg * M_PI / 180.0};
   MapVoxels map(config.voxel_m, fusion_planes, config.ground_band_m, sigma, config.fusion_sigma_ratio,
                 config.fusion_column_m);
   Octree octree(config.octree_resolution_m, config.max_ray_m, config.octree_batch_scans);
@@ -709,7 +713,7 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
   ctx.qa.count("octree_max_batch_cells", double(os.max_batch_cells));
   json& q = ctx.qa.quality();
   q["trajectory"] = source;
-  q["fusion"] = {{"mode", config.ground_fusion}, {"planes", fusion_planes.size()},
+  q["fusion"] = {{"mode", config.ground_fusion}, {"planes", fusion_planes.size()}, {"range_sigma_m", range_sigma_m},
                  {"ground_points", fusion.ground_points}, {"kept_points", fusion.kept_points},
                  {"ground_voxels", fusion.ground_voxels}, {"kept_voxels", fusion.kept_voxels},
                  {"columns", fusion.columns}};

@@ -17,9 +17,18 @@
 // voxel: the map's size, not the session's), the octree and one batch of
 // ray-cast cell counts.
 //
+// Ground fusion (issue 18, ground_fusion: nearest): the map voxels near a
+// floor's plane keep, per x-y column, only the returns with the least σ
+// along the floor's normal (SigmaModel: range and incidence), so far,
+// grazing returns do not fatten the floor where nearer ones exist; `all`
+// fuses every return (as before). The OctoMap always takes every return.
+//
 // QA (quality): points, voxels; ground thickness = RMS distance of the
 // floor's ground points (within ground_band_m of the floor's plane from the
 // optimized landmarks, 0.1 m voxel centroids) to their least-squares plane;
+// the bowl metric (bowl_metric: the median residual of those ground points
+// beyond bowl_far_m of the floor's key-frames minus that within
+// bowl_near_m); the fusion's counts;
 // the floor's normal (the site run gives the angle between floors); rasters
 // for the report: {name, width, height, x0, y0, cell_m, values (row-major,
 // row 0 at y0 / z0, null = empty)} — "top" (max height per x-y cell) and
@@ -56,7 +65,7 @@ struct AssembleMapConfig {
   std::string ground_fusion = "nearest";  // nearest: a ground column keeps its least-σ observations; all: every return
   double fusion_column_m = 0.05;       // ground columns whose returns compete: the map voxel's side (issue 18: "a map voxel's ground points") [m]
   double fusion_sigma_ratio = 2.0;     // kept: σ within √ratio..ratio of the column's best (σ binned by √ratio)
-  double range_sigma_m = 0.02;         // σ model: range error, 1σ (HDL-32E / VLP-16 datasheets: ±2 cm) [m]
+  double range_sigma_m = 0.0;          // σ model: range error, 1σ (0: session.yaml's lidar.range_noise_m, else 0.02, the HDL-32E / VLP-16 datasheets' ±2 cm) [m]
   double elevation_sigma_deg = 0.1;    // σ model: beam elevation error, 1σ (the order intrinsic calibrations find; KITTI's hand fix is 0.22°) [deg]
   double bowl_near_m = 5.0;            // bowl metric: ground within this of the floor's key-frames (issue 18's definition) [m]
   double bowl_far_m = 20.0;            // bowl metric: against ground farther than this from them (issue 18's definition) [m]
@@ -79,7 +88,8 @@ struct AssembleMapConfig {
     v("fusion_column_m", fusion_column_m, "ground columns whose returns compete: this side in x, y [m]");
     v("fusion_sigma_ratio", fusion_sigma_ratio,
       "ground points kept when their sigma is within sqrt(ratio)..ratio of their column's best (sigma binned by sqrt(ratio))");
-    v("range_sigma_m", range_sigma_m, "sigma model: range error, 1 sigma (HDL-32E / VLP-16 datasheets: 2 cm) [m]");
+    v("range_sigma_m", range_sigma_m,
+      "sigma model: range error, 1 sigma; 0: session.yaml's lidar.range_noise_m, else 0.02 (HDL-32E / VLP-16 datasheets) [m]");
     v("elevation_sigma_deg", elevation_sigma_deg,
       "sigma model: beam elevation error, 1 sigma (the order intrinsic calibrations find; KITTI's hand fix is 0.22) [deg]");
     v("bowl_near_m", bowl_near_m, "bowl metric: median of the ground within this of the floor's key-frames [m]");
