@@ -113,22 +113,31 @@ MapVoxels::MapVoxels(double voxel_m, std::vector<FloorPlane> planes, double band
   if (planes_.size() > 255) planes_.resize(255);
 }
 
-void MapVoxels::add(const Eigen::Vector3d& p, const Eigen::Vector3d& origin) {
-  if (planes_.empty()) return other_.add(p);
-  const Eigen::Vector3d f = (p * inv_).array().floor();
-  const Eigen::Vector3d centre = (f.array() + 0.5).matrix() * voxel_m_;
+MapVoxels::Tag MapVoxels::tag(const Eigen::Vector3d& p, const Eigen::Vector3d& origin) const {
+  Tag t;
+  if (planes_.empty()) return t;
+  const Eigen::Vector3d centre = ((p * inv_).array().floor() + 0.5).matrix() * voxel_m_;
   size_t k = 0;
   while (k < planes_.size() && std::abs(planes_[k].normal.dot(centre) - planes_[k].offset_m) > band_m_) ++k;
-  if (k == planes_.size()) return other_.add(p);
+  if (k == planes_.size()) return t;
   // A ground return: its σ bin (σ_n ≥ ~1e-9 m, so the bin fits int16 for ratios ≥ 1.01).
   const Eigen::Vector3d ray = p - origin;
   const double range_m = ray.norm();
   const double cos_a = range_m > 0 ? std::abs(planes_[k].normal.dot(ray)) / range_m : 1.0;
   const double sigma_m = std::max(1e-9, sigma_.normal_m(range_m, cos_a));
-  const int bin = int(std::clamp(std::floor(std::log(sigma_m) * inv_log_bin_), -32000.0, 32000.0));
+  t.bin = int16_t(std::clamp(std::floor(std::log(sigma_m) * inv_log_bin_), -32000.0, 32000.0));
+  t.plane = uint8_t(k);
+  t.ground = true;
+  return t;
+}
+
+void MapVoxels::add(const Eigen::Vector3d& p, const Tag& t) {
+  if (!t.ground) return other_.add(p);
+  const Eigen::Vector3d f = (p * inv_).array().floor();
+  const int bin = t.bin;
   ++ground_points_;
   GroundCell& c = ground_[voxel_key(f.cast<int>())];
-  c.plane = uint8_t(k);
+  c.plane = t.plane;
   if (bin < c.bin) {  // a better bin: the old best becomes the next, or both are dropped
     const bool shift = c.bin != INT16_MAX && bin == c.bin - 1;
     for (int j = 0; j < 3; ++j) c.sum[1][j] = shift ? c.sum[0][j] : 0.0f, c.sum[0][j] = 0.0f;
@@ -641,6 +650,7 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
   const size_t stride = size_t(config.octree_scan_stride);
   std::vector<std::vector<Eigen::Vector3d>> world(chunk);
   std::vector<RayKeys> keys(chunk);
+  std::vector<std::vector<MapVoxels::Tag>> tags(chunk);  // ground or not, σ bin: in parallel, the fusion serial
   for (size_t c0 = 0; c0 < todo.size(); c0 += chunk) {
     const int n = int(std::min(chunk, todo.size() - c0));
     std::exception_ptr error;
@@ -660,6 +670,9 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
           if (r2 < r0 || r2 > r1) continue;
           w.push_back(T * q);
         }
+        std::vector<MapVoxels::Tag>& tg = tags[size_t(i)];
+        tg.resize(w.size());
+        for (size_t j = 0; j < w.size(); ++j) tg[j] = map.tag(w[j], T.translation());
         if ((c0 + size_t(i)) % stride == 0)
           octree.ray_keys(stride_sample(w, config.octree_points_per_scan), T.translation(), keys[size_t(i)]);
       } catch (...) {
@@ -670,8 +683,8 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
     if (error) std::rethrow_exception(error);
     t_read += sw.lap();
     for (int i = 0; i < n; ++i) {
-      const Eigen::Vector3d origin = traj[todo[c0 + size_t(i)]].T.translation();
-      for (const auto& p : world[size_t(i)]) map.add(p, origin);
+      const std::vector<Eigen::Vector3d>& w = world[size_t(i)];
+      for (size_t j = 0; j < w.size(); ++j) map.add(w[j], tags[size_t(i)][j]);
       result.points += world[size_t(i)].size();
       t_voxels += sw.lap();
       if ((c0 + size_t(i)) % stride == 0) octree.add(keys[size_t(i)]);
@@ -683,6 +696,7 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
   const size_t used = todo.size();
   world.clear();
   keys.clear();
+  tags.clear();
   result.scans = used;
   if (used == 0) ctx.qa.warn(ctx.floor ? strf("no scan on floor %d", *ctx.floor) : std::string("no scans"));
 

@@ -230,7 +230,15 @@ class MapVoxels {
   MapVoxels(double voxel_m, std::vector<FloorPlane> planes, double band_m, SigmaModel sigma, double sigma_ratio,
             double column_m = 0.0);
   explicit MapVoxels(double voxel_m) : MapVoxels(voxel_m, {}, 0.0, {}, 2.0) {}
-  void add(const Eigen::Vector3d& p_world, const Eigen::Vector3d& origin_world);
+  // A return's class: ground (near which plane) and σ bin, from its sensor origin (thread-safe).
+  struct Tag {
+    int16_t bin = 0;
+    uint8_t plane = 0;
+    bool ground = false;
+  };
+  Tag tag(const Eigen::Vector3d& p_world, const Eigen::Vector3d& origin_world) const;
+  void add(const Eigen::Vector3d& p_world, const Tag& tag);
+  void add(const Eigen::Vector3d& p_world, const Eigen::Vector3d& origin_world) { add(p_world, tag(p_world, origin_world)); }
   // Sorted by voxel as VoxelCentroids::centroids; `stats` filled when given.
   std::vector<Eigen::Vector3d> centroids(FusionStats* stats = nullptr) const;
 
