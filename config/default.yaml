@@ -304,6 +304,13 @@ assemble-map:
   thickness_voxel_m: 0.1  # ground points voxel-centroid filtered at this before the RMS [m]
   raster_cell_m: 0.25  # raster cell [m]
   raster_max_cells: 400  # the raster's larger side at most this many cells
+  ground_fusion: "nearest"  # nearest: a map column's ground points from its least-sigma observations (range, incidence); all: every return
+  fusion_column_m: 0.05  # ground columns whose returns compete: this side in x, y [m]
+  fusion_sigma_ratio: 2.0  # ground points kept when their sigma is within sqrt(ratio)..ratio of their column's best (sigma binned by sqrt(ratio))
+  range_sigma_m: 0.0  # sigma model: range error, 1 sigma; 0: session.yaml's lidar.range_noise_m, else 0.02 (HDL-32E / VLP-16 datasheets) [m]
+  elevation_sigma_deg: 0.1  # sigma model: beam elevation error, 1 sigma (the order intrinsic calibrations find; KITTI's hand fix is 0.22) [deg]
+  bowl_near_m: 5.0  # bowl metric: median of the ground within this of the floor's key-frames [m]
+  bowl_far_m: 20.0  # bowl metric: minus it from the median farther than this [m]
 
 evaluate:
   match_tolerance_s: 0.02  # TUM poses pair up when their stamps differ by at most this [s]
@@ -315,6 +322,7 @@ report:
   max_failed_ground_share: 0.2  # ground fits failed on more than this share of key-frames is marked
   max_rejected_loop_share: 0.5  # more than this share of loop candidates rejected is marked
   max_floor_thickness_m: 0.1  # a floor whose ground is thicker than this is marked [m]
+  max_bowl_m: 0.01  # a floor whose bowl metric is larger than this (either sign) keeps a bowl (issue 18's target: 1 cm) [m]
   max_odometry_failed_share: 0.05  # verdict: ICP failed on more scans than this share (odometry.max_failed_share's default)
   max_nis_per_dof: 3.0  # verdict: EKF NIS per dof above this means covariances 3x too small (consistent: 1)
   max_edge_nees_per_dof: 3.0  # verdict: odometry edges' NEES per dof above this against ground truth (calibrated: ~1)
