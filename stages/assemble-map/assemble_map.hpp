@@ -17,7 +17,7 @@
 // voxel: the map's size, not the session's), the octree and one batch of
 // ray-cast cell counts.
 //
-// Ground fusion (issue 18, ground_fusion: nearest): the map voxels near a
+// Ground fusion (issue 18, ground_fusion: nearest; off by default): the map voxels near a
 // floor's plane keep, per x-y column, only the returns with the least σ
 // along the floor's normal (SigmaModel: range and incidence), so far,
 // grazing returns do not fatten the floor where nearer ones exist; `all`
@@ -62,7 +62,10 @@ struct AssembleMapConfig {
   double raster_cell_m = 0.25;         // raster cell [m]
   int raster_max_cells = 400;          // the raster's larger side at most this many cells (cell grows)
   // Range-aware fusion of the ground (issue 18, GroundFusion below).
-  std::string ground_fusion = "nearest";  // nearest: a ground column keeps its least-σ observations; all: every return
+  // Default all: on the matrix's demo32 and demo64 `nearest` changed no
+  // floor's thickness or bowl by more than 0.8 cm, for worse as often as for
+  // better, and costs 19 % site RSS; the bowl is the sensor's (calibrate).
+  std::string ground_fusion = "all";  // nearest: a ground column keeps its least-σ observations; all: every return
   double fusion_column_m = 0.05;       // ground columns whose returns compete: the map voxel's side (issue 18: "a map voxel's ground points") [m]
   double fusion_sigma_ratio = 2.0;     // kept: σ within √ratio..ratio of the column's best (σ binned by √ratio)
   double range_sigma_m = 0.0;          // σ model: range error, 1σ (0: session.yaml's lidar.range_noise_m, else 0.02, the HDL-32E / VLP-16 datasheets' ±2 cm) [m]
