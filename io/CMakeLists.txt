@@ -7,6 +7,7 @@ add_library(groundslam_io STATIC
   session.cpp
   json_artifact.cpp
   scan_reader.cpp
+  lidar_calibration.cpp
   point_time.cpp
   deskew_tilt.cpp)
 target_include_directories(groundslam_io PUBLIC ${PROJECT_SOURCE_DIR})

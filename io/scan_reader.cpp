@@ -57,8 +57,10 @@ std::vector<Vector6d> read_scan_twists(const fs::path& csv) {
   return twists;
 }
 
-ScanReader::ScanReader(Session session, const fs::path& work, double vertical_correction_deg)
-    : session_(std::move(session)), vertical_correction_deg_(vertical_correction_deg) {
+ScanReader::ScanReader(Session session, const fs::path& work, double vertical_correction_deg,
+                       LidarCalibration calibration)
+    : session_(std::move(session)), vertical_correction_deg_(vertical_correction_deg),
+      calibration_(std::move(calibration)) {
   const fs::path deskew = work / "deskew" / "motion.tum", odometry = work / "odometry" / "scan_motion.csv";
   if (fs::exists(deskew)) {
     for (const StampedPose& p : read_tum(deskew)) {
@@ -87,6 +89,7 @@ SweepMotion ScanReader::motion(size_t i) const {
 PointCloud ScanReader::read(size_t i, CloudReadStats* stats) const {
   PointCloud raw = read_scan(session_, i, stats);
   correct_vertical_angle(raw, vertical_correction_deg_);
+  apply_lidar_calibration(raw, calibration_);
   return compensate(raw, motion(i));
 }
 

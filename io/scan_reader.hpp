@@ -9,6 +9,7 @@
 #include <string>
 #include <vector>
 
+#include "io/lidar_calibration.hpp"
 #include "io/session.hpp"
 #include "pipeline/geometry.hpp"
 #include "pipeline/motion.hpp"
@@ -30,8 +31,11 @@ class ScanReader {
   // Picks the motion: WORK/deskew/motion.tum when present, else
   // WORK/odometry/scan_motion.csv, else none (scans already compensated, or
   // without per-point time). InputError when a motion file is malformed or
-  // does not cover the session.
-  ScanReader(Session session, const std::filesystem::path& work, double vertical_correction_deg = 0.0);
+  // does not cover the session. The calibration (groundslam-calibrate's,
+  // io::work_calibration) is applied to each raw scan before compensation,
+  // after the vertical-angle correction.
+  ScanReader(Session session, const std::filesystem::path& work, double vertical_correction_deg = 0.0,
+             LidarCalibration calibration = {});
 
   size_t size() const { return session_.size(); }
   const Session& session() const { return session_; }
@@ -45,6 +49,7 @@ class ScanReader {
  private:
   Session session_;
   double vertical_correction_deg_ = 0.0;
+  LidarCalibration calibration_;
   std::string source_ = "none";
   std::vector<double> motion_times_s_;               // deskew: pose table
   std::vector<Eigen::Isometry3d> motion_poses_;

@@ -1,0 +1,157 @@
+#include "io/lidar_calibration.hpp"
+
+#include <Eigen/Geometry>
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <numeric>
+
+#include "io/json_artifact.hpp"
+#include "pipeline/errors.hpp"
+
+namespace gs::io {
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+double LidarCalibration::range_bias_m(double incidence_rad) const {
+  const double x = std::clamp(incidence_rad / (M_PI / 2), 0.0, 1.0);
+  return bias_c1_m * x + bias_c2_m * x * x;
+}
+
+int LidarCalibration::beam(const PointCloud& raw, size_t i) const {
+  if (beams_from == "ring") return raw.ring.empty() ? -1 : int(raw.ring[i]);
+  if (beams_from == "single" || beam_elevation_deg.empty()) return 0;
+  const Eigen::Vector3f& p = raw.xyz[i];
+  const double e = std::atan2(double(p.z()), std::hypot(double(p.x()), double(p.y()))) * 180.0 / M_PI;
+  int best = 0;
+  for (size_t b = 1; b < beam_elevation_deg.size(); ++b)
+    if (std::abs(beam_elevation_deg[b] - e) < std::abs(beam_elevation_deg[best] - e)) best = int(b);
+  return best;
+}
+
+json lidar_calibration_json(const LidarCalibration& c) {
+  return {{"schema", "groundslam.lidar_calibration"}, {"version", 1}, {"identity", c.identity},
+          {"beams_from", c.beams_from}, {"beam_elevation_deg", c.beam_elevation_deg},
+          {"elevation_offset_deg", c.elevation_offset_deg}, {"bias_model", "incidence_poly2"},
+          {"bias_c1_m", c.bias_c1_m}, {"bias_c2_m", c.bias_c2_m}};
+}
+
+LidarCalibration read_lidar_calibration(const fs::path& file) {
+  const json d = read_artifact(file, "groundslam.lidar_calibration", 1);
+  LidarCalibration c;
+  try {
+    c.identity = d.at("identity").get<bool>();
+    c.beams_from = d.at("beams_from").get<std::string>();
+    c.beam_elevation_deg = d.at("beam_elevation_deg").get<std::vector<double>>();
+    c.elevation_offset_deg = d.at("elevation_offset_deg").get<std::vector<double>>();
+    c.bias_c1_m = d.at("bias_c1_m").get<double>();
+    c.bias_c2_m = d.at("bias_c2_m").get<double>();
+    if (d.at("bias_model").get<std::string>() != "incidence_poly2")
+      throw InputError(file, "bias_model: only incidence_poly2 is known");
+  } catch (const json::exception& e) {
+    throw InputError(file, std::string("malformed calibration: ") + e.what());
+  }
+  if (c.beams_from != "ring" && c.beams_from != "nominal" && c.beams_from != "single")
+    throw InputError(file, "beams_from: expected ring, nominal or single, got '" + c.beams_from + "'");
+  if (c.beams_from == "nominal" && c.beam_elevation_deg.size() != c.elevation_offset_deg.size())
+    throw InputError(file, "beam_elevation_deg and elevation_offset_deg differ in length");
+  return c;
+}
+
+LidarCalibration work_calibration(const fs::path& work) {
+  const fs::path f = work / "calibrate" / "calibration.json";
+  return fs::exists(f) ? read_lidar_calibration(f) : LidarCalibration();
+}
+
+namespace {
+double azimuth(const Eigen::Vector3f& p) { return std::atan2(double(p.y()), double(p.x())); }
+double angle_between(const Eigen::Vector3d& a, const Eigen::Vector3d& b) {
+  return std::atan2(a.cross(b).norm(), a.dot(b));
+}
+}  // namespace
+
+std::vector<float> incidence_angles(const PointCloud& raw, const LidarCalibration& c) {
+  const size_t n = raw.size();
+  std::vector<float> alpha(n, std::numeric_limits<float>::quiet_NaN());
+  // The range image: each beam's points sorted by azimuth; beams ordered by their mean elevation.
+  std::vector<int> beam(n);
+  int n_beams = 0;
+  for (size_t i = 0; i < n; ++i) beam[i] = c.beam(raw, i), n_beams = std::max(n_beams, beam[i] + 1);
+  if (n_beams < 2) return alpha;
+  const size_t beams_n = size_t(n_beams);
+  std::vector<std::vector<size_t>> rows(beams_n);
+  std::vector<double> elevation_sum(size_t(n_beams), 0.0);
+  for (size_t i = 0; i < n; ++i) {
+    if (beam[i] < 0) return alpha;
+    rows[size_t(beam[i])].push_back(i);
+    const Eigen::Vector3f& p = raw.xyz[i];
+    elevation_sum[size_t(beam[i])] += std::atan2(double(p.z()), std::hypot(double(p.x()), double(p.y())));
+  }
+  std::vector<std::vector<double>> az(beams_n);
+  for (size_t b = 0; b < rows.size(); ++b) {
+    std::sort(rows[b].begin(), rows[b].end(), [&](size_t i, size_t j) { return azimuth(raw.xyz[i]) < azimuth(raw.xyz[j]); });
+    for (size_t i : rows[b]) az[b].push_back(azimuth(raw.xyz[i]));
+  }
+  std::vector<int> order;  // beams with points, bottom up
+  for (int b = 0; b < n_beams; ++b)
+    if (!rows[size_t(b)].empty()) order.push_back(b);
+  std::sort(order.begin(), order.end(), [&](int a, int b) {
+    return elevation_sum[size_t(a)] / double(rows[size_t(a)].size()) < elevation_sum[size_t(b)] / double(rows[size_t(b)].size());
+  });
+  auto nearest = [&](int b, double a) -> size_t {  // the point of beam b nearest in azimuth to a
+    const std::vector<double>& v = az[size_t(b)];
+    size_t k = size_t(std::lower_bound(v.begin(), v.end(), a) - v.begin());
+    if (k == v.size()) k = 0;  // wraps around
+    const size_t prev = (k + v.size() - 1) % v.size();
+    auto gap = [&](size_t j) { return std::abs(std::remainder(v[j] - a, 2 * M_PI)); };
+    return rows[size_t(b)][gap(prev) < gap(k) ? prev : k];
+  };
+  constexpr double kMaxKink = 30.0 * M_PI / 180.0;  // a neighbourhood bent more than this is an edge, not a surface
+  constexpr double kBaseline_m = 0.15;              // along-beam half baseline: the range noise (2 cm) tilts it < 10°
+  for (size_t o = 0; o < order.size(); ++o) {
+    const int b = order[o];
+    const std::vector<size_t>& row = rows[size_t(b)];
+    const size_t m = row.size();
+    if (m < 8 || o == 0 || o + 1 == order.size()) continue;  // the outermost beams have one neighbour only
+    const double gap_rad = 2 * M_PI / double(m);
+    for (size_t j = 0; j < m; ++j) {
+      const Eigen::Vector3d p = raw.xyz[row[j]].cast<double>();
+      const double rho = p.norm(), horizontal = std::hypot(p.x(), p.y());
+      if (rho < 1e-3) continue;
+      const size_t k = size_t(std::clamp(std::ceil(kBaseline_m / std::max(1e-6, horizontal * gap_rad)), 1.0, double(m / 8)));
+      const Eigen::Vector3d a1 = raw.xyz[row[(j + k) % m]].cast<double>() - p;
+      const Eigen::Vector3d b1 = p - raw.xyz[row[(j + m - k) % m]].cast<double>();
+      const double along_max = 4.0 * kBaseline_m + 0.05 * rho;
+      if (a1.norm() > along_max || b1.norm() > along_max || angle_between(a1, b1) > kMaxKink) continue;
+      const double a = azimuth(raw.xyz[row[j]]);
+      const Eigen::Vector3d a2 = raw.xyz[nearest(order[o + 1], a)].cast<double>() - p;
+      const Eigen::Vector3d b2 = p - raw.xyz[nearest(order[o - 1], a)].cast<double>();
+      if (angle_between(a2, b2) > kMaxKink) continue;
+      const Eigen::Vector3d normal = (a1 + b1).cross(a2 + b2);
+      if (normal.norm() < 1e-12) continue;
+      alpha[row[j]] = float(std::acos(std::min(1.0, std::abs(normal.normalized().dot(p / rho)))));
+    }
+  }
+  return alpha;
+}
+
+void apply_lidar_calibration(PointCloud& raw, const LidarCalibration& c) {
+  if (c.identity) return;
+  const bool bias = c.bias_c1_m != 0.0 || c.bias_c2_m != 0.0;
+  const std::vector<float> alpha = bias ? incidence_angles(raw, c) : std::vector<float>();
+  for (size_t i = 0; i < raw.size(); ++i) {
+    const int b = c.beam(raw, i);
+    Eigen::Vector3d p = raw.xyz[i].cast<double>();
+    const double rho = p.norm();
+    if (rho < 1e-6) continue;
+    if (bias && std::isfinite(alpha[i])) p *= std::max(0.0, rho - c.range_bias_m(alpha[i])) / rho;
+    if (b >= 0 && size_t(b) < c.elevation_offset_deg.size() && c.elevation_offset_deg[size_t(b)] != 0.0) {
+      const Eigen::Vector3d axis = Eigen::Vector3d::UnitZ().cross(p);
+      // Rotating about z × p by −δ raises p by δ towards z (io::correct_vertical_angle).
+      if (axis.norm() > 1e-9) p = Eigen::AngleAxisd(-c.elevation_offset_deg[size_t(b)] * M_PI / 180.0, axis.normalized()) * p;
+    }
+    raw.xyz[i] = p.cast<float>();
+  }
+}
+
+}  // namespace gs::io

@@ -1,0 +1,142 @@
+#include "stages/calibrate/calibrate.hpp"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <random>
+
+namespace gs::calibrate {
+namespace {
+constexpr double kDeg = M_PI / 180.0;
+
+// A spinning sensor over the floor z = 0 with known beam errors: the ray
+// leaves along the TRUE elevation, the range is measured long by the bias
+// law, the point is reported along the NOMINAL elevation (as the simulator).
+struct Sensor {
+  std::vector<double> nominal_deg, offset_deg;  // offset = true − nominal
+  double c1 = 0.0, c2 = 0.2;                    // β = c1 x + c2 x²: 0.2 m (α/90°)²
+  double noise_m = 0.02;
+  int columns = 720;
+};
+
+Sensor make_sensor() {
+  Sensor s;
+  std::mt19937 rng(5);
+  std::normal_distribution<double> n(0.0, 1.0);
+  for (int b = 0; b < 32; ++b) {
+    s.nominal_deg.push_back(-30.0 + 40.0 * b / 31.0);
+    s.offset_deg.push_back(-0.2 + 0.05 * n(rng));
+  }
+  return s;
+}
+
+PointCloud floor_scan(const Sensor& s, const Eigen::Isometry3d& T_world_lidar, double max_range_m, std::mt19937& rng) {
+  std::normal_distribution<double> noise(0.0, s.noise_m);
+  PointCloud c;
+  const Eigen::Vector3d o = T_world_lidar.translation();
+  for (int col = 0; col < s.columns; ++col) {
+    const double az = 2 * M_PI * col / s.columns;
+    for (size_t b = 0; b < s.nominal_deg.size(); ++b) {
+      const double e_true = (s.nominal_deg[b] + s.offset_deg[b]) * kDeg, e_nom = s.nominal_deg[b] * kDeg;
+      const Eigen::Vector3d u_true(std::cos(e_true) * std::cos(az), std::cos(e_true) * std::sin(az), std::sin(e_true));
+      const Eigen::Vector3d d = T_world_lidar.linear() * u_true;
+      if (d.z() > -1e-3) continue;
+      const double r = -o.z() / d.z();
+      if (r > max_range_m) continue;
+      const double x = std::acos(std::abs(d.z())) / (M_PI / 2);
+      const double rho = r + s.c1 * x + s.c2 * x * x + noise(rng);
+      c.xyz.push_back((rho * Eigen::Vector3d(std::cos(e_nom) * std::cos(az), std::cos(e_nom) * std::sin(az),
+                                             std::sin(e_nom)))
+                          .cast<float>());
+      c.ring.push_back(uint16_t(b));
+    }
+  }
+  return c;
+}
+
+// Scans from several heights and tilts (a vehicle on ramps and over bumps):
+// each beam sees the floor at several ranges and incidences.
+std::vector<GroundSample> samples_of(const Sensor& s, double max_range_m, const CalibrateConfig& config) {
+  std::mt19937 rng(7);
+  std::vector<GroundSample> out;
+  const std::vector<FloorPlane> floors = {FloorPlane{0, Eigen::Vector3d::UnitZ(), 0.0}};
+  int k = 0;
+  for (double h : {1.5, 1.8, 2.4})
+    for (double pitch : {-6.0, 0.0, 6.0})
+      for (double roll : {-3.0, 3.0}) {
+        Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+        T.linear() = (Eigen::AngleAxisd(roll * kDeg, Eigen::Vector3d::UnitX()) *
+                      Eigen::AngleAxisd(pitch * kDeg, Eigen::Vector3d::UnitY()))
+                         .toRotationMatrix();
+        T.translation() = Eigen::Vector3d(3.0 * k, 0, h);
+        const PointCloud c = floor_scan(s, T, max_range_m, rng);
+        std::vector<int> beam(c.ring.begin(), c.ring.end());
+        sample_scan(c, c, beam, T, floors, k++, config, out);
+      }
+  return out;
+}
+
+CalibrateConfig test_config() {
+  CalibrateConfig c;
+  c.points_per_scan = 20000;
+  return c;
+}
+
+TEST(Calibrate, RecoversElevationOffsetsAndBiasLawWithinSigma) {
+  const Sensor s = make_sensor();
+  const CalibrateConfig config = test_config();
+  const Estimate e = estimate(samples_of(s, 60.0, config), 32, config);
+  ASSERT_FALSE(e.refused) << e.reason;
+  double truth_mean = 0;
+  int observed = 0;
+  for (size_t b = 0; b < 32; ++b) {
+    if (!e.beam_observed[b]) continue;
+    ++observed;
+    truth_mean += s.offset_deg[b];
+    EXPECT_NEAR(e.offset_deg[b], s.offset_deg[b], 3 * e.offset_sigma_deg[b] + 1e-4) << "beam " << b;
+    EXPECT_LT(e.offset_sigma_deg[b], 0.02);
+  }
+  ASSERT_GT(observed, 10);
+  truth_mean /= observed;
+  EXPECT_NEAR(e.common_deg, truth_mean, 3 * e.common_sigma_deg + 1e-4);
+  for (double a : {45.0, 80.0}) {
+    const double x = a / 90.0, truth = s.c1 * x + s.c2 * x * x;
+    EXPECT_NEAR(e.bias_at_m(a), truth, 3 * e.bias_sigma_at_m(a) + 1e-4) << a << " deg";
+    EXPECT_LT(e.bias_sigma_at_m(a), 0.2 * truth) << a << " deg";
+  }
+  EXPECT_LT(e.rms_after_m, e.rms_before_m);
+}
+
+TEST(Calibrate, RecoversAShortCosineLawAndUpwardBeams) {
+  Sensor s = make_sensor();
+  for (double& o : s.offset_deg) o = -o + 0.05;  // +0.25 common
+  // −0.2 m (1 − cos α) as c1 x + c2 x² is approximate: the test asks 20 % at 45° and 80°.
+  const CalibrateConfig config = test_config();
+  s.c1 = -0.2 * 0.145, s.c2 = -0.2 * 0.883;
+  const Estimate e = estimate(samples_of(s, 60.0, config), 32, config);
+  ASSERT_FALSE(e.refused) << e.reason;
+  EXPECT_NEAR(e.common_deg, 0.25, 0.03);
+  for (double a : {45.0, 80.0}) {
+    const double truth = -0.2 * (1 - std::cos(a * kDeg));
+    EXPECT_NEAR(e.bias_at_m(a), truth, 0.2 * std::abs(truth)) << a << " deg";
+  }
+}
+
+TEST(Calibrate, AFloorSeenOnlyWithinFiveMetresIsRefused) {
+  const Sensor s = make_sensor();
+  const CalibrateConfig config = test_config();
+  const Estimate e = estimate(samples_of(s, 5.0, config), 32, config);
+  EXPECT_TRUE(e.refused);
+  EXPECT_NE(e.reason.find("close by"), std::string::npos) << e.reason;
+  EXPECT_TRUE(e.offset_deg.empty());  // a refusal, not a number
+}
+
+TEST(Calibrate, TooFewPointsAreRefused) {
+  const CalibrateConfig config = test_config();
+  const Estimate e = estimate({}, 32, config);
+  EXPECT_TRUE(e.refused);
+  EXPECT_FALSE(e.reason.empty());
+}
+
+}  // namespace
+}  // namespace gs::calibrate
