@@ -112,7 +112,7 @@ std::vector<float> incidence_angles(const PointCloud& raw, const LidarCalibratio
     const int b = order[o];
     const std::vector<size_t>& row = rows[size_t(b)];
     const size_t m = row.size();
-    if (m < 8 || o == 0 || o + 1 == order.size()) continue;  // the outermost beams have one neighbour only
+    if (m < 8) continue;
     const double gap_rad = 2 * M_PI / double(m);
     for (size_t j = 0; j < m; ++j) {
       const Eigen::Vector3d p = raw.xyz[row[j]].cast<double>();
@@ -124,9 +124,11 @@ std::vector<float> incidence_angles(const PointCloud& raw, const LidarCalibratio
       const double along_max = 4.0 * kBaseline_m + 0.05 * rho;
       if (a1.norm() > along_max || b1.norm() > along_max || angle_between(a1, b1) > kMaxKink) continue;
       const double a = azimuth(raw.xyz[row[j]]);
-      const Eigen::Vector3d a2 = raw.xyz[nearest(order[o + 1], a)].cast<double>() - p;
-      const Eigen::Vector3d b2 = p - raw.xyz[nearest(order[o - 1], a)].cast<double>();
-      if (angle_between(a2, b2) > kMaxKink) continue;
+      // Across beams: both neighbours, one-sided on the outermost beams.
+      const bool up = o + 1 < order.size(), down = o > 0;
+      const Eigen::Vector3d a2 = up ? Eigen::Vector3d(raw.xyz[nearest(order[o + 1], a)].cast<double>() - p) : Eigen::Vector3d::Zero();
+      const Eigen::Vector3d b2 = down ? Eigen::Vector3d(p - raw.xyz[nearest(order[o - 1], a)].cast<double>()) : Eigen::Vector3d::Zero();
+      if (up && down && angle_between(a2, b2) > kMaxKink) continue;
       const Eigen::Vector3d normal = (a1 + b1).cross(a2 + b2);
       if (normal.norm() < 1e-12) continue;
       alpha[row[j]] = float(std::acos(std::min(1.0, std::abs(normal.normalized().dot(p / rho)))));

@@ -429,8 +429,11 @@ Result run(const AssembleMapConfig& config, StageContext& ctx) {
 
   // Scans through io::ScanReader (compensated as every stage after the odometry sees them), read,
   // transformed and ray cast in parallel a chunk at a time; accumulated in scan order.
-  const io::ScanReader reader(session, ctx.work);
+  // ... with groundslam-calibrate's calibration when it ran (the identity when disabled or refused).
+  const io::ScanReader reader(session, ctx.work, 0.0, io::work_calibration(ctx.work));
   if (reader.motion_source() != "none") ctx.qa.input(ctx.work / reader.motion_source(), "scan motion");
+  if (fs::exists(ctx.work / "calibrate" / "calibration.json"))
+    ctx.qa.input(ctx.work / "calibrate" / "calibration.json", "LiDAR calibration");
   std::vector<size_t> todo;
   for (size_t s = 0; s < n_scans; ++s)
     if (!ctx.floor || scan_floor[s] == *ctx.floor) todo.push_back(s);

@@ -3,6 +3,8 @@
 #include <Eigen/Dense>
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
+#include <cstdlib>
 #include <exception>
 #include <map>
 #include <unordered_map>
@@ -55,6 +57,9 @@ void sample_scan(const PointCloud& raw, const PointCloud& scan, const std::vecto
     size_t best = 0;
     double r = std::numeric_limits<double>::infinity();
     for (size_t k = 0; k < n_s.size(); ++k) {
+      // Floors below the sensor only (it is on the side the normal points to, by more than the
+      // band): the underside of the slab above is a ceiling, not the floor on top of it.
+      if (-d_s[k] < config.band_m) continue;
       const double rk = n_s[k].dot(p) - d_s[k];
       if (std::abs(rk) < std::abs(r)) r = rk, best = k;
     }
@@ -76,6 +81,8 @@ void sample_scan(const PointCloud& raw, const PointCloud& scan, const std::vecto
     s.n_dot_u = nu;
     s.n_dot_up = n.dot(e_up);
     s.incidence_rad = incidence;
+    s.x_m = p.x(), s.y_m = p.y();
+    s.elevation_rad = std::asin(std::clamp(u.z(), -1.0, 1.0));
     found.push_back(s);
   }
   // Evenly over the firing order: every range and azimuth keeps its share.
@@ -137,6 +144,167 @@ std::string coverage(const std::vector<GroundSample>& used, const CalibrateConfi
 
 }  // namespace
 
+namespace {
+
+struct Solution {
+  Eigen::VectorXd x;  // the elevation parameters [rad], then c1, c2 [m] when free
+  Eigen::MatrixXd V;  // their covariance
+  double rms_before_m = 0, rms_after_m = 0;
+};
+
+// Gauss-Newton on Σ w (r_i(x) − zᵢᵀ o_g)², zᵢ = (1, x_i, y_i): each (scan, floor) group g has a
+// free plane offset and tilt o_g (the planes and the poses came from the same biased points, and
+// a pose's tilt error must not leak into the beams), eliminated in closed form (Schur):
+//   H = Σ w J Jᵀ − Σ_g B_g A_g⁻¹ B_gᵀ,  g = Σ w J r − Σ_g B_g A_g⁻¹ (Σ_g w z r),
+//   A_g = Σ_g w z zᵀ, B_g = Σ_g w J zᵀ.
+// Re-weighted by a Cauchy loss that narrows from half the band to its scale (far residuals start
+// at decimetres). Beam b's elevation is parameter delta_param[b]; c1, c2 follow when free_bias,
+// else they are fixed. σ: the larger of σ̂² H⁻¹ and the sandwich H⁻¹ (Σ_scans s sᵀ) H⁻¹, s = Σ w J r̃.
+Solution solve(const std::vector<GroundSample>& used, const std::vector<int>& delta_param, int n_delta,
+               bool free_bias, double c1_fixed, double c2_fixed, double delta_prior_rad, int G, int n_scans,
+               int n_beams, const CalibrateConfig& config) {
+  using Mat3 = Eigen::Matrix3d;
+  using Vec3 = Eigen::Vector3d;
+  const int P = n_delta + (free_bias ? 2 : 0), K = free_bias ? 3 : 1;
+  Eigen::VectorXd x = Eigen::VectorXd::Zero(P);
+  x.head(n_delta).setConstant(delta_prior_rad);
+  std::vector<Vec3> offset(size_t(G), Vec3::Zero());
+  auto c1 = [&] { return free_bias ? x[n_delta] : c1_fixed; };
+  auto c2 = [&] { return free_bias ? x[n_delta + 1] : c2_fixed; };
+  auto z = [](const GroundSample& s) { return Vec3(1.0, s.x_m, s.y_m); };
+  auto residual = [&](const GroundSample& s) {  // r_i(x) before the group's offset and tilt
+    return s.residual_at(x[delta_param[size_t(s.beam)]], c1(), c2());
+  };
+  auto jac = [&](const GroundSample& s, int* idx, double* val) {  // the K non-zeros of ∂r_i/∂x at x
+    const double d = x[delta_param[size_t(s.beam)]];
+    const double along = s.n_dot_u * std::cos(d) + s.n_dot_up * std::sin(d);
+    const double xi = std::acos(std::min(1.0, std::abs(along))) / (M_PI / 2);
+    // The corrected ray's range to the plane n·p = d_s + o_g (d_s = ρ n·u − r0), not the measured
+    // one: a Jacobian that carries the range noise correlates with the residual and biases δ by
+    // ~σ_ρ² n·u / (ρ² n·ê) (errors in variables); far from grazing only, the measured one there.
+    const double plane = s.range_m * s.n_dot_u - s.residual_m + z(s).dot(offset[size_t(s.group)]);
+    const double range = std::abs(along) > 0.05 ? plane / along : s.range_m - c1() * xi - c2() * xi * xi;
+    idx[0] = delta_param[size_t(s.beam)];
+    val[0] = range * (-s.n_dot_u * std::sin(d) + s.n_dot_up * std::cos(d));  // the point moves by ρ δ ê
+    if (free_bias) idx[1] = n_delta, idx[2] = n_delta + 1, val[1] = -xi * along, val[2] = -xi * xi * along;  // by −β u
+  };
+  std::vector<double> w(used.size(), 1.0);
+  Eigen::MatrixXd H(P, P);
+  const size_t n_groups = size_t(G);
+  std::vector<Mat3> A(n_groups);
+  std::vector<Eigen::Matrix<double, Eigen::Dynamic, 3>> B(n_groups);
+  std::vector<Vec3> Ar(n_groups);
+  // The group terms at the current x and w; with `step`, also H and the gradient.
+  auto accumulate = [&](Eigen::VectorXd* grad) {
+    for (int g = 0; g < G; ++g) A[size_t(g)].setZero(), B[size_t(g)].setZero(P, 3), Ar[size_t(g)].setZero();
+    H.setZero();
+    if (grad) grad->setZero(P);
+    for (size_t i = 0; i < used.size(); ++i) {
+      const GroundSample& s = used[i];
+      int idx[3];
+      double val[3];
+      jac(s, idx, val);
+      const double r = residual(s);
+      const Vec3 zi = z(s);
+      const size_t g = size_t(s.group);
+      A[g] += w[i] * zi * zi.transpose();
+      Ar[g] += w[i] * zi * r;
+      for (int j = 0; j < K; ++j) {
+        for (int k = 0; k < K; ++k) H(idx[j], idx[k]) += w[i] * val[j] * val[k];
+        if (grad) (*grad)[idx[j]] += w[i] * val[j] * r;
+        B[g].row(idx[j]) += w[i] * val[j] * zi.transpose();
+      }
+    }
+  };
+  auto fit_offsets = [&] {  // o_g minimising the group's weighted residuals at x
+    for (int g = 0; g < G; ++g) A[size_t(g)].setZero(), Ar[size_t(g)].setZero();
+    for (size_t i = 0; i < used.size(); ++i) {
+      const Vec3 zi = z(used[i]);
+      A[size_t(used[i].group)] += w[i] * zi * zi.transpose();
+      Ar[size_t(used[i].group)] += w[i] * zi * residual(used[i]);
+    }
+    for (int g = 0; g < G; ++g) offset[size_t(g)] = A[size_t(g)].ldlt().solve(Ar[size_t(g)]);
+  };
+  auto weighted_rms = [&] {
+    double s2 = 0, sw = 0;
+    for (size_t i = 0; i < used.size(); ++i)
+      s2 += w[i] * std::pow(residual(used[i]) - z(used[i]).dot(offset[size_t(used[i].group)]), 2), sw += w[i];
+    return std::sqrt(s2 / std::max(1e-12, sw));
+  };
+  Solution out;
+  for (int it = 0; it < config.iterations + 2; ++it) {
+    const double scale = std::max(config.loss_scale_m, 0.5 * config.band_m * std::pow(0.5, it));
+    if (it > 0)
+      for (size_t i = 0; i < used.size(); ++i) {
+        const double r = (residual(used[i]) - z(used[i]).dot(offset[size_t(used[i].group)])) / scale;
+        w[i] = 1.0 / (1.0 + r * r);
+      }
+    Eigen::VectorXd grad;
+    accumulate(&grad);
+    for (int g = 0; g < G; ++g) {
+      const Eigen::LDLT<Mat3> Ag(A[size_t(g)] + 1e-9 * Mat3::Identity());
+      H.noalias() -= B[size_t(g)] * Ag.solve(B[size_t(g)].transpose());
+      grad.noalias() -= B[size_t(g)] * Ag.solve(Ar[size_t(g)]);
+    }
+    // Per-beam offsets have a gauge: δ_b ∝ tan|e_b| lifts every beam's floor alike, as a plane
+    // offset does (exactly so from a level sensor at one height). A weak pull towards
+    // delta_prior_rad (a thousandth of each parameter's own information) fixes it; it moves the
+    // observed directions by ~0.1 %.
+    for (int k = 0; k < n_delta && n_delta > 1; ++k) {
+      const double lambda = 1e-3 * H(k, k);
+      H(k, k) += lambda;
+      grad[k] += lambda * (x[k] - delta_prior_rad);
+    }
+    const double ridge = 1e-12 * std::max(1e-30, H.trace() / P);
+    x += -(H + ridge * Eigen::MatrixXd::Identity(P, P)).ldlt().solve(grad);
+    fit_offsets();
+    if (it == 0) {  // the residuals as recorded (x = 0), offsets and tilts removed, unweighted
+      const Eigen::VectorXd kept = x;
+      x.setZero();
+      fit_offsets();
+      out.rms_before_m = weighted_rms();
+      x = kept;
+      fit_offsets();
+    }
+  }
+  // Covariances at the solution.
+  accumulate(nullptr);
+  std::vector<Eigen::Matrix<double, Eigen::Dynamic, 3>> M(n_groups);  // B_g A_g⁻¹: J̃_i = J_i − M_g z_i
+  for (int g = 0; g < G; ++g) {
+    M[size_t(g)] = Eigen::LDLT<Mat3>(A[size_t(g)] + 1e-9 * Mat3::Identity()).solve(B[size_t(g)].transpose()).transpose();
+    H.noalias() -= M[size_t(g)] * B[size_t(g)].transpose();
+  }
+  const Eigen::MatrixXd Hinv = H.ldlt().solve(Eigen::MatrixXd::Identity(P, P));
+  // Two sandwiches: clustered by scan (one pose error per scan) and by beam (one beam's own
+  // offset, common to all scans, is what the tied fit leaves in its residuals).
+  Eigen::MatrixXd S = Eigen::MatrixXd::Zero(P, n_scans), S_beam = Eigen::MatrixXd::Zero(P, n_beams);
+  double swr2 = 0;
+  for (size_t i = 0; i < used.size(); ++i) {
+    const GroundSample& s = used[i];
+    const double r = residual(s) - z(s).dot(offset[size_t(s.group)]);
+    int idx[3];
+    double val[3];
+    jac(s, idx, val);
+    // The Jacobian with the group's offset and tilt projected out (the scores of a scan need not:
+    // a scan's groups sum w z r̃ to zero).
+    Eigen::VectorXd J = -M[size_t(s.group)] * z(s);
+    for (int j = 0; j < K; ++j) S(idx[j], s.scan) += w[i] * val[j] * r, J[idx[j]] += val[j];
+    S_beam.col(s.beam) += w[i] * r * J;
+    swr2 += w[i] * r * r;
+  }
+  const double dof = std::max(1.0, double(used.size()) - P - 3.0 * G);
+  out.V = (swr2 / dof) * Hinv;
+  for (const Eigen::MatrixXd& C : {S, S_beam}) {
+    const Eigen::MatrixXd V = Hinv * (C * C.transpose()) * Hinv;
+    if (V.diagonal().sum() > out.V.diagonal().sum()) out.V = V;
+  }
+  out.x = x;
+  out.rms_after_m = weighted_rms();
+  return out;
+}
+
+}  // namespace
+
 Estimate estimate(const std::vector<GroundSample>& samples, int n_beams, const CalibrateConfig& config) {
   Estimate e;
   e.beam_points.assign(size_t(n_beams), 0);
@@ -161,104 +329,40 @@ Estimate estimate(const std::vector<GroundSample>& samples, int n_beams, const C
   e.reason = coverage(used, config, e);
   if (!e.reason.empty()) return e;
 
-  const int P = nb + 2, G = e.groups;
-  Eigen::VectorXd x = Eigen::VectorXd::Zero(P), offset = Eigen::VectorXd::Zero(G);
-  auto residual = [&](const GroundSample& s) {  // r_i(x) before the group offset
-    return s.residual_at(x[param[size_t(s.beam)]], x[nb], x[nb + 1]);
-  };
-  auto jac = [&](const GroundSample& s, int* idx, double* val) {  // the 3 non-zeros of ∂r_i/∂x at x
-    const double d = x[param[size_t(s.beam)]];
-    const double along = s.n_dot_u * std::cos(d) + s.n_dot_up * std::sin(d);
-    const double xi = std::acos(std::min(1.0, std::abs(along))) / (M_PI / 2);
-    // The corrected ray's range to the plane n·p = d_s + o_g (d_s = ρ n·u − r0), not the measured
-    // one: a Jacobian that carries the range noise correlates with the residual and biases δ by
-    // ~σ_ρ² n·u / (ρ² n·ê) (errors in variables); far from grazing only, the measured one there.
-    const double plane = s.range_m * s.n_dot_u - s.residual_m + offset[s.group];
-    const double range = std::abs(along) > 0.05 ? plane / along : s.range_m - x[nb] * xi - x[nb + 1] * xi * xi;
-    idx[0] = param[size_t(s.beam)], idx[1] = nb, idx[2] = nb + 1;
-    val[0] = range * (-s.n_dot_u * std::sin(d) + s.n_dot_up * std::cos(d));  // the point moves by ρ δ ê
-    val[1] = -xi * along, val[2] = -xi * xi * along;                           // ... by −β u
-  };
-  std::vector<double> w(used.size(), 1.0);
-  Eigen::MatrixXd H(P, P);
-  // Gauss-Newton on Σ w (r_i(x) − o_g)², re-weighted by a Cauchy loss that narrows from half the
-  // band to its scale (far residuals start at decimetres). The offsets o_g are eliminated
-  // (Schur complement): H = Σ w J Jᵀ − Σ_g b_g b_gᵀ / a_g, g = Σ w J r − Σ_g b_g (Σ_g w r) / a_g.
-  for (int it = 0; it < config.iterations + 2; ++it) {
-    const double scale = std::max(config.loss_scale_m, 0.5 * config.band_m * std::pow(0.5, it));
-    if (it > 0)
-      for (size_t i = 0; i < used.size(); ++i) {
-        const double r = (residual(used[i]) - offset[used[i].group]) / scale;
-        w[i] = 1.0 / (1.0 + r * r);
-      }
-    H.setZero();
-    Eigen::VectorXd grad = Eigen::VectorXd::Zero(P);
-    Eigen::MatrixXd b = Eigen::MatrixXd::Zero(P, G);
-    Eigen::VectorXd a = Eigen::VectorXd::Zero(G), ar = Eigen::VectorXd::Zero(G);
-    std::vector<double> r(used.size());
-    for (size_t i = 0; i < used.size(); ++i) {
-      const GroundSample& s = used[i];
-      int idx[3];
-      double val[3];
-      jac(s, idx, val);
-      r[i] = residual(s);
-      for (int j = 0; j < 3; ++j) {
-        for (int k = 0; k < 3; ++k) H(idx[j], idx[k]) += w[i] * val[j] * val[k];
-        grad[idx[j]] += w[i] * val[j] * r[i];
-        b(idx[j], s.group) += w[i] * val[j];
-      }
-      a[s.group] += w[i], ar[s.group] += w[i] * r[i];
-    }
-    for (int g = 0; g < G; ++g) {
-      if (a[g] <= 0) continue;
-      H.noalias() -= b.col(g) * b.col(g).transpose() / a[g];
-      grad.noalias() -= b.col(g) * (ar[g] / a[g]);
-    }
-    const double ridge = 1e-12 * std::max(1e-30, H.trace() / P);
-    x += -(H + ridge * Eigen::MatrixXd::Identity(P, P)).ldlt().solve(grad);
-    // The offsets that minimise the weighted residuals at the new x.
-    Eigen::VectorXd swr = Eigen::VectorXd::Zero(G);
-    for (size_t i = 0; i < used.size(); ++i) swr[used[i].group] += w[i] * residual(used[i]);
-    offset = swr.cwiseQuotient(a.cwiseMax(1e-12));
-  }
-  // Covariances: least squares σ̂² H⁻¹ and the sandwich H⁻¹ (Σ_scans s sᵀ) H⁻¹, s = Σ w J r̃.
-  const Eigen::MatrixXd Hinv = H.ldlt().solve(Eigen::MatrixXd::Identity(P, P));
-  Eigen::MatrixXd S = Eigen::MatrixXd::Zero(P, e.scans);
-  double swr2 = 0, sw = 0, swr02 = 0;
-  Eigen::VectorXd offset0 = Eigen::VectorXd::Zero(G), w0 = Eigen::VectorXd::Zero(G);
-  for (size_t i = 0; i < used.size(); ++i) offset0[used[i].group] += w[i] * used[i].residual_m, w0[used[i].group] += w[i];
-  offset0 = offset0.cwiseQuotient(w0.cwiseMax(1e-12));
-  for (size_t i = 0; i < used.size(); ++i) {
-    const GroundSample& s = used[i];
-    const double r = residual(s) - offset[s.group];
-    int idx[3];
-    double val[3];
-    jac(s, idx, val);
-    for (int j = 0; j < 3; ++j) S(idx[j], s.scan) += w[i] * val[j] * r;
-    swr2 += w[i] * r * r, sw += w[i];
-    swr02 += w[i] * std::pow(s.residual_m - offset0[s.group], 2);
-  }
-  const double dof = std::max(1.0, double(used.size()) - P - G);
-  const Eigen::MatrixXd V_ls = (swr2 / dof) * Hinv, V_sandwich = Hinv * (S * S.transpose()) * Hinv;
-  const Eigen::MatrixXd V = V_ls.diagonal().sum() > V_sandwich.diagonal().sum() ? V_ls : V_sandwich;
-  e.rms_before_m = std::sqrt(swr02 / std::max(1e-12, sw));
-  e.rms_after_m = std::sqrt(swr2 / std::max(1e-12, sw));
-
-  // The common offset: the mean of the observed beams' δ_b, σ from aᵀ V a.
-  Eigen::VectorXd mean = Eigen::VectorXd::Zero(P);
-  mean.head(nb).setConstant(1.0 / nb);
-  e.common_deg = mean.dot(x) / kDeg;
-  e.common_sigma_deg = std::sqrt(std::max(0.0, mean.dot(V * mean))) / kDeg;
+  // A level sensor over a level floor sees each beam at one range and incidence: its elevation
+  // offset and the bias there shift the beam's floor alike. What tells them apart is the shape
+  // across beams (δ lifts the floor by ρ cos e δ, the bias by β(α) sin|e|), so: first the common
+  // offset and the law with every beam tied to the common offset, then each beam's own offset
+  // with the law fixed (its remainder).
+  const std::vector<int> tied(size_t(n_beams), 0);
+  const Solution common = solve(used, tied, 1, true, 0.0, 0.0, 0.0, e.groups, e.scans, n_beams, config);
+  const Solution beams = solve(used, param, nb, false, common.x[1], common.x[2], common.x[0], e.groups, e.scans,
+                               n_beams, config);
+  e.rms_before_m = common.rms_before_m;
+  e.rms_after_m = beams.rms_after_m;
+  e.common_deg = common.x[0] / kDeg;
+  e.common_sigma_deg = std::sqrt(std::max(0.0, common.V(0, 0))) / kDeg;
+  // The beams' remainders ε_b = δ_b − common are defined up to the gauge ε_b ∝ tan|e_b| (a
+  // change of the sensor's height over the floor, which the free plane offsets absorb) and a
+  // constant (the common offset's): reported orthogonal to both.
+  Eigen::VectorXd eps = beams.x.array() - common.x[0];
+  Eigen::MatrixXd gauge(nb, 2);
+  std::vector<double> elevation_sum(size_t(n_beams), 0.0);
+  for (const GroundSample& s : used) elevation_sum[size_t(s.beam)] += s.elevation_rad;
+  for (int b = 0; b < n_beams; ++b)
+    if (param[size_t(b)] >= 0)
+      gauge.row(param[size_t(b)]) << 1.0, std::tan(std::abs(elevation_sum[size_t(b)] / e.beam_points[size_t(b)]));
+  eps -= gauge * (gauge.transpose() * gauge).ldlt().solve(gauge.transpose() * eps);
   e.offset_deg.assign(size_t(n_beams), e.common_deg);
   e.offset_sigma_deg.assign(size_t(n_beams), e.common_sigma_deg);
   for (int b = 0; b < n_beams; ++b)
     if (param[size_t(b)] >= 0) {
       const int k = param[size_t(b)];
-      e.offset_deg[size_t(b)] = x[k] / kDeg;
-      e.offset_sigma_deg[size_t(b)] = std::sqrt(std::max(0.0, V(k, k))) / kDeg;
+      e.offset_deg[size_t(b)] = (common.x[0] + eps[k]) / kDeg;
+      e.offset_sigma_deg[size_t(b)] = std::sqrt(std::max(0.0, beams.V(k, k) + common.V(0, 0))) / kDeg;
     }
-  e.c1_m = x[nb], e.c2_m = x[nb + 1];
-  e.bias_cov = V.block<2, 2>(nb, nb);
+  e.c1_m = common.x[1], e.c2_m = common.x[2];
+  e.bias_cov = common.V.block<2, 2>(1, 1);
   if (!(e.common_sigma_deg <= config.max_elevation_sigma_deg))
     e.reason = strf("the common elevation offset's sigma %.4f deg exceeds %.4f deg", e.common_sigma_deg,
                     config.max_elevation_sigma_deg);
@@ -398,6 +502,13 @@ void run(const CalibrateConfig& config, StageContext& ctx) {
   ctx.qa.count("floors", double(floors.size()));
   ctx.qa.count("ground_samples", double(samples.size()));
 
+  if (const char* dump = std::getenv("GS_CALIBRATE_DUMP")) {  // TEMP debug
+    FILE* f = std::fopen(dump, "w");
+    for (const GroundSample& g : samples)
+      std::fprintf(f, "%d %d %d %.6f %.6f %.7f %.7f %.6f %.4f %.4f\n", g.group, g.scan, g.beam, g.residual_m, g.range_m,
+                   g.n_dot_u, g.n_dot_up, g.incidence_rad, g.x_m, g.y_m);
+    std::fclose(f);
+  }
   Estimate e = estimate(samples, n_beams, config);
   if (floors.empty()) e.reason = "no floor landmarks in " + floors_file.string();
   q.update(quality_of(e));

@@ -55,7 +55,7 @@ struct CalibrateConfig {
   double min_far_share = 0.05;           // share of the ground points beyond far_range_m at least
   double min_incidence_span_deg = 15.0;  // the 5-95 % quantiles of the incidences at least this far apart [deg]
   double max_elevation_sigma_deg = 0.01; // σ of the common offset at most: a third of a 0.03° target [deg]
-  double max_bias_sigma_m = 0.02;        // σ of the bias law at 80° at most: a tenth of a 0.2 m bias [m]
+  double max_bias_sigma_m = 0.03;        // σ of the bias law at 80° at most: 20 % of a 0.16 m bias there [m]
   template <class V>
   void visit(V& v) {
     v("enabled", enabled, "false: write the identity calibration without reading a scan");
@@ -72,7 +72,7 @@ struct CalibrateConfig {
     v("min_far_share", min_far_share, "share of ground points beyond far_range_m at least (else refused)");
     v("min_incidence_span_deg", min_incidence_span_deg, "5-95 % quantiles of the incidences at least this far apart (else refused) [deg]");
     v("max_elevation_sigma_deg", max_elevation_sigma_deg, "sigma of the common elevation offset at most (else refused): a third of 0.03 deg [deg]");
-    v("max_bias_sigma_m", max_bias_sigma_m, "sigma of the range bias at 80 deg at most (else refused): a tenth of 0.2 m [m]");
+    v("max_bias_sigma_m", max_bias_sigma_m, "sigma of the range bias at 80 deg at most (else refused): 20 % of a 0.16 m bias there [m]");
   }
   void validate() const;
 };
@@ -90,6 +90,8 @@ struct GroundSample {
   double n_dot_u = 0;      // n_s·u, the ray against the floor's normal
   double n_dot_up = 0;     // n_s·ê, ê the direction of increasing elevation
   double incidence_rad = 0;
+  double elevation_rad = 0; // of the ray as recorded
+  double x_m = 0, y_m = 0; // the point in the LiDAR frame: a tilt of the plane moves r by a x + b y
   double residual_at(double delta_rad, double c1, double c2) const;
 };
 
