@@ -37,6 +37,7 @@ help:
 	@echo "  make bench       odometry speed and memory (BENCH_PRESET=garage|garage-small)"
 	@echo "  make ablation    the paper's four variants on SESSION into WORK (WORK/ablation.md)"
 	@echo "  make matrix      the scenario matrix: simulated cases through the chain and evaluate (bench/matrix.md, .json)"
+	@echo "  make map ... SET=calibrate.enabled=true   with the LiDAR calibrated from the floors (groundslam-calibrate, before assemble-map)"
 	@echo "  make clean       remove BUILD"
 	@echo "  make help        this list"
 	@echo "Variables:"

@@ -67,7 +67,7 @@ CONFIG := $(abspath $(CONFIG))
 SET ?=
 SET_SECTIONS := $(sort $(foreach x,$(SET),$(firstword $(subst ., ,$(x)))))
 SET_UNKNOWN := $(filter-out deskew odometry keyframe-export ground-fit associate optimize loop-close \
-  assemble-map evaluate report,$(SET_SECTIONS))
+  calibrate assemble-map evaluate report,$(SET_SECTIONS))
 ifneq ($(SET_UNKNOWN),)
   $(error SET: no stage named '$(SET_UNKNOWN)' (SET="section.key=value ...", section a stage of the chain))
 endif
@@ -78,7 +78,11 @@ ifeq ($(SESSION_INDEX),)
 endif
 
 # The chain, in order, and what each stage reads (besides the session).
-CHAIN := deskew odometry keyframe-export ground-fit associate optimize loop-close assemble-map
+# calibrate (the LiDAR's beam elevations and range bias from the floors) always runs before
+# assemble-map, which reads its calibration.json through io::ScanReader: with calibrate.enabled
+# false (the default) it writes the identity without reading a scan, so toggling it reruns
+# exactly calibrate and assemble-map. A second odometry pass on calibrated scans is not chained.
+CHAIN := deskew odometry keyframe-export ground-fit associate optimize loop-close calibrate assemble-map
 reads.deskew :=
 reads.odometry := deskew
 reads.keyframe-export := deskew odometry
@@ -86,7 +90,8 @@ reads.ground-fit := keyframe-export
 reads.associate := keyframe-export ground-fit
 reads.optimize := keyframe-export associate
 reads.loop-close := keyframe-export associate optimize
-reads.assemble-map := deskew odometry optimize loop-close associate
+reads.calibrate := deskew odometry optimize loop-close
+reads.assemble-map := deskew odometry optimize loop-close associate calibrate
 reads.evaluate := odometry optimize loop-close
 reads.report := $(CHAIN) evaluate
 
@@ -98,6 +103,7 @@ needs.ground-fit := keyframe-export
 needs.associate := keyframe-export ground-fit
 needs.optimize := odometry keyframe-export
 needs.loop-close := keyframe-export optimize
+needs.calibrate := optimize
 needs.assemble-map := odometry
 needs.evaluate :=
 needs.report :=

@@ -73,7 +73,7 @@ std::string bump_first_number(const std::string& text, const std::string& sectio
 TEST(EndToEnd, MapIsIncremental) {
   std::vector<std::string> chain;
   for (const char* s : {"deskew", "odometry", "keyframe-export", "ground-fit", "associate", "optimize",
-                        "loop-close", "assemble-map", "evaluate", "report"})
+                        "loop-close", "calibrate", "assemble-map", "evaluate", "report"})
     if (built(s)) chain.push_back(s);
   if (chain.empty()) GTEST_SKIP() << "no pipeline stage is built yet";
 
@@ -163,7 +163,7 @@ int expected_exit(int stage_code) {
 
 bool chain_built() {
   for (const char* s : {"info", "deskew", "odometry", "keyframe-export", "ground-fit", "associate", "optimize",
-                        "loop-close", "assemble-map", "evaluate", "report"})
+                        "loop-close", "calibrate", "assemble-map", "evaluate", "report"})
     if (!built(s)) return false;
   return true;
 }
@@ -294,7 +294,7 @@ TEST(EndToEnd, MapsRunsEverySessionAndSummarizes) {
 namespace {
 
 const char* kAllStages[] = {"simulate", "deskew", "odometry", "keyframe-export", "ground-fit", "associate",
-                            "optimize", "loop-close", "assemble-map", "evaluate", "report", "info", "import"};
+                            "optimize", "loop-close", "calibrate", "assemble-map", "evaluate", "report", "info", "import"};
 
 // config/default.yaml documents every key of every built stage with its
 // default: it holds each stage's --print-config verbatim.

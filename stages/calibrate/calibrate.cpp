@@ -3,8 +3,6 @@
 #include <Eigen/Dense>
 #include <algorithm>
 #include <cmath>
-#include <cstdio>
-#include <cstdlib>
 #include <exception>
 #include <map>
 #include <unordered_map>
@@ -502,13 +500,6 @@ void run(const CalibrateConfig& config, StageContext& ctx) {
   ctx.qa.count("floors", double(floors.size()));
   ctx.qa.count("ground_samples", double(samples.size()));
 
-  if (const char* dump = std::getenv("GS_CALIBRATE_DUMP")) {  // TEMP debug
-    FILE* f = std::fopen(dump, "w");
-    for (const GroundSample& g : samples)
-      std::fprintf(f, "%d %d %d %.6f %.6f %.7f %.7f %.6f %.4f %.4f\n", g.group, g.scan, g.beam, g.residual_m, g.range_m,
-                   g.n_dot_u, g.n_dot_up, g.incidence_rad, g.x_m, g.y_m);
-    std::fclose(f);
-  }
   Estimate e = estimate(samples, n_beams, config);
   if (floors.empty()) e.reason = "no floor landmarks in " + floors_file.string();
   q.update(quality_of(e));

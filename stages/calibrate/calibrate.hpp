@@ -41,7 +41,7 @@
 namespace gs::calibrate {
 
 struct CalibrateConfig {
-  bool enabled = true;                   // false: write the identity calibration without reading a scan
+  bool enabled = false;                  // off by default: on garage-demo the floors do not separate beam offsets from the bias (README)
   int max_scans = 300;                   // scans sampled evenly over the session at most
   int points_per_scan = 3000;            // ground points kept per scan at most (evenly over the firing order)
   double min_range_m = 1.0;              // points nearer are dropped (the vehicle), as assemble-map [m]
@@ -58,7 +58,7 @@ struct CalibrateConfig {
   double max_bias_sigma_m = 0.03;        // σ of the bias law at 80° at most: 20 % of a 0.16 m bias there [m]
   template <class V>
   void visit(V& v) {
-    v("enabled", enabled, "false: write the identity calibration without reading a scan");
+    v("enabled", enabled, "estimate the calibration (false: write the identity without reading a scan; off by default, see stages/calibrate/README.md)");
     v("max_scans", max_scans, "scans sampled evenly over the session at most");
     v("points_per_scan", points_per_scan, "ground points kept per scan at most (evenly over the firing order)");
     v("min_range_m", min_range_m, "points nearer are dropped (the vehicle) [m]");

@@ -2,6 +2,10 @@
 
 #include <gtest/gtest.h>
 
+#include "io/lidar_calibration.hpp"
+#include "pipeline/files.hpp"
+#include "tests/testing.hpp"
+
 #include <cmath>
 #include <random>
 
@@ -168,6 +172,42 @@ TEST(Calibrate, TheTrueCalibrationFlattensTheFloor) {
   const double after = rms_height(c);
   EXPECT_GT(before, 0.03);
   EXPECT_LT(after, 0.1 * before) << before;
+}
+
+// The stage (off by default): the identity calibration and a qa.json valid against the schemas,
+// read back by io as the identity; on, without a loop-close or optimize trajectory: exit 3.
+TEST(Calibrate, StageWritesTheIdentityWhenDisabledAndValidArtifacts) {
+  gs::testing::TempDir dir;
+  const auto session = gs::testing::write_box_session(dir.path(), 3);
+  const auto work = dir / "work";
+  const auto r = gs::testing::run(gs::testing::bin("calibrate").string() + " --session " + session.string() +
+                                  " --work " + work.string());
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  const auto cal = nlohmann::json::parse(gs::read_file(work / "calibrate" / "calibration.json"));
+  EXPECT_EQ(gs::testing::schema_errors(cal, "calibration.schema.json"), "");
+  const auto qa = nlohmann::json::parse(gs::read_file(work / "calibrate" / "qa.json"));
+  EXPECT_EQ(gs::testing::schema_errors(qa, "qa.schema.json"), "");
+  EXPECT_FALSE(qa["quality"]["enabled"].get<bool>());
+  EXPECT_TRUE(io::work_calibration(work).identity);
+  const auto on = gs::testing::run(gs::testing::bin("calibrate").string() + " --session " + session.string() +
+                                   " --work " + work.string() + " --set calibrate.enabled=true");
+  EXPECT_EQ(on.exit_code, 3) << on.out;
+}
+
+TEST(Calibrate, CalibrationJsonRoundTripsAndMatchesItsSchema) {
+  io::LidarCalibration c;
+  c.identity = false;
+  c.elevation_offset_deg = {-0.2, -0.25};
+  c.bias_c1_m = 0.01, c.bias_c2_m = 0.19;
+  const nlohmann::json j = io::lidar_calibration_json(c);
+  EXPECT_EQ(gs::testing::schema_errors(j, "calibration.schema.json"), "");
+  gs::testing::TempDir dir;
+  gs::write_file_atomic(dir / "c.json", j.dump());
+  const io::LidarCalibration back = io::read_lidar_calibration(dir / "c.json");
+  EXPECT_EQ(back.elevation_offset_deg, c.elevation_offset_deg);
+  EXPECT_DOUBLE_EQ(back.range_bias_m(M_PI / 2), 0.2);
+  gs::write_file_atomic(dir / "bad.json", R"({"schema": "groundslam.lidar_calibration", "version": 1})");
+  EXPECT_THROW(io::read_lidar_calibration(dir / "bad.json"), InputError);
 }
 
 TEST(Calibrate, TooFewPointsAreRefused) {
