@@ -39,7 +39,7 @@ std::string YamlWriter::scalar(const std::string& v) {
 const std::vector<std::string>& known_sections() {
   static const std::vector<std::string> names = {
       "simulate", "deskew",       "odometry",     "keyframe-export", "ground-fit", "associate",
-      "optimize", "loop-close",   "assemble-map", "evaluate",        "report",     "info",
+      "optimize", "loop-close",   "calibrate", "assemble-map", "evaluate",        "report",     "info",
       "import",   "session"};
   return names;
 }
