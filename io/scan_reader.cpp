@@ -57,8 +57,10 @@ std::vector<Vector6d> read_scan_twists(const fs::path& csv) {
   return twists;
 }
 
-ScanReader::ScanReader(Session session, const fs::path& work, double vertical_correction_deg)
-    : session_(std::move(session)), vertical_correction_deg_(vertical_correction_deg) {
+ScanReader::ScanReader(Session session, const fs::path& work, double vertical_correction_deg,
+                       LidarCalibration calibration)
+    : session_(std::move(session)), vertical_correction_deg_(vertical_correction_deg),
+      calibration_(std::move(calibration)) {
   const fs::path deskew = work / "deskew" / "motion.tum", odometry = work / "odometry" / "scan_motion.csv";
   // The odometry writes scan_motion.csv exactly when it did not compensate
   // with deskew's motion (no deskew motion, or deskew's prediction rejected).
@@ -91,6 +93,7 @@ PointCloud ScanReader::read(size_t i, CloudReadStats* stats) const {
   CloudReadStats& st = stats ? *stats : own;
   PointCloud raw = read_scan(session_, i, &st);
   correct_vertical_angle(raw, vertical_correction_deg_);
+  apply_lidar_calibration(raw, calibration_);
   const SweepMotion m = motion(i);
   const bool moved = raw.has_time() && !m.is_identity();
   {

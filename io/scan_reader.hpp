@@ -12,6 +12,7 @@
 #include <string>
 #include <vector>
 
+#include "io/lidar_calibration.hpp"
 #include "io/session.hpp"
 #include "pipeline/geometry.hpp"
 #include "pipeline/motion.hpp"
@@ -46,8 +47,11 @@ class ScanReader {
   // when present (the odometry writes it exactly when it did not use deskew's
   // motion), else WORK/deskew/motion.tum, else none (scans already
   // compensated, or without per-point time). InputError when a motion file is malformed or
-  // does not cover the session.
-  ScanReader(Session session, const std::filesystem::path& work, double vertical_correction_deg = 0.0);
+  // does not cover the session. The calibration (groundslam-calibrate's,
+  // io::work_calibration) is applied to each raw scan before compensation,
+  // after the vertical-angle correction.
+  ScanReader(Session session, const std::filesystem::path& work, double vertical_correction_deg = 0.0,
+             LidarCalibration calibration = {});
 
   size_t size() const { return session_.size(); }
   const Session& session() const { return session_; }
@@ -63,6 +67,7 @@ class ScanReader {
  private:
   Session session_;
   double vertical_correction_deg_ = 0.0;
+  LidarCalibration calibration_;
   std::string source_ = "none";
   std::vector<double> motion_times_s_;               // deskew: pose table
   std::vector<Eigen::Isometry3d> motion_poses_;

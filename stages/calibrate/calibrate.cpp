@@ -1,0 +1,521 @@
+#include "stages/calibrate/calibrate.hpp"
+
+#include <Eigen/Dense>
+#include <algorithm>
+#include <cmath>
+#include <exception>
+#include <map>
+#include <unordered_map>
+
+#include "io/json_artifact.hpp"
+#include "io/keyframes.hpp"
+#include "io/scan_reader.hpp"
+#include "io/session.hpp"
+#include "io/trajectory.hpp"
+#include "pipeline/config.hpp"
+#include "pipeline/errors.hpp"
+#include "pipeline/log.hpp"
+#include "pipeline/motion.hpp"
+
+namespace gs::calibrate {
+namespace fs = std::filesystem;
+using nlohmann::json;
+constexpr double kDeg = M_PI / 180.0;
+
+void CalibrateConfig::validate() const {
+  auto need = [](bool ok, const char* what) {
+    if (!ok) throw ConfigError(std::string("calibrate: ") + what);
+  };
+  need(max_scans >= 1 && points_per_scan >= 1, "max_scans and points_per_scan must be >= 1");
+  need(min_range_m >= 0 && max_range_m > min_range_m, "need 0 <= min_range_m < max_range_m");
+  need(band_m > 0 && loss_scale_m > 0, "band_m and loss_scale_m must be > 0");
+  need(iterations >= 1 && min_beam_points >= 1 && min_points >= 1, "iterations, min_beam_points, min_points must be >= 1");
+  need(far_range_m > 0 && min_far_share >= 0 && min_far_share <= 1, "far_range_m > 0, 0 <= min_far_share <= 1");
+  need(min_incidence_span_deg >= 0 && max_elevation_sigma_deg > 0 && max_bias_sigma_m > 0,
+       "min_incidence_span_deg >= 0, max_elevation_sigma_deg and max_bias_sigma_m > 0");
+}
+
+void sample_scan(const PointCloud& raw, const PointCloud& scan, const std::vector<int>& beam_of,
+                 const Eigen::Isometry3d& T_world_lidar, const std::vector<FloorPlane>& floors, int scan_index,
+                 const CalibrateConfig& config, std::vector<GroundSample>& out) {
+  assert(raw.size() == scan.size() && beam_of.size() == raw.size());
+  // The floors in the LiDAR frame at the stamp: n_s·p = d_s with n_s = Rᵀ n_w, d_s = offset − n_w·t.
+  std::vector<Eigen::Vector3d> n_s;
+  std::vector<double> d_s;
+  for (const FloorPlane& f : floors) {
+    n_s.push_back(T_world_lidar.linear().transpose() * f.normal_world);
+    d_s.push_back(f.offset_m - f.normal_world.dot(T_world_lidar.translation()));
+  }
+  std::vector<GroundSample> found;
+  for (size_t i = 0; i < raw.size(); ++i) {
+    const Eigen::Vector3d q = raw.xyz[i].cast<double>();
+    const double rho = q.norm();
+    if (rho < config.min_range_m || rho > config.max_range_m || beam_of[i] < 0) continue;
+    const Eigen::Vector3d p = scan.xyz[i].cast<double>();
+    size_t best = 0;
+    double r = std::numeric_limits<double>::infinity();
+    for (size_t k = 0; k < n_s.size(); ++k) {
+      // Floors below the sensor only (it is on the side the normal points to, by more than the
+      // band): the underside of the slab above is a ceiling, not the floor on top of it.
+      if (-d_s[k] < config.band_m) continue;
+      const double rk = n_s[k].dot(p) - d_s[k];
+      if (std::abs(rk) < std::abs(r)) r = rk, best = k;
+    }
+    if (!(std::abs(r) <= config.band_m)) continue;
+    const Eigen::Vector3d u = q / rho;
+    const double horizontal = std::hypot(u.x(), u.y());
+    if (horizontal < 1e-6) continue;
+    // ê: the unit vector of increasing elevation at u (d u / d e).
+    const Eigen::Vector3d e_up(-u.z() * u.x() / horizontal, -u.z() * u.y() / horizontal, horizontal);
+    const Eigen::Vector3d& n = n_s[best];
+    const double nu = n.dot(u);
+    const double incidence = std::acos(std::min(1.0, std::abs(nu)));
+    GroundSample s;
+    s.group = scan_index * 64 + int(best % 64);
+    s.scan = scan_index;
+    s.beam = beam_of[i];
+    s.residual_m = r;
+    s.range_m = rho;
+    s.n_dot_u = nu;
+    s.n_dot_up = n.dot(e_up);
+    s.incidence_rad = incidence;
+    s.x_m = p.x(), s.y_m = p.y();
+    s.elevation_rad = std::asin(std::clamp(u.z(), -1.0, 1.0));
+    found.push_back(s);
+  }
+  // Evenly over the firing order: every range and azimuth keeps its share.
+  const size_t keep = size_t(config.points_per_scan);
+  if (found.size() <= keep) {
+    out.insert(out.end(), found.begin(), found.end());
+    return;
+  }
+  for (size_t k = 0; k < keep; ++k) out.push_back(found[k * found.size() / keep]);
+}
+
+double GroundSample::residual_at(double delta_rad, double c1, double c2) const {
+  const double along = n_dot_u * std::cos(delta_rad) + n_dot_up * std::sin(delta_rad);
+  const double x = std::acos(std::min(1.0, std::abs(along))) / (M_PI / 2);
+  return residual_m + (range_m - c1 * x - c2 * x * x) * along - range_m * n_dot_u;
+}
+
+double Estimate::bias_at_m(double incidence_deg) const {
+  const double x = std::clamp(incidence_deg / 90.0, 0.0, 1.0);
+  return c1_m * x + c2_m * x * x;
+}
+double Estimate::bias_sigma_at_m(double incidence_deg) const {
+  const double x = std::clamp(incidence_deg / 90.0, 0.0, 1.0);
+  const Eigen::Vector2d g(x, x * x);
+  return std::sqrt(std::max(0.0, g.dot(bias_cov * g)));
+}
+
+namespace {
+
+double quantile(std::vector<double> v, double q) {
+  if (v.empty()) return 0.0;
+  const size_t k = size_t(q * double(v.size() - 1));
+  std::nth_element(v.begin(), v.begin() + long(k), v.end());
+  return v[k];
+}
+
+// The coverage checks: enough points, far ones, a spread of incidences.
+std::string coverage(const std::vector<GroundSample>& used, const CalibrateConfig& config, Estimate& e) {
+  std::vector<double> incidence_deg;
+  size_t far = 0;
+  for (const GroundSample& s : used) {
+    incidence_deg.push_back(s.incidence_rad / kDeg);
+    if (s.range_m >= config.far_range_m) ++far;
+  }
+  e.points = int(used.size());
+  e.far_share = used.empty() ? 0.0 : double(far) / double(used.size());
+  e.incidence_p05_deg = quantile(incidence_deg, 0.05);
+  e.incidence_p95_deg = quantile(incidence_deg, 0.95);
+  if (e.points < config.min_points)
+    return strf("%d ground points on beams with %d or more, need %d", e.points, config.min_beam_points, config.min_points);
+  if (e.far_share < config.min_far_share)
+    return strf("%.1f %% of the ground points beyond %.0f m, need %.1f %%: the floors are seen only close by",
+                100 * e.far_share, config.far_range_m, 100 * config.min_far_share);
+  if (e.incidence_p95_deg - e.incidence_p05_deg < config.min_incidence_span_deg)
+    return strf("incidences span %.1f deg (5-95 %%), need %.1f deg", e.incidence_p95_deg - e.incidence_p05_deg,
+                config.min_incidence_span_deg);
+  return "";
+}
+
+}  // namespace
+
+namespace {
+
+struct Solution {
+  Eigen::VectorXd x;  // the elevation parameters [rad], then c1, c2 [m] when free
+  Eigen::MatrixXd V;  // their covariance
+  double rms_before_m = 0, rms_after_m = 0;
+};
+
+// Gauss-Newton on Σ w (r_i(x) − zᵢᵀ o_g)², zᵢ = (1, x_i, y_i): each (scan, floor) group g has a
+// free plane offset and tilt o_g (the planes and the poses came from the same biased points, and
+// a pose's tilt error must not leak into the beams), eliminated in closed form (Schur):
+//   H = Σ w J Jᵀ − Σ_g B_g A_g⁻¹ B_gᵀ,  g = Σ w J r − Σ_g B_g A_g⁻¹ (Σ_g w z r),
+//   A_g = Σ_g w z zᵀ, B_g = Σ_g w J zᵀ.
+// Re-weighted by a Cauchy loss that narrows from half the band to its scale (far residuals start
+// at decimetres). Beam b's elevation is parameter delta_param[b]; c1, c2 follow when free_bias,
+// else they are fixed. σ: the larger of σ̂² H⁻¹ and the sandwich H⁻¹ (Σ_scans s sᵀ) H⁻¹, s = Σ w J r̃.
+Solution solve(const std::vector<GroundSample>& used, const std::vector<int>& delta_param, int n_delta,
+               bool free_bias, double c1_fixed, double c2_fixed, double delta_prior_rad, int G, int n_scans,
+               int n_beams, const CalibrateConfig& config) {
+  using Mat3 = Eigen::Matrix3d;
+  using Vec3 = Eigen::Vector3d;
+  const int P = n_delta + (free_bias ? 2 : 0), K = free_bias ? 3 : 1;
+  Eigen::VectorXd x = Eigen::VectorXd::Zero(P);
+  x.head(n_delta).setConstant(delta_prior_rad);
+  std::vector<Vec3> offset(size_t(G), Vec3::Zero());
+  auto c1 = [&] { return free_bias ? x[n_delta] : c1_fixed; };
+  auto c2 = [&] { return free_bias ? x[n_delta + 1] : c2_fixed; };
+  auto z = [](const GroundSample& s) { return Vec3(1.0, s.x_m, s.y_m); };
+  auto residual = [&](const GroundSample& s) {  // r_i(x) before the group's offset and tilt
+    return s.residual_at(x[delta_param[size_t(s.beam)]], c1(), c2());
+  };
+  auto jac = [&](const GroundSample& s, int* idx, double* val) {  // the K non-zeros of ∂r_i/∂x at x
+    const double d = x[delta_param[size_t(s.beam)]];
+    const double along = s.n_dot_u * std::cos(d) + s.n_dot_up * std::sin(d);
+    const double xi = std::acos(std::min(1.0, std::abs(along))) / (M_PI / 2);
+    // The corrected ray's range to the plane n·p = d_s + o_g (d_s = ρ n·u − r0), not the measured
+    // one: a Jacobian that carries the range noise correlates with the residual and biases δ by
+    // ~σ_ρ² n·u / (ρ² n·ê) (errors in variables); far from grazing only, the measured one there.
+    const double plane = s.range_m * s.n_dot_u - s.residual_m + z(s).dot(offset[size_t(s.group)]);
+    const double range = std::abs(along) > 0.05 ? plane / along : s.range_m - c1() * xi - c2() * xi * xi;
+    idx[0] = delta_param[size_t(s.beam)];
+    val[0] = range * (-s.n_dot_u * std::sin(d) + s.n_dot_up * std::cos(d));  // the point moves by ρ δ ê
+    if (free_bias) idx[1] = n_delta, idx[2] = n_delta + 1, val[1] = -xi * along, val[2] = -xi * xi * along;  // by −β u
+  };
+  std::vector<double> w(used.size(), 1.0);
+  Eigen::MatrixXd H(P, P);
+  const size_t n_groups = size_t(G);
+  std::vector<Mat3> A(n_groups);
+  std::vector<Eigen::Matrix<double, Eigen::Dynamic, 3>> B(n_groups);
+  std::vector<Vec3> Ar(n_groups);
+  // The group terms at the current x and w; with `step`, also H and the gradient.
+  auto accumulate = [&](Eigen::VectorXd* grad) {
+    for (int g = 0; g < G; ++g) A[size_t(g)].setZero(), B[size_t(g)].setZero(P, 3), Ar[size_t(g)].setZero();
+    H.setZero();
+    if (grad) grad->setZero(P);
+    for (size_t i = 0; i < used.size(); ++i) {
+      const GroundSample& s = used[i];
+      int idx[3];
+      double val[3];
+      jac(s, idx, val);
+      const double r = residual(s);
+      const Vec3 zi = z(s);
+      const size_t g = size_t(s.group);
+      A[g] += w[i] * zi * zi.transpose();
+      Ar[g] += w[i] * zi * r;
+      for (int j = 0; j < K; ++j) {
+        for (int k = 0; k < K; ++k) H(idx[j], idx[k]) += w[i] * val[j] * val[k];
+        if (grad) (*grad)[idx[j]] += w[i] * val[j] * r;
+        B[g].row(idx[j]) += w[i] * val[j] * zi.transpose();
+      }
+    }
+  };
+  auto fit_offsets = [&] {  // o_g minimising the group's weighted residuals at x
+    for (int g = 0; g < G; ++g) A[size_t(g)].setZero(), Ar[size_t(g)].setZero();
+    for (size_t i = 0; i < used.size(); ++i) {
+      const Vec3 zi = z(used[i]);
+      A[size_t(used[i].group)] += w[i] * zi * zi.transpose();
+      Ar[size_t(used[i].group)] += w[i] * zi * residual(used[i]);
+    }
+    for (int g = 0; g < G; ++g) offset[size_t(g)] = A[size_t(g)].ldlt().solve(Ar[size_t(g)]);
+  };
+  auto weighted_rms = [&] {
+    double s2 = 0, sw = 0;
+    for (size_t i = 0; i < used.size(); ++i)
+      s2 += w[i] * std::pow(residual(used[i]) - z(used[i]).dot(offset[size_t(used[i].group)]), 2), sw += w[i];
+    return std::sqrt(s2 / std::max(1e-12, sw));
+  };
+  Solution out;
+  for (int it = 0; it < config.iterations + 2; ++it) {
+    const double scale = std::max(config.loss_scale_m, 0.5 * config.band_m * std::pow(0.5, it));
+    if (it > 0)
+      for (size_t i = 0; i < used.size(); ++i) {
+        const double r = (residual(used[i]) - z(used[i]).dot(offset[size_t(used[i].group)])) / scale;
+        w[i] = 1.0 / (1.0 + r * r);
+      }
+    Eigen::VectorXd grad;
+    accumulate(&grad);
+    for (int g = 0; g < G; ++g) {
+      const Eigen::LDLT<Mat3> Ag(A[size_t(g)] + 1e-9 * Mat3::Identity());
+      H.noalias() -= B[size_t(g)] * Ag.solve(B[size_t(g)].transpose());
+      grad.noalias() -= B[size_t(g)] * Ag.solve(Ar[size_t(g)]);
+    }
+    // Per-beam offsets have a gauge: δ_b ∝ tan|e_b| lifts every beam's floor alike, as a plane
+    // offset does (exactly so from a level sensor at one height). A weak pull towards
+    // delta_prior_rad (a thousandth of each parameter's own information) fixes it; it moves the
+    // observed directions by ~0.1 %.
+    for (int k = 0; k < n_delta && n_delta > 1; ++k) {
+      const double lambda = 1e-3 * H(k, k);
+      H(k, k) += lambda;
+      grad[k] += lambda * (x[k] - delta_prior_rad);
+    }
+    const double ridge = 1e-12 * std::max(1e-30, H.trace() / P);
+    x += -(H + ridge * Eigen::MatrixXd::Identity(P, P)).ldlt().solve(grad);
+    fit_offsets();
+    if (it == 0) {  // the residuals as recorded (x = 0), offsets and tilts removed, unweighted
+      const Eigen::VectorXd kept = x;
+      x.setZero();
+      fit_offsets();
+      out.rms_before_m = weighted_rms();
+      x = kept;
+      fit_offsets();
+    }
+  }
+  // Covariances at the solution.
+  accumulate(nullptr);
+  std::vector<Eigen::Matrix<double, Eigen::Dynamic, 3>> M(n_groups);  // B_g A_g⁻¹: J̃_i = J_i − M_g z_i
+  for (int g = 0; g < G; ++g) {
+    M[size_t(g)] = Eigen::LDLT<Mat3>(A[size_t(g)] + 1e-9 * Mat3::Identity()).solve(B[size_t(g)].transpose()).transpose();
+    H.noalias() -= M[size_t(g)] * B[size_t(g)].transpose();
+  }
+  const Eigen::MatrixXd Hinv = H.ldlt().solve(Eigen::MatrixXd::Identity(P, P));
+  // Two sandwiches: clustered by scan (one pose error per scan) and by beam (one beam's own
+  // offset, common to all scans, is what the tied fit leaves in its residuals).
+  Eigen::MatrixXd S = Eigen::MatrixXd::Zero(P, n_scans), S_beam = Eigen::MatrixXd::Zero(P, n_beams);
+  double swr2 = 0;
+  for (size_t i = 0; i < used.size(); ++i) {
+    const GroundSample& s = used[i];
+    const double r = residual(s) - z(s).dot(offset[size_t(s.group)]);
+    int idx[3];
+    double val[3];
+    jac(s, idx, val);
+    // The Jacobian with the group's offset and tilt projected out (the scores of a scan need not:
+    // a scan's groups sum w z r̃ to zero).
+    Eigen::VectorXd J = -M[size_t(s.group)] * z(s);
+    for (int j = 0; j < K; ++j) S(idx[j], s.scan) += w[i] * val[j] * r, J[idx[j]] += val[j];
+    S_beam.col(s.beam) += w[i] * r * J;
+    swr2 += w[i] * r * r;
+  }
+  const double dof = std::max(1.0, double(used.size()) - P - 3.0 * G);
+  out.V = (swr2 / dof) * Hinv;
+  for (const Eigen::MatrixXd& C : {S, S_beam}) {
+    const Eigen::MatrixXd V = Hinv * (C * C.transpose()) * Hinv;
+    if (V.diagonal().sum() > out.V.diagonal().sum()) out.V = V;
+  }
+  out.x = x;
+  out.rms_after_m = weighted_rms();
+  return out;
+}
+
+}  // namespace
+
+Estimate estimate(const std::vector<GroundSample>& samples, int n_beams, const CalibrateConfig& config) {
+  Estimate e;
+  e.beam_points.assign(size_t(n_beams), 0);
+  for (const GroundSample& s : samples) ++e.beam_points[size_t(s.beam)];
+  // Parameters: δ_b of each observed beam, then c1, c2.
+  std::vector<int> param(size_t(n_beams), -1);
+  int nb = 0;
+  for (int b = 0; b < n_beams; ++b)
+    if (e.beam_points[size_t(b)] >= config.min_beam_points) param[size_t(b)] = nb++;
+  e.beam_observed.assign(size_t(n_beams), false);
+  for (int b = 0; b < n_beams; ++b) e.beam_observed[size_t(b)] = param[size_t(b)] >= 0;
+  std::vector<GroundSample> used;
+  for (const GroundSample& s : samples)
+    if (param[size_t(s.beam)] >= 0) used.push_back(s);
+  std::unordered_map<int, int> group_index, scan_index;
+  for (GroundSample& s : used) {
+    s.group = group_index.emplace(s.group, int(group_index.size())).first->second;
+    s.scan = scan_index.emplace(s.scan, int(scan_index.size())).first->second;
+  }
+  e.groups = int(group_index.size());
+  e.scans = int(scan_index.size());
+  e.reason = coverage(used, config, e);
+  if (!e.reason.empty()) return e;
+
+  // A level sensor over a level floor sees each beam at one range and incidence: its elevation
+  // offset and the bias there shift the beam's floor alike. What tells them apart is the shape
+  // across beams (δ lifts the floor by ρ cos e δ, the bias by β(α) sin|e|), so: first the common
+  // offset and the law with every beam tied to the common offset, then each beam's own offset
+  // with the law fixed (its remainder).
+  const std::vector<int> tied(size_t(n_beams), 0);
+  const Solution common = solve(used, tied, 1, true, 0.0, 0.0, 0.0, e.groups, e.scans, n_beams, config);
+  const Solution beams = solve(used, param, nb, false, common.x[1], common.x[2], common.x[0], e.groups, e.scans,
+                               n_beams, config);
+  e.rms_before_m = common.rms_before_m;
+  e.rms_after_m = beams.rms_after_m;
+  e.common_deg = common.x[0] / kDeg;
+  e.common_sigma_deg = std::sqrt(std::max(0.0, common.V(0, 0))) / kDeg;
+  // The beams' remainders ε_b = δ_b − common are defined up to the gauge ε_b ∝ tan|e_b| (a
+  // change of the sensor's height over the floor, which the free plane offsets absorb) and a
+  // constant (the common offset's): reported orthogonal to both.
+  Eigen::VectorXd eps = beams.x.array() - common.x[0];
+  Eigen::MatrixXd gauge(nb, 2);
+  std::vector<double> elevation_sum(size_t(n_beams), 0.0);
+  for (const GroundSample& s : used) elevation_sum[size_t(s.beam)] += s.elevation_rad;
+  for (int b = 0; b < n_beams; ++b)
+    if (param[size_t(b)] >= 0)
+      gauge.row(param[size_t(b)]) << 1.0, std::tan(std::abs(elevation_sum[size_t(b)] / e.beam_points[size_t(b)]));
+  eps -= gauge * (gauge.transpose() * gauge).ldlt().solve(gauge.transpose() * eps);
+  e.offset_deg.assign(size_t(n_beams), e.common_deg);
+  e.offset_sigma_deg.assign(size_t(n_beams), e.common_sigma_deg);
+  for (int b = 0; b < n_beams; ++b)
+    if (param[size_t(b)] >= 0) {
+      const int k = param[size_t(b)];
+      e.offset_deg[size_t(b)] = (common.x[0] + eps[k]) / kDeg;
+      e.offset_sigma_deg[size_t(b)] = std::sqrt(std::max(0.0, beams.V(k, k) + common.V(0, 0))) / kDeg;
+    }
+  e.c1_m = common.x[1], e.c2_m = common.x[2];
+  e.bias_cov = common.V.block<2, 2>(1, 1);
+  if (!(e.common_sigma_deg <= config.max_elevation_sigma_deg))
+    e.reason = strf("the common elevation offset's sigma %.4f deg exceeds %.4f deg", e.common_sigma_deg,
+                    config.max_elevation_sigma_deg);
+  else if (!(e.bias_sigma_at_m(80.0) <= config.max_bias_sigma_m))
+    e.reason = strf("the range bias' sigma at 80 deg %.4f m exceeds %.4f m", e.bias_sigma_at_m(80.0), config.max_bias_sigma_m);
+  e.refused = !e.reason.empty();
+  return e;
+}
+
+namespace {
+
+fs::path first_existing(const fs::path& work, const std::string& file, std::string* stage) {
+  for (const char* st : {"loop-close", "optimize"})
+    if (fs::exists(work / st / file)) {
+      *stage = st;
+      return work / st / file;
+    }
+  throw InputError(work / "loop-close" / file, "missing (and no optimize/" + file + "): calibrate runs after loop-close");
+}
+
+std::vector<FloorPlane> read_floors(const fs::path& file) {
+  const json doc = io::read_artifact(file, "groundslam.keyframes_optimized", 1);
+  std::vector<FloorPlane> floors;
+  try {
+    for (const json& l : doc.at("landmarks")) {
+      if (l.at("floor").is_null()) continue;
+      FloorPlane f;
+      f.floor = json_int(l, "floor", file, "landmark");
+      f.normal_world = io::matrix_from_json<3, 1>(l.at("normal_world"), file, "landmark normal").normalized();
+      f.offset_m = l.at("offset_m").get<double>();
+      floors.push_back(f);
+    }
+  } catch (const json::exception& e) {
+    throw InputError(file, std::string("malformed landmarks: ") + e.what());
+  }
+  return floors;
+}
+
+io::LidarCalibration identity_for(const io::Session& session, const std::string& beams_from, int n_beams) {
+  io::LidarCalibration c;
+  c.beams_from = beams_from;
+  if (beams_from == "nominal") c.beam_elevation_deg = session.meta.lidar.vertical_angles_deg;
+  c.elevation_offset_deg.assign(size_t(n_beams), 0.0);
+  return c;
+}
+
+json quality_of(const Estimate& e) {
+  json q = {{"refused", e.refused}, {"reason", e.reason}, {"points", e.points}, {"scans", e.scans},
+            {"groups", e.groups}, {"far_share", e.far_share}, {"incidence_p05_deg", e.incidence_p05_deg},
+            {"incidence_p95_deg", e.incidence_p95_deg}};
+  if (e.refused) return q;
+  json beams = json::array();
+  for (size_t b = 0; b < e.offset_deg.size(); ++b)
+    beams.push_back({{"beam", b}, {"points", e.beam_points[b]}, {"observed", bool(e.beam_observed[b])},
+                     {"offset_deg", e.offset_deg[b]}, {"sigma_deg", e.offset_sigma_deg[b]}});
+  q["common_offset_deg"] = e.common_deg;
+  q["common_offset_sigma_deg"] = e.common_sigma_deg;
+  q["beams"] = beams;
+  q["bias"] = {{"model", "incidence_poly2"},
+               {"c1_m", e.c1_m}, {"c1_sigma_m", std::sqrt(std::max(0.0, e.bias_cov(0, 0)))},
+               {"c2_m", e.c2_m}, {"c2_sigma_m", std::sqrt(std::max(0.0, e.bias_cov(1, 1)))},
+               {"at_45_deg_m", e.bias_at_m(45)}, {"at_45_deg_sigma_m", e.bias_sigma_at_m(45)},
+               {"at_80_deg_m", e.bias_at_m(80)}, {"at_80_deg_sigma_m", e.bias_sigma_at_m(80)}};
+  q["rms_before_m"] = e.rms_before_m;
+  q["rms_after_m"] = e.rms_after_m;
+  return q;
+}
+
+}  // namespace
+
+void run(const CalibrateConfig& config, StageContext& ctx) {
+  const io::Session session = io::open_session(ctx.session);
+  ctx.qa.input(ctx.session, "session");
+  // Beams: the ring column, else the nominal angles, else one beam.
+  const PointCloud first = io::read_scan(session, 0);
+  std::string beams_from = !first.ring.empty() ? "ring" : !session.meta.lidar.vertical_angles_deg.empty() ? "nominal" : "single";
+  int n_beams = beams_from == "nominal" ? int(session.meta.lidar.vertical_angles_deg.size()) : 1;
+  if (beams_from == "ring") {
+    n_beams = std::max(1, session.meta.lidar.beams);
+    for (uint16_t r : first.ring) n_beams = std::max(n_beams, int(r) + 1);
+  }
+  io::LidarCalibration cal = identity_for(session, beams_from, n_beams);
+  json& q = ctx.qa.quality();
+  q["enabled"] = config.enabled;
+  q["beams_from"] = beams_from;
+  q["beams"] = n_beams;
+  const fs::path out = ctx.out / "calibration.json";
+  if (!config.enabled) {
+    q["refused"] = false;
+    io::write_artifact(out, io::lidar_calibration_json(cal), "groundslam.lidar_calibration", 1);
+    ctx.qa.output(out);
+    ctx.qa.warn("calibration disabled (calibrate.enabled: false): the identity calibration is written");
+    return;
+  }
+  std::string traj_stage, floors_stage;
+  const fs::path traj_file = first_existing(ctx.work, "trajectory.tum", &traj_stage);
+  const fs::path floors_file = first_existing(ctx.work, "keyframes_optimized.json", &floors_stage);
+  const io::Trajectory traj = io::read_tum(traj_file);
+  ctx.qa.input(traj_file, "trajectory");
+  ctx.qa.input(floors_file, "floor landmarks");
+  if (traj.size() != session.size())
+    throw InputError(traj_file, strf("%zu poses for %zu scans", traj.size(), session.size()));
+  const std::vector<FloorPlane> floors = read_floors(floors_file);
+  // The scans as recorded, compensated by the recorded motion; no vertical-angle correction:
+  // the estimate is the sensor's whole offset.
+  const io::ScanReader reader(session, ctx.work);
+  if (reader.motion_source() != "none") ctx.qa.input(ctx.work / reader.motion_source(), "scan motion");
+
+  std::vector<size_t> todo;
+  const size_t stride = std::max<size_t>(1, (session.size() + size_t(config.max_scans) - 1) / size_t(config.max_scans));
+  for (size_t s = 0; s < session.size(); s += stride) todo.push_back(s);
+  std::vector<std::vector<GroundSample>> per_scan(todo.size());
+  Progress progress("sampling the floors", todo.size());
+  std::exception_ptr error;
+  if (!floors.empty()) {
+#pragma omp parallel for schedule(dynamic, 1)
+    for (long k = 0; k < long(todo.size()); ++k) {
+      try {
+        const size_t s = todo[size_t(k)];
+        const PointCloud raw = io::read_scan(session, s);
+        const PointCloud scan = compensate(raw, reader.motion(s));
+        std::vector<int> beam_of(raw.size());
+        for (size_t i = 0; i < raw.size(); ++i) beam_of[i] = std::min(cal.beam(raw, i), n_beams - 1);
+        sample_scan(raw, scan, beam_of, traj[s].T, floors, int(s), config, per_scan[size_t(k)]);
+      } catch (...) {
+#pragma omp critical(calibrate_error)
+        if (!error) error = std::current_exception();
+      }
+      progress.tick();
+    }
+  }
+  progress.done();
+  if (error) std::rethrow_exception(error);
+  std::vector<GroundSample> samples;
+  for (const auto& v : per_scan) samples.insert(samples.end(), v.begin(), v.end());
+  ctx.qa.count("scans_sampled", double(todo.size()));
+  ctx.qa.count("floors", double(floors.size()));
+  ctx.qa.count("ground_samples", double(samples.size()));
+
+  Estimate e = estimate(samples, n_beams, config);
+  if (floors.empty()) e.reason = "no floor landmarks in " + floors_file.string();
+  q.update(quality_of(e));
+  q["beams_from"] = beams_from;
+  if (e.refused) {
+    ctx.qa.warn("calibration refused, the identity is written: " + e.reason);
+  } else {
+    cal.identity = false;
+    cal.elevation_offset_deg = e.offset_deg;
+    cal.bias_c1_m = e.c1_m, cal.bias_c2_m = e.c2_m;
+    log::info(strf("common elevation offset %.4f ± %.4f deg; range bias %.4f ± %.4f m at 45 deg, %.4f ± %.4f m at 80 deg",
+                   e.common_deg, e.common_sigma_deg, e.bias_at_m(45), e.bias_sigma_at_m(45), e.bias_at_m(80),
+                   e.bias_sigma_at_m(80)));
+  }
+  io::write_artifact(out, io::lidar_calibration_json(cal), "groundslam.lidar_calibration", 1);
+  ctx.qa.output(out);
+}
+
+}  // namespace gs::calibrate
