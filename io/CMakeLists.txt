@@ -8,7 +8,8 @@ add_library(groundslam_io STATIC
   json_artifact.cpp
   scan_reader.cpp
   point_time.cpp
-  deskew_tilt.cpp)
+  deskew_tilt.cpp
+  tilt_check.cpp)
 target_include_directories(groundslam_io PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(groundslam_io PUBLIC groundslam_pipeline)
 groundslam_warnings(groundslam_io)

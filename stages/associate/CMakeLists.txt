@@ -1,5 +1,5 @@
 # groundslam-associate: ground landmarks and floors (paper §IV-D).
-add_library(groundslam_associate STATIC associate.cpp)
+add_library(groundslam_associate STATIC associate.cpp tilt_check.cpp)
 target_link_libraries(groundslam_associate PUBLIC groundslam_io)
 groundslam_warnings(groundslam_associate)
 

@@ -7,9 +7,11 @@
 #include "io/deskew_tilt.hpp"
 #include "io/json_artifact.hpp"
 #include "io/session.hpp"
+#include "io/tilt_check.hpp"
 #include "pipeline/errors.hpp"
 #include "pipeline/log.hpp"
 #include "pipeline/plane.hpp"
+#include "stages/associate/tilt_check.hpp"
 
 namespace gs::associate {
 namespace fs = std::filesystem;
@@ -62,6 +64,12 @@ void AssociateConfig::validate() const {
           "floor_merge_min_m must be >= 0 and <= floor_merge_max_m");
   require(floor_merge_max_angle_deg > 0, "floor_merge_max_angle_deg must be > 0");
   require(tilt_rate_bias_sigma_deg_per_m >= 0, "tilt_rate_bias_sigma_deg_per_m must be >= 0");
+  require(tilt_check_window_keyframes >= 1, "tilt_check_window_keyframes must be >= 1");
+  require(tilt_check_probability > 0 && tilt_check_probability < 1, "tilt_check_probability must be in (0, 1)");
+  require(tilt_check_max_inflation >= 1, "tilt_check_max_inflation must be >= 1");
+  require(tilt_check_floor_sigma_deg >= 0, "tilt_check_floor_sigma_deg must be >= 0");
+  require(tilt_check_max_dropped_share >= 0 && tilt_check_max_dropped_share <= 1,
+          "tilt_check_max_dropped_share must be in [0, 1]");
 }
 
 Matrix6d compose_covariance(const Matrix6d& cov_ab, const Eigen::Isometry3d& T_b_c, const Matrix6d& cov_bc) {
@@ -398,24 +406,38 @@ std::optional<io::Keyframes> ground_keyframes(const io::Keyframes& keyframes,
   }
 }
 
+namespace {
+// The check's figures for QA: how many priors passed, were inflated or
+// dropped, and why.
+json tilt_check_summary(const io::TiltCheck& c) {
+  auto count = [&](const std::string& verdict, const std::string& reason) {
+    int n = 0;
+    for (const io::TiltVerdict& v : c.keyframes) n += v.verdict == verdict && v.reason == reason;
+    return n;
+  };
+  const int priors = int(c.keyframes.size()), dropped = c.count("dropped");
+  return {{"checked", c.checked},
+          {"trusted", c.trusted},
+          {"threshold_chi2", c.threshold_chi2},
+          {"priors", priors},
+          {"passed", c.count("pass")},
+          {"inflated", c.count("inflated")},
+          {"dropped", dropped},
+          {"inflated_relative", count("inflated", "relative")},
+          {"inflated_absolute", count("inflated", "absolute")},
+          {"dropped_relative", count("dropped", "relative")},
+          {"dropped_absolute", count("dropped", "absolute")},
+          {"dropped_not_trusted", count("dropped", "not trusted")},
+          {"rejected_share", priors ? double(dropped) / priors : 0.0}};
+}
+}  // namespace
+
 Association run(const AssociateConfig& config, StageContext& ctx) {
   config.validate();
   const fs::path kf_file = ctx.work / "keyframe-export" / "keyframes.json";
   const fs::path planes_file = ctx.work / "ground-fit" / "planes.json";
   io::Keyframes kfs = io::read_keyframes(kf_file);
   ctx.qa.input(kf_file, "keyframes");
-  const io::DeskewTiltFiles tilt_files = io::deskew_tilt_files(ctx.work);
-  bool levelled = false;
-  std::vector<pose_graph::TiltObservation> tilts;
-  if (config.level_with_tilt && tilt_files.present()) {
-    tilts = io::read_tilt_priors(tilt_files, kfs, config.tilt_sigma_deg);
-    ctx.qa.input(tilt_files.motion, "deskew motion (gravity-referenced tilt)");
-    ctx.qa.input(tilt_files.sigma, "deskew tilt sigma");
-    if (!tilts.empty()) kfs = level_keyframes(kfs, tilts), levelled = true;
-  }
-  ctx.qa.quality()["levelled_with_tilt"] = levelled;
-  log::info(levelled ? "heights under the odometry levelled by the deskew EKF's tilt"
-                     : "heights under the odometry as it is (no deskew tilt)");
   const std::vector<Observation> obs = read_planes(planes_file);
   ctx.qa.input(planes_file, "planes");
   Eigen::Vector3d up_lidar = Eigen::Vector3d::UnitZ();
@@ -423,6 +445,42 @@ Association run(const AssociateConfig& config, StageContext& ctx) {
     const io::Session session = io::open_session(ctx.session);
     up_lidar = session.meta.T_base_lidar.linear().transpose() * Eigen::Vector3d::UnitZ();
   }
+
+  // The deskew EKF's tilt priors, checked against the LiDAR under the
+  // odometry as it is (tilt_check.hpp); optimize applies the same verdict.
+  const io::DeskewTiltFiles tilt_files = io::deskew_tilt_files(ctx.work);
+  io::TiltCheck check;
+  check.checked = config.tilt_check;
+  std::vector<pose_graph::TiltObservation> tilts;
+  if (tilt_files.present()) {
+    const std::vector<pose_graph::TiltObservation> priors = io::read_tilt_priors(tilt_files, kfs, config.tilt_sigma_deg);
+    ctx.qa.input(tilt_files.motion, "deskew motion (gravity-referenced tilt)");
+    ctx.qa.input(tilt_files.sigma, "deskew tilt sigma");
+    check = check_tilts(kfs, priors, level_fits(associate(kfs, obs, up_lidar, config), config), config);
+    if (config.level_with_tilt) tilts = io::apply_tilt_check(priors, check);
+    if (!check.trusted) {
+      const json q = tilt_check_summary(check);
+      ctx.qa.warn(strf("the deskew EKF's tilt disagrees with the LiDAR (%d of %zu priors failed the check): every "
+                       "tilt prior dropped, the graph is the paper's",
+                       q["dropped_relative"].get<int>() + q["dropped_absolute"].get<int>(), check.keyframes.size()));
+    }
+  }
+  const fs::path check_file = ctx.out / "tilt_check.json";
+  io::write_tilt_check(check_file, check);
+  ctx.qa.output(check_file);
+  ctx.qa.quality()["tilt_check"] = tilt_check_summary(check);
+  ctx.qa.count("tilt_priors", double(check.keyframes.size()));
+  ctx.qa.count("tilt_priors_passed", double(check.count("pass")));
+  ctx.qa.count("tilt_priors_inflated", double(check.count("inflated")));
+  ctx.qa.count("tilt_priors_dropped", double(check.count("dropped")));
+  log::info(strf("tilt priors: %d passed, %d inflated, %d dropped%s", check.count("pass"), check.count("inflated"),
+                 check.count("dropped"), check.trusted ? "" : " (EKF not trusted)"));
+
+  bool levelled = false;
+  if (!tilts.empty()) kfs = level_keyframes(kfs, tilts), levelled = true;
+  ctx.qa.quality()["levelled_with_tilt"] = levelled;
+  log::info(levelled ? "heights under the odometry levelled by the deskew EKF's checked tilt"
+                     : "heights under the odometry as it is (no deskew tilt, or none passed the check)");
   Association a = associate(kfs, obs, up_lidar, config);
   bool grounded = false;
   if (config.level_with_ground && !a.landmarks.empty()) {

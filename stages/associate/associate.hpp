@@ -60,6 +60,15 @@ struct AssociateConfig {
   // plane, as optimize's; no floor yet), where the height follows the ground.
   bool level_with_ground = true;         // merge floors by heights under the odometry solved with the landmarks' ground factors
   double tilt_rate_bias_sigma_deg_per_m = 0.05;  // that solve's odometry tilt-rate bias prior, as optimize's [deg/m]
+  // Beyond the paper (issue 16): every tilt prior is checked against the
+  // LiDAR (stages/associate/tilt_check.hpp) before associate's levelling and
+  // optimize's priors use it; the verdict goes to associate/tilt_check.json.
+  bool tilt_check = true;                     // false: every prior passes unchecked
+  int tilt_check_window_keyframes = 10;       // window of the tests: ~12 m at the 1.2 m key-frame spacing, several fits averaged, shorter than a ramp
+  double tilt_check_probability = 0.999;      // chi-square (2 dof) probability of a pass, as the plane test's
+  double tilt_check_max_inflation = 2.0;      // a prior whose σ must grow more than this to pass is dropped: a σ off by more is not repaired by scaling
+  double tilt_check_floor_sigma_deg = 0.2;    // a level floor's fitted normal beyond its Σ_Π, common to a window (flatness, fit bias; garage: 0.19° per axis observed, 0.12° claimed) [deg]
+  double tilt_check_max_dropped_share = 0.5;  // more of the priors dropped than this: the EKF is not trusted, every prior dropped (the paper's graph)
   template <class V>
   void visit(V& v) {
     v("probability", probability, "chi-square test probability (3 dof) for the same plane");
@@ -84,6 +93,18 @@ struct AssociateConfig {
       "landmark its own plane) instead of under the odometry, whose height drifts; beyond the paper");
     v("tilt_rate_bias_sigma_deg_per_m", tilt_rate_bias_sigma_deg_per_m,
       "level_with_ground: the solve's prior on the odometry's roll/pitch rate bias, as optimize's (0: none) [deg/m]");
+    v("tilt_check", tilt_check,
+      "every deskew tilt prior checked against the odometry's relative rotation and the level floors' fits before "
+      "associate or optimize uses it (associate/tilt_check.json); false: unchecked; beyond the paper");
+    v("tilt_check_window_keyframes", tilt_check_window_keyframes,
+      "the check's sliding window, key-frames (centred on the prior's)");
+    v("tilt_check_probability", tilt_check_probability, "chi-square (2 dof) probability below which a prior passes");
+    v("tilt_check_max_inflation", tilt_check_max_inflation,
+      "a prior that passes only with its sigma scaled by more than this is dropped");
+    v("tilt_check_floor_sigma_deg", tilt_check_floor_sigma_deg,
+      "a level floor's fitted normal error beyond its covariance, common to a window (flatness, fit bias) [deg]");
+    v("tilt_check_max_dropped_share", tilt_check_max_dropped_share,
+      "more of the priors dropped than this share: the EKF is not trusted and every prior is dropped (the paper's graph)");
   }
   void validate() const;  // ConfigError when a value is out of range
 };

@@ -8,6 +8,12 @@
 #include <cmath>
 #include <functional>
 #include <random>
+#include <fstream>
+#include <algorithm>
+
+#include "io/tilt_check.hpp"
+#include "io/trajectory.hpp"
+#include "stages/associate/tilt_check.hpp"
 
 #include "io/json_artifact.hpp"
 #include "pipeline/plane.hpp"
@@ -308,6 +314,183 @@ TEST(Associate, StageWritesValidArtifacts) {
   EXPECT_EQ(gs::testing::schema_errors(lm, "landmarks.schema.json"), "");
   EXPECT_EQ(gs::testing::schema_errors(fl, "floors.schema.json"), "");
   EXPECT_EQ(fl["floors"].size(), 1u);
+}
+
+
+// --- The tilt priors' check against the LiDAR (tilt_check.hpp; issue 16) ---
+
+// The EKF's tilt at each key-frame of `c` (its poses are the truth), as
+// priors: up_kf = R_errᵀ R_world_kfᵀ e_z with R_err = Rx(roll_deg) Ry(pitch_deg(x)).
+std::vector<pose_graph::TiltObservation> ekf_priors(const Chain& c, double roll_deg,
+                                                    const std::function<double(int)>& pitch_deg, double sigma_deg) {
+  std::vector<pose_graph::TiltObservation> out;
+  for (const io::Keyframe& k : c.kfs.keyframes) {
+    const Eigen::Matrix3d R_err = (Eigen::AngleAxisd(roll_deg * kDeg, Eigen::Vector3d::UnitX()) *
+                                   Eigen::AngleAxisd(pitch_deg(k.id) * kDeg, Eigen::Vector3d::UnitY()))
+                                      .toRotationMatrix();
+    pose_graph::TiltObservation o;
+    o.keyframe = k.id;
+    o.up_kf = R_err.transpose() * k.T_world_kf.linear().transpose() * kUp;
+    o.sigma_rad = sigma_deg * kDeg;
+    out.push_back(o);
+  }
+  return out;
+}
+
+const auto kNoPitchError = [](int) { return 0.0; };
+
+TEST(TiltCheck, AnHonestPriorStreamPasses) {
+  double b1 = 0;
+  const Chain c = make_chain(up_and_down(30, &b1), 0, b1 + 25, 1.0, 5);
+  const auto priors = ekf_priors(c, 0.0, kNoPitchError, 0.135);
+  const AssociateConfig config;
+  const io::TiltCheck check = check_tilts(c.kfs, priors, level_fits(associate(c.kfs, c.obs, kUp, config), config), config);
+  EXPECT_TRUE(check.trusted);
+  ASSERT_EQ(check.keyframes.size(), priors.size());
+  EXPECT_EQ(check.count("pass"), int(priors.size()));
+  int absolute = 0;
+  for (const io::TiltVerdict& v : check.keyframes) absolute += v.chi2_absolute >= 0;
+  EXPECT_GT(absolute, int(priors.size()) / 2);  // the level floors' fits test most key-frames
+  EXPECT_EQ(io::apply_tilt_check(priors, check).size(), priors.size());
+}
+
+// A constant 1.5° roll offset (an IMU mounted off its calibration) agrees
+// with the odometry's relative rotations and is caught by the level floors.
+TEST(TiltCheck, ARollOffsetIsDroppedAndTheEkfNotTrusted) {
+  double b1 = 0;
+  const Chain c = make_chain(up_and_down(30, &b1), 0, b1 + 25, 1.0, 6);
+  const auto priors = ekf_priors(c, 1.5, kNoPitchError, 0.135);
+  const AssociateConfig config;
+  const io::TiltCheck check = check_tilts(c.kfs, priors, level_fits(associate(c.kfs, c.obs, kUp, config), config), config);
+  EXPECT_FALSE(check.trusted);
+  EXPECT_EQ(check.count("dropped"), int(priors.size()));
+  int absolute = 0, relative_failed = 0;
+  for (const io::TiltVerdict& v : check.keyframes) {
+    absolute += v.reason == "absolute";
+    relative_failed += v.chi2_relative > check.threshold_chi2;
+  }
+  EXPECT_GT(absolute, int(priors.size()) / 2);
+  EXPECT_EQ(relative_failed, 0);  // an offset does not change the tilt between key-frames
+  EXPECT_TRUE(io::apply_tilt_check(priors, check).empty());
+  // Unchecked, the same stream passes.
+  AssociateConfig off = config;
+  off.tilt_check = false;
+  EXPECT_EQ(check_tilts(c.kfs, priors, {}, off).count("pass"), int(priors.size()));
+}
+
+// A pitch that drifts by 2° over 10 key-frames on a ramp (after 10 m of
+// level floor), where no level floor is near: the relative test against the
+// odometry drops it there; before and after the drift the priors pass.
+TEST(TiltCheck, ATiltDriftIsCaughtByTheOdometry) {
+  const double s = std::tan(8 * kDeg);
+  Profile ramp{[=](double x) { return x < 10 ? 0.0 : (x - 10) * s; }, [=](double x) { return x < 10 ? 0.0 : s; }};
+  const Chain c = make_chain(ramp, 0, 60, 1.0, 7);
+  const auto drift = [](int k) { return k >= 30 && k < 40 ? 0.2 * (k - 30) : k >= 40 ? 2.0 : 0.0; };
+  const auto priors = ekf_priors(c, 0.0, drift, 0.135);
+  const AssociateConfig config;
+  const io::TiltCheck check = check_tilts(c.kfs, priors, level_fits(associate(c.kfs, c.obs, kUp, config), config), config);
+  ASSERT_EQ(check.keyframes.size(), priors.size());
+  EXPECT_TRUE(check.trusted);
+  for (const io::TiltVerdict& v : check.keyframes) {
+    if (v.keyframe > 16) {
+      EXPECT_EQ(v.level_fits, 0) << "key-frame " << v.keyframe;  // a ramp is never a floor
+    }
+    if (v.keyframe < 24 || v.keyframe > 46) {
+      EXPECT_EQ(v.verdict, "pass") << "key-frame " << v.keyframe;
+    }
+    if (v.keyframe == 35) {
+      EXPECT_EQ(v.verdict, "dropped");
+      EXPECT_EQ(v.reason, "relative");
+    }
+  }
+}
+
+// Three levels (ramps of 8°, 3 m) driven up and down again, along x: level 0,
+// 1, 2, 1, 0; the odometry exact (its edges' σ 0.005°, 2 mm), *truth its poses.
+Chain three_level_garage(unsigned seed, std::vector<Eigen::Isometry3d>* truth) {
+  const double s = std::tan(8 * kDeg), len = 3.0 / s;
+  std::vector<double> at = {20};  // where each ramp starts
+  for (int i = 0; i < 3; ++i) at.push_back(at.back() + len + 25);
+  const std::vector<double> sign = {1, 1, -1, -1};
+  auto z = [=](double x) {
+    double h = 0;
+    for (size_t i = 0; i < at.size(); ++i) h += sign[i] * std::clamp(x - at[i], 0.0, len) * s;
+    return h;
+  };
+  auto slope = [=](double x) {
+    for (size_t i = 0; i < at.size(); ++i)
+      if (x >= at[i] && x < at[i] + len) return sign[i] * s;
+    return 0.0;
+  };
+  Chain c = make_chain(Profile{z, slope}, 0, at.back() + len + 20, 1.0, seed);
+  truth->clear();
+  for (const io::Keyframe& k : c.kfs.keyframes) truth->push_back(k.T_world_kf);
+  return c;
+}
+
+// WORK/{keyframe-export,ground-fit,deskew}/ for associate's stage: the
+// chain's key-frames and fits, and the EKF's motion with its tilt error at
+// each key-frame (T_odom_lidar = truth · R_err) and a claimed σ.
+void write_stage_inputs(const std::filesystem::path& work, const Chain& c, const std::vector<Eigen::Isometry3d>& truth,
+                        double roll_deg, const std::function<double(int)>& pitch_deg, double sigma_deg) {
+  namespace fs = std::filesystem;
+  fs::create_directories(work / "keyframe-export");
+  fs::create_directories(work / "ground-fit");
+  fs::create_directories(work / "deskew");
+  io::write_keyframes(work / "keyframe-export" / "keyframes.json", c.kfs);
+  nlohmann::json planes = {{"frame", "keyframe LiDAR"}, {"keyframes", nlohmann::json::array()}};
+  for (const Observation& o : c.obs)
+    planes["keyframes"].push_back({{"id", o.keyframe}, {"scan", o.keyframe * 10}, {"rejected", false}, {"reason", ""},
+                                   {"cp_lidar", {o.cp_kf.x(), o.cp_kf.y(), o.cp_kf.z()}},
+                                   {"cov", io::matrix_to_json<3, 3>(o.cov)}});
+  io::write_artifact(work / "ground-fit" / "planes.json", planes, "groundslam.planes", 1);
+  io::Trajectory motion;
+  std::ofstream sigma(work / "deskew" / "tilt_sigma.txt");
+  for (const io::Keyframe& k : c.kfs.keyframes) {
+    Eigen::Isometry3d T = truth[size_t(k.id)];
+    T.linear() = T.linear() * (Eigen::AngleAxisd(roll_deg * kDeg, Eigen::Vector3d::UnitX()) *
+                               Eigen::AngleAxisd(pitch_deg(k.id) * kDeg, Eigen::Vector3d::UnitY()))
+                                  .toRotationMatrix();
+    motion.push_back({k.stamp, T});
+    sigma << k.stamp << " " << sigma_deg << "\n";
+  }
+  io::write_tum(work / "deskew" / "motion.tum", motion);
+}
+
+// The issue's garage: the EKF's roll 1.5° off and its pitch on the ramps 6 %
+// short (0.5° of 8°), while it claims 0.09°. The check drops the priors, and
+// the floors are one per level, as with the priors switched off.
+TEST(TiltCheck, AGarageWithItsEkfTiltCorruptedStillHasOneFloorPerLevel) {
+  std::vector<Eigen::Isometry3d> truth;
+  const Chain c = three_level_garage(8, &truth);
+  auto short_on_ramps = [&](int k) {
+    const double pitch = std::asin(-(truth[size_t(k)].linear().transpose() * kUp).x()) / kDeg;  // the true pitch
+    return -0.06 * pitch;
+  };
+  auto floors = [&](double roll_deg, bool check) {
+    gs::testing::TempDir dir;
+    const auto work = dir.path() / "work";
+    write_stage_inputs(work, c, truth, roll_deg, short_on_ramps, 0.09);
+    StageContext ctx{{}, work, work / "associate", std::nullopt, 1, Qa("associate")};
+    std::filesystem::create_directories(ctx.out);
+    AssociateConfig config;
+    config.up = "lidar-z";
+    config.tilt_check = check;
+    const Association a = run(config, ctx);
+    const auto doc = io::read_artifact(ctx.out / "tilt_check.json", "groundslam.tilt_check", 1);
+    EXPECT_EQ(gs::testing::schema_errors(doc, "tilt_check.schema.json"), "");
+    const auto& q = ctx.qa.doc()["quality"]["tilt_check"];
+    EXPECT_EQ(q["priors"].get<int>(), int(c.kfs.keyframes.size()));
+    EXPECT_EQ(q["passed"].get<int>() + q["inflated"].get<int>() + q["dropped"].get<int>(), q["priors"].get<int>());
+    return std::make_pair(a.floors.size(), q["dropped"].get<int>());
+  };
+  const auto [checked, dropped] = floors(1.5, true);
+  EXPECT_EQ(checked, 3u);
+  EXPECT_EQ(dropped, int(c.kfs.keyframes.size()));
+  const auto [honest, honest_dropped] = floors(0.0, true);  // the same garage with an honest EKF
+  EXPECT_EQ(honest, 3u);
+  EXPECT_EQ(honest_dropped, 0);
+  EXPECT_EQ(floors(1.5, false).second, 0);  // unchecked (associate.tilt_check false): nothing dropped
 }
 
 }  // namespace

@@ -4,4 +4,4 @@ target_link_libraries(groundslam_optimize PUBLIC groundslam_io)
 groundslam_warnings(groundslam_optimize)
 
 groundslam_stage(optimize SOURCES main.cpp LIBS groundslam_optimize)
-groundslam_test(optimize_test SOURCES optimize_test.cpp LIBS groundslam_optimize)
+groundslam_test(optimize_test SOURCES optimize_test.cpp LIBS groundslam_optimize groundslam_associate)

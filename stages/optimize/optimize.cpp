@@ -8,6 +8,7 @@
 
 #include "io/deskew_tilt.hpp"
 #include "io/json_artifact.hpp"
+#include "io/tilt_check.hpp"
 #include "io/trajectory.hpp"
 #include "pipeline/errors.hpp"
 #include "pipeline/log.hpp"
@@ -252,14 +253,28 @@ Result run(const OptimizeConfig& config, StageContext& ctx) {
                 ": odometry edges only (the result equals the odometry)");
   if (!config.ground) log::info("ground factors off (ICP-Odom): the result equals the odometry");
 
-  // Tilt priors: only from an EKF that saw gravity (deskew mode imu).
+  // Tilt priors: only from an EKF that saw gravity (deskew mode imu), and
+  // only as associate's check against the LiDAR let them in
+  // (associate/tilt_check.json, stages/associate/tilt_check.hpp): passed,
+  // inflated, or dropped. Unchecked priors are never used.
   const io::DeskewTiltFiles tilt_files = io::deskew_tilt_files(ctx.work);
-  if (config.tilt_prior && tilt_files.present()) {
-    graph.tilts = io::read_tilt_priors(tilt_files, kfs, config.tilt_sigma_deg);
+  const fs::path check_file = ctx.work / "associate" / "tilt_check.json";
+  if (config.tilt_prior && tilt_files.present() && !fs::exists(check_file)) {
+    ctx.qa.warn("no " + check_file.string() + " (associate's check of the tilt priors): no tilt priors");
+  } else if (config.tilt_prior && tilt_files.present()) {
+    const std::vector<pose_graph::TiltObservation> priors = io::read_tilt_priors(tilt_files, kfs, config.tilt_sigma_deg);
     ctx.qa.input(tilt_files.motion, "deskew motion (gravity-referenced tilt)");
     ctx.qa.input(tilt_files.sigma, "deskew tilt sigma");
-    if (graph.tilts.size() < kfs.keyframes.size())
-      ctx.qa.warn(strf("tilt priors for %zu of %zu key-frames: the others are outside %s", graph.tilts.size(),
+    const io::TiltCheck check = io::read_tilt_check(check_file);
+    ctx.qa.input(check_file, "tilt priors' check");
+    graph.tilts = io::apply_tilt_check(priors, check);
+    ctx.qa.count("tilt_priors_passed", double(check.count("pass")));
+    ctx.qa.count("tilt_priors_inflated", double(check.count("inflated")));
+    ctx.qa.count("tilt_priors_dropped", double(check.count("dropped")));
+    ctx.qa.quality()["tilt_priors_trusted"] = check.trusted;
+    if (!check.trusted) log::info("associate's check does not trust the deskew EKF's tilt: no tilt priors (the paper's graph)");
+    if (priors.size() < kfs.keyframes.size())
+      ctx.qa.warn(strf("tilt priors for %zu of %zu key-frames: the others are outside %s", priors.size(),
                        kfs.keyframes.size(), tilt_files.motion.c_str()));
   } else if (config.tilt_prior) {
     log::info("no " + tilt_files.sigma.string() + " (deskew did not run in mode imu): no tilt priors");

@@ -5,10 +5,13 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <fstream>
 
 #include "io/json_artifact.hpp"
 #include "io/keyframes.hpp"
+#include "io/tilt_check.hpp"
 #include "io/trajectory.hpp"
+#include "stages/associate/associate.hpp"
 #include "tests/testing.hpp"
 
 namespace gs::optimize {
@@ -173,6 +176,62 @@ TEST(Optimize, OneLandmarkPerFloorRampsApart) {
   EXPECT_EQ(build_graph(kfs, planes, lms, {{0, {0, 2}}}, false, "landmarks.json").landmarks.size(), 3u);
   planes.pop_back();  // key-frame 14 has no observation, but landmark 2 names it
   EXPECT_THROW(build_graph(kfs, planes, lms, {{0, {0, 2}}}, true, "landmarks.json"), InputError);
+}
+
+
+// The deskew EKF's motion at every scan of the fixture, its orientation the
+// truth's turned by a roll offset in the LiDAR frame, claiming 0.09°.
+void write_deskew(const fs::path& work, const Fixture& f, double roll_deg) {
+  fs::create_directories(work / "deskew");
+  io::Trajectory motion;
+  std::ofstream sigma(work / "deskew" / "tilt_sigma.txt");
+  for (size_t s = 0; s < f.truth_scans.size(); ++s) {
+    Eigen::Isometry3d T = f.truth_scans[s];
+    T.linear() = T.linear() * Eigen::AngleAxisd(roll_deg * M_PI / 180, Eigen::Vector3d::UnitX()).toRotationMatrix();
+    motion.push_back({0.1 * double(s), T});
+    sigma << 0.1 * double(s) << " 0.09\n";
+  }
+  io::write_tum(work / "deskew" / "motion.tum", motion);
+}
+
+// associate (the check, landmarks, floors), then optimize; the key-frames solved.
+std::vector<Eigen::Isometry3d> associate_and_optimize(const fs::path& work, bool tilt_prior, Result* r) {
+  StageContext actx{{}, work, work / "associate", std::nullopt, 1, Qa("associate")};
+  fs::create_directories(actx.out);
+  associate::AssociateConfig ac;
+  ac.up = "lidar-z";
+  associate::run(ac, actx);
+  StageContext ctx = context(work);
+  OptimizeConfig c;
+  c.tilt_prior = tilt_prior;
+  *r = run(c, ctx);
+  return r->solve.graph.T_world_kf;
+}
+
+// Issue 16: a prior stream with a 1.5° roll offset is rejected by associate's
+// check, and optimize's graph is then the paper's: the same solution as with
+// the tilt priors switched off. The same stream without the offset enters.
+TEST(Optimize, ARolledPriorStreamIsRejectedAndTheGraphIsThePapers) {
+  gs::testing::TempDir dir;
+  const Fixture f = write_work(dir.path(), 30, true);
+  write_deskew(dir.path(), f, 1.5);
+  Result with, without;
+  const auto kf_with = associate_and_optimize(dir.path(), true, &with);
+  const io::TiltCheck check = io::read_tilt_check(dir.path() / "associate" / "tilt_check.json");
+  EXPECT_FALSE(check.trusted);
+  EXPECT_EQ(check.count("dropped"), f.keyframes);
+  EXPECT_EQ(with.solve.tilt_factors, 0);
+  const auto kf_without = associate_and_optimize(dir.path(), false, &without);
+  ASSERT_EQ(kf_with.size(), kf_without.size());
+  for (size_t k = 0; k < kf_with.size(); ++k)
+    EXPECT_LT((kf_with[k].matrix() - kf_without[k].matrix()).norm(), 1e-12) << "key-frame " << k;
+  EXPECT_EQ(with.solve.plane_residual, without.solve.plane_residual);  // eq. (19)'s CP residual in both
+
+  write_deskew(dir.path(), f, 0.0);  // an honest EKF: its priors enter
+  Result honest;
+  associate_and_optimize(dir.path(), true, &honest);
+  EXPECT_TRUE(io::read_tilt_check(dir.path() / "associate" / "tilt_check.json").trusted);
+  EXPECT_GT(honest.solve.tilt_factors, 0);
 }
 
 }  // namespace
