@@ -1311,6 +1311,8 @@ void ReportConfig::validate() const {
   if (!(max_nis_per_dof > 0.0)) throw ConfigError("report.max_nis_per_dof must be positive");
   if (!(max_edge_nees_per_dof > 0.0)) throw ConfigError("report.max_edge_nees_per_dof must be positive");
   if (!(max_ate_path_share > 0.0)) throw ConfigError("report.max_ate_path_share must be positive");
+  if (!(max_rejected_prior_share >= 0.0 && max_rejected_prior_share <= 1.0))
+    throw ConfigError("report.max_rejected_prior_share must be in [0, 1]");
 }
 
 Csv read_csv(const fs::path& path) {

@@ -72,6 +72,7 @@ struct ReportConfig {
   double max_nis_per_dof = 3.0;             // EKF NIS per dof above this: covariances 3x too small (consistent: 1)
   double max_edge_nees_per_dof = 3.0;       // odometry edges' NEES per dof above this vs ground truth (calibrated: ~1)
   double max_ate_path_share = 0.02;         // final ATE above this share of the path (ICP-Odom drifts ~1 %)
+  double max_rejected_prior_share = 0.1;    // tilt priors dropped by associate's check above this share: the EKF disagrees with the LiDAR (an honest one: ~0)
   template <class V>
   void visit(V& v) {
     v("icp_residual_spike_factor", icp_residual_spike_factor,
@@ -90,6 +91,9 @@ struct ReportConfig {
       "verdict: odometry edges' NEES per dof above this against ground truth (calibrated: ~1)");
     v("max_ate_path_share", max_ate_path_share,
       "verdict: final ATE above this share of the path length (ICP-Odom drifts ~1 %)");
+    v("max_rejected_prior_share", max_rejected_prior_share,
+      "verdict: more than this share of the deskew EKF's tilt priors dropped by associate's check against the "
+      "LiDAR (an honest filter: almost none)");
   }
   // ConfigError when a value is out of range.
   void validate() const;

@@ -112,6 +112,17 @@ std::vector<Check> run_checks(const ReportConfig& config, const fs::path& work, 
       add("associate", "floors",
           strf("%.0f floor(s) found, the session states %zu level(s)", *floors, levels),
           size_t(*floors) == levels, work / "associate" / "qa.json");
+    // The tilt priors associate's check dropped (stages/associate/tilt_check.hpp).
+    const auto priors = number_at(as, {"quality", "tilt_check", "priors"});
+    const auto dropped = number_at(as, {"quality", "tilt_check", "dropped"});
+    if (priors && dropped && *priors > 0) {
+      const double share = *dropped / *priors;
+      add("associate", "priors rejected",
+          strf("%.0f of %.0f tilt priors of the deskew EKF dropped by the check against the LiDAR (%s; at most %s, "
+               "report.max_rejected_prior_share)",
+               *dropped, *priors, pct(share).c_str(), pct(config.max_rejected_prior_share).c_str()),
+          share <= config.max_rejected_prior_share, work / "associate" / "qa.json");
+    }
   }
 
   if (const json lc = qa_of("loop-close"); !lc.is_null()) {

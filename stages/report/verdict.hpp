@@ -11,6 +11,8 @@
 //   ground fits          failed ground fits / key-frames     (ground-fit/qa.json) max_failed_ground_share
 //   floors               floors found == the session's levels, when session.yaml states them
 //                                                            (associate/qa.json)
+//   priors rejected      tilt priors dropped by associate's check / priors
+//                                                            (associate/qa.json) max_rejected_prior_share
 //   loops rejected       rejected / candidates               (loop-close/qa.json) max_rejected_loop_share
 //   accuracy             ATE of the final trajectory / path length, with ground truth
 //                                                            (evaluate/ate.json) max_ate_path_share
