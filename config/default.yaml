@@ -227,6 +227,12 @@ associate:
   tilt_sigma_deg: 0.1  # added in quadrature to the EKF's own 1 sigma tilt, as optimize's [deg]
   level_with_ground: true  # floors merged by heights under the key-frames solved with the landmarks' ground factors (each landmark its own plane) instead of under the odometry, whose height drifts; beyond the paper
   tilt_rate_bias_sigma_deg_per_m: 0.05  # level_with_ground: the solve's prior on the odometry's roll/pitch rate bias, as optimize's (0: none) [deg/m]
+  tilt_check: true  # every deskew tilt prior checked against the odometry's relative rotation and the level floors' fits before associate or optimize uses it (associate/tilt_check.json); false: unchecked; beyond the paper
+  tilt_check_window_keyframes: 10  # the check's sliding window, key-frames (centred on the prior's)
+  tilt_check_probability: 0.999  # chi-square (2 dof) probability below which a prior passes
+  tilt_check_max_inflation: 2.0  # a prior that passes only with its sigma scaled by more than this is dropped
+  tilt_check_floor_sigma_deg: 0.2  # a level floor's fitted normal error beyond its covariance, common to a window (flatness, fit bias) [deg]
+  tilt_check_max_dropped_share: 0.5  # more of the priors dropped than this share: the EKF is not trusted and every prior is dropped (the paper's graph)
 
 optimize:
   ground: true  # SE3-plane factors of eq. (19); false: odometry edges only (ICP-Odom)
@@ -317,6 +323,7 @@ report:
   max_nis_per_dof: 3.0  # verdict: EKF NIS per dof above this means covariances 3x too small (consistent: 1)
   max_edge_nees_per_dof: 3.0  # verdict: odometry edges' NEES per dof above this against ground truth (calibrated: ~1)
   max_ate_path_share: 0.02  # verdict: final ATE above this share of the path length (ICP-Odom drifts ~1 %)
+  max_rejected_prior_share: 0.1  # verdict: more than this share of the deskew EKF's tilt priors dropped by associate's check against the LiDAR (an honest filter: almost none)
 
 info:
   gap_factor: 1.5  # an interval longer than this times the median is a gap
