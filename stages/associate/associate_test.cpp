@@ -280,7 +280,7 @@ TEST(Associate, StageWritesValidArtifacts) {
   for (size_t k = 0; k < c.obs.size(); ++k) {
     const bool reject = k == 4;
     nlohmann::json e = {{"id", int(k)}, {"scan", int(k) * 10}, {"rejected", reject},
-                        {"reason", reject ? "too few inliers (3 < 100)" : ""}, {"path_samples", 1},
+                        {"reason", reject ? "too few inliers (3 < 100)" : ""}, {"region", "path"}, {"path_samples", 1},
                         {"candidates", 500}, {"ransac_inliers", 400}, {"inliers", 400},
                         {"iterations", 3}, {"converged", true}};
     if (!reject) {

@@ -63,6 +63,18 @@ void GroundFitConfig::validate() const {
   require(min_plane_distance_m > 0, "min_plane_distance_m must be > 0");
   require(cov_scale > 0, "cov_scale must be > 0");
   require(sigma_floor_distance_m >= 0 && sigma_floor_angle_deg >= 0, "sigma floors must be >= 0");
+  require(disc_radius_m >= 0, "disc_radius_m must be >= 0");
+}
+
+double GroundFitConfig::disc_radius() const {
+  // A ground tilted by path_max_tilt_deg against the vehicle's (the bound at
+  // which the path region ends: another plane) leaves the height band at this
+  // distance; nearer, the band cannot tell it from the vehicle's own plane.
+  return disc_radius_m > 0 ? disc_radius_m : height_tolerance_m / std::tan(path_max_tilt_deg * kDeg);
+}
+
+const char* region_name(GroundRegion region) {
+  return region == GroundRegion::kPath ? "path" : "local_map";
 }
 
 std::vector<PathSample> path_near(const std::vector<Eigen::Isometry3d>& T_world_lidar,
@@ -117,40 +129,13 @@ std::vector<PathSample> path_on_own_plane(const std::vector<PathSample>& path, i
   return {path.begin() + lo, path.begin() + hi + 1};
 }
 
-std::vector<int> segment_ground(const LocalMap& map, const std::vector<PathSample>& path,
-                                int keyframe_sample, const GroundFitConfig& config) {
-  assert(!path.empty() && keyframe_sample >= 0 && keyframe_sample < int(path.size()));
-  const Eigen::Vector3d c0 = path[size_t(keyframe_sample)].contact;
-  double reach = 0;
-  for (const PathSample& s : path) reach = std::max(reach, (s.contact - c0).norm());
-  reach += config.lateral_half_width_m + config.height_tolerance_m + config.path_step_m;
-  const double reach2 = reach * reach;
-
-  // Lateral, height and path-end gates against the nearest path sample.
-  std::vector<int> near;
-  std::vector<int> sample_of;
-  for (size_t k = 0; k < map.points.size(); ++k) {
-    const Eigen::Vector3d& p = map.points[k];
-    if ((p - c0).squaredNorm() > reach2) continue;
-    size_t best = 0;
-    double best_d2 = 1e300;
-    for (size_t s = 0; s < path.size(); ++s) {
-      const double d2 = (p - path[s].contact).squaredNorm();
-      if (d2 < best_d2) best_d2 = d2, best = s;
-    }
-    const PathSample& ps = path[best];
-    const Eigen::Vector3d d = p - ps.contact;
-    const double h = ps.up.dot(d);
-    const double along = ps.forward.dot(d);
-    const double lateral = (d - h * ps.up - along * ps.forward).norm();
-    if (std::abs(h) > config.height_tolerance_m || lateral > config.lateral_half_width_m) continue;
-    const bool end = best == 0 || best + 1 == path.size();
-    if (end && std::abs(along) > config.path_step_m) continue;
-    near.push_back(int(k));
-    sample_of.push_back(int(best));
-  }
-
-  // Local normal among the gated points, close to the path pose's up.
+namespace {
+// The gated points (near[q], gated against path[sample_of[q]]) whose local
+// normal, among the gated points within normal_radius_m, is within
+// max_point_normal_angle_deg of that sample's up.
+std::vector<int> with_ground_normals(const LocalMap& map, const std::vector<int>& near,
+                                     const std::vector<int>& sample_of, const std::vector<PathSample>& path,
+                                     const GroundFitConfig& config) {
   Grid grid{config.normal_radius_m, {}};
   for (int k : near) grid.cells[Grid::key(grid.coord(map.points[size_t(k)]))].push_back(k);
   const double r2 = config.normal_radius_m * config.normal_radius_m;
@@ -184,6 +169,59 @@ std::vector<int> segment_ground(const LocalMap& map, const std::vector<PathSampl
     out.push_back(near[q]);
   }
   return out;
+}
+}  // namespace
+
+std::vector<int> segment_ground(const LocalMap& map, const std::vector<PathSample>& path,
+                                int keyframe_sample, const GroundFitConfig& config) {
+  assert(!path.empty() && keyframe_sample >= 0 && keyframe_sample < int(path.size()));
+  const Eigen::Vector3d c0 = path[size_t(keyframe_sample)].contact;
+  double reach = 0;
+  for (const PathSample& s : path) reach = std::max(reach, (s.contact - c0).norm());
+  reach += config.lateral_half_width_m + config.height_tolerance_m + config.path_step_m;
+  const double reach2 = reach * reach;
+
+  // Lateral, height and path-end gates against the nearest path sample.
+  std::vector<int> near;
+  std::vector<int> sample_of;
+  for (size_t k = 0; k < map.points.size(); ++k) {
+    const Eigen::Vector3d& p = map.points[k];
+    if ((p - c0).squaredNorm() > reach2) continue;
+    size_t best = 0;
+    double best_d2 = 1e300;
+    for (size_t s = 0; s < path.size(); ++s) {
+      const double d2 = (p - path[s].contact).squaredNorm();
+      if (d2 < best_d2) best_d2 = d2, best = s;
+    }
+    const PathSample& ps = path[best];
+    const Eigen::Vector3d d = p - ps.contact;
+    const double h = ps.up.dot(d);
+    const double along = ps.forward.dot(d);
+    const double lateral = (d - h * ps.up - along * ps.forward).norm();
+    if (std::abs(h) > config.height_tolerance_m || lateral > config.lateral_half_width_m) continue;
+    const bool end = best == 0 || best + 1 == path.size();
+    if (end && std::abs(along) > config.path_step_m) continue;
+    near.push_back(int(k));
+    sample_of.push_back(int(best));
+  }
+
+  return with_ground_normals(map, near, sample_of, path, config);
+}
+
+std::vector<int> segment_ground_disc(const LocalMap& map, const PathSample& vehicle,
+                                     const GroundFitConfig& config) {
+  // The ground the vehicle stands on, assumed one plane near it (paper §IV-C),
+  // in every direction instead of along a path that is not there yet: height
+  // along the vehicle's up within the band, distance across it within the disc.
+  const double r2 = config.disc_radius() * config.disc_radius();
+  std::vector<int> near;
+  for (size_t k = 0; k < map.points.size(); ++k) {
+    const Eigen::Vector3d d = map.points[k] - vehicle.contact;
+    const double h = vehicle.up.dot(d);
+    if (std::abs(h) > config.height_tolerance_m || d.squaredNorm() - h * h > r2) continue;
+    near.push_back(int(k));
+  }
+  return with_ground_normals(map, near, std::vector<int>(near.size(), 0), {vehicle}, config);
 }
 
 RansacResult ransac_plane(const LocalMap& map, const std::vector<int>& candidates,
@@ -282,20 +320,17 @@ Eigen::Matrix3d scaled_covariance(const Eigen::Vector3d& cp, const Eigen::Matrix
          tangential * tangential * (Eigen::Matrix3d::Identity() - along);
 }
 
-GroundFit fit_keyframe(const LocalMap& map, const std::vector<PathSample>& full_path, int keyframe_sample,
-                       const GroundFitConfig& config, unsigned seed) {
+namespace {
+// Steps 2–3 and the acceptance checks over one region's candidates.
+GroundFit fit_region(const LocalMap& map, const std::vector<int>& candidates, const PathSample& vehicle,
+                     GroundRegion region, const GroundFitConfig& config, unsigned seed) {
   GroundFit out;
-  // Only the ground the vehicle stands on: at a ramp junction or on a
-  // vertical curve the path beyond is another plane, whose points within the
-  // height band would tilt the fit.
-  const std::vector<PathSample> path = path_on_own_plane(full_path, &keyframe_sample, config.path_max_tilt_deg);
-  out.path_samples = int(path.size());
-  const PathSample& vehicle = path[size_t(keyframe_sample)];
-  const std::vector<int> candidates = segment_ground(map, path, keyframe_sample, config);
+  out.region = region;
   out.candidates = int(candidates.size());
   if (out.candidates < config.min_inliers) {
-    out.reason = strf("too few ground points near the path (%d < min_inliers %d)", out.candidates,
-                      config.min_inliers);
+    out.reason = strf("too few ground points %s (%d < min_inliers %d)",
+                      region == GroundRegion::kPath ? "near the path" : "in the local map's disc",
+                      out.candidates, config.min_inliers);
     return out;
   }
   const RansacResult ransac = ransac_plane(map, candidates, vehicle, config, seed);
@@ -344,6 +379,30 @@ GroundFit fit_keyframe(const LocalMap& map, const std::vector<PathSample>& full_
   out.accepted = true;
   return out;
 }
+}  // namespace
+
+GroundFit fit_keyframe(const LocalMap& map, const std::vector<PathSample>& full_path, int keyframe_sample,
+                       const GroundFitConfig& config, unsigned seed) {
+  // Only the ground the vehicle stands on: at a ramp junction or on a
+  // vertical curve the path beyond is another plane, whose points within the
+  // height band would tilt the fit.
+  const std::vector<PathSample> path = path_on_own_plane(full_path, &keyframe_sample, config.path_max_tilt_deg);
+  const PathSample& vehicle = path[size_t(keyframe_sample)];
+  GroundFit out = fit_region(map, segment_ground(map, path, keyframe_sample, config), vehicle,
+                             GroundRegion::kPath, config, seed);
+  out.path_samples = int(path.size());
+  // The paper's region where it holds enough ground; where it does not (too
+  // few candidates or RANSAC inliers: a short path), the disc under the
+  // key-frame. Other rejections (ill-conditioned, no convergence, CP
+  // singularity) are the plane's, not the region's, and stand.
+  if (out.accepted || out.ransac_inliers >= config.min_inliers || !config.local_map_fallback) return out;
+  GroundFit disc = fit_region(map, segment_ground_disc(map, vehicle, config), vehicle,
+                              GroundRegion::kLocalMap, config, seed);
+  disc.path_samples = out.path_samples;
+  disc.path_ransac_inliers = out.ransac_inliers;
+  disc.path_reason = out.reason;
+  return disc;
+}
 
 LocalMap read_local_map(const fs::path& pcd) {
   const PointCloud cloud = io::read_pcd(pcd);
@@ -374,12 +433,15 @@ json to_json(int keyframe_id, int scan, const GroundFit& fit) {
             {"scan", scan},
             {"rejected", !fit.accepted},
             {"reason", fit.reason},
+            {"region", region_name(fit.region)},
             {"path_samples", fit.path_samples},
             {"candidates", fit.candidates},
             {"ransac_inliers", fit.ransac_inliers},
             {"inliers", fit.inliers},
             {"iterations", fit.iterations},
             {"converged", fit.converged}};
+  if (fit.region == GroundRegion::kLocalMap)
+    j["path_region"] = {{"ransac_inliers", fit.path_ransac_inliers}, {"reason", fit.path_reason}};
   if (fit.inliers > 0)
     j["residuals"] = {{"rms_m", fit.residuals.rms_m},
                       {"mean_m", fit.residuals.mean_m},
@@ -468,6 +530,8 @@ Result run(const GroundFitConfig& config, StageContext& ctx) {
 
   json doc = {{"frame", "keyframe LiDAR"}, {"keyframes", json::array()}};
   std::map<std::string, int> reasons;
+  std::map<std::string, int> by_region = {{region_name(GroundRegion::kPath), 0},
+                                          {region_name(GroundRegion::kLocalMap), 0}};
   std::vector<double> rms, chi2, sigma_d, sigma_angle;
   for (size_t k = 0; k < result.fits.size(); ++k) {
     const GroundFit& fit = result.fits[k];
@@ -478,6 +542,7 @@ Result run(const GroundFitConfig& config, StageContext& ctx) {
       continue;
     }
     ++result.accepted;
+    ++by_region[region_name(fit.region)];
     const HessePlane h = hesse_from_cp(fit.cp_lidar);
     rms.push_back(fit.residuals.rms_m);
     chi2.push_back(fit.residuals.chi2_per_dof);
@@ -495,13 +560,15 @@ Result run(const GroundFitConfig& config, StageContext& ctx) {
   ctx.qa.count("rejected", double(result.fits.size()) - result.accepted);
   json& q = ctx.qa.quality();
   q["rejection_reasons"] = reasons;
+  q["accepted_by_region"] = by_region;  // path: the paper's region; local_map: the disc fallback
   q["median_rms_m"] = median(rms);
   q["median_chi2_per_dof"] = median(chi2);
   q["median_sigma_distance_m"] = median(sigma_d);
   q["median_sigma_tilt_deg"] = median(sigma_angle);
   if (result.fits.empty()) ctx.qa.warn("no key-frames: planes.json is empty");
   else if (result.accepted == 0) ctx.qa.warn("no key-frame has a ground observation (see rejection_reasons)");
-  log::info(strf("%d of %zu key-frames observe the ground", result.accepted, result.fits.size()));
+  log::info(strf("%d of %zu key-frames observe the ground (%d from the path, %d from the local map's disc)",
+                 result.accepted, result.fits.size(), by_region["path"], by_region["local_map"]));
   return result;
 }
 

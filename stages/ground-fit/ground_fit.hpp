@@ -5,7 +5,13 @@
 //      trajectory over path_half_length_m around the key-frame, within
 //      height_tolerance_m of the ground the sensor mounting predicts at the
 //      nearest path pose (T_base_lidar: base is on the ground under the rear
-//      axle), local normal within max_point_normal_angle_deg of that pose's up;
+//      axle), local normal within max_point_normal_angle_deg of that pose's up.
+//      Where that region yields fewer than min_inliers RANSAC inliers (a short
+//      path, as at a drive's start, most of it in the sensor's blind circle),
+//      the region is a disc of the local map under the key-frame instead
+//      (local_map_fallback; beyond the paper): within disc_radius_m of the
+//      wheel contact point across the key-frame's up, the same height band and
+//      normal test against the key-frame's up;
 //   2. an initial CP plane Π_0 by RANSAC among planes that contain the wheel
 //      contact point (within contact_tolerance_m) and whose normal is within
 //      max_plane_normal_angle_deg of the vehicle's up: at a ramp junction the
@@ -51,6 +57,8 @@ struct GroundFitConfig {
   double cov_scale = 1.0;                     // eq. (13)'s Σ_Π is multiplied by this
   double sigma_floor_distance_m = 0.01;       // added to Σ_Π: σ of the plane distance [m]
   double sigma_floor_angle_deg = 0.12;        // added to Σ_Π: σ of the normal's tilt [deg]; with sigma_floor_distance_m calibrated by NEES on garage-small (mean 3.0 over 32 level key-frames, 3 dof; eq. 13 alone: 124)
+  bool local_map_fallback = true;             // the path region gives < min_inliers RANSAC inliers (a short path, e.g. a drive's first metres): take the ground from a disc of the local map under the key-frame (beyond the paper)
+  double disc_radius_m = 0.0;                 // that disc's radius across the key-frame's up [m]; 0: height_tolerance_m / tan(path_max_tilt_deg) (17.2 m), as far as a ground tilted by the path's own bound stays inside the height band
   template <class V>
   void visit(V& v) {
     v("lateral_half_width_m", lateral_half_width_m, "ground within this of the path, sideways [m]");
@@ -87,7 +95,12 @@ struct GroundFitConfig {
       "added to the covariance: sigma of the plane distance [m]");
     v("sigma_floor_angle_deg", sigma_floor_angle_deg,
       "added to the covariance: sigma of the normal's tilt [deg]");
+    v("local_map_fallback", local_map_fallback,
+      "when the path region gives fewer than min_inliers RANSAC inliers (a short path, e.g. a drive's first metres), take the ground from a disc of the local map under the key-frame; beyond the paper");
+    v("disc_radius_m", disc_radius_m,
+      "that disc's radius across the key-frame's up; 0: height_tolerance_m / tan(path_max_tilt_deg), as far as a ground tilted by the path's own bound stays inside the height band [m]");
   }
+  double disc_radius() const;  // disc_radius_m, or its derived value when 0 [m]
   void validate() const;  // ConfigError when a value is out of range
 };
 
@@ -117,14 +130,21 @@ struct ResidualStats {
   double chi2_per_dof = 0.0;  // Σ rᵢ² Ωᵢ / (N − 3): 1 when the point covariances are right
 };
 
+// Where a fit's ground points came from.
+enum class GroundRegion { kPath, kLocalMap };
+const char* region_name(GroundRegion region);  // "path", "local_map"
+
 struct GroundFit {
   bool accepted = false;
   std::string reason;                                     // why not, when rejected
+  GroundRegion region = GroundRegion::kPath;              // the region the fit (or its rejection) is from
+  int path_ransac_inliers = 0;  // the path region's RANSAC inliers (its reason in path_reason) when region is kLocalMap
+  std::string path_reason;      // why the path region gave no fit, when region is kLocalMap
   Eigen::Vector3d cp_lidar = Eigen::Vector3d::Zero();     // Π in the key-frame's LiDAR frame [m]
   Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();          // Σ_Π, scaled and floored [m²]
   Eigen::Matrix3d cov_raw = Eigen::Matrix3d::Zero();      // eq. (13) as computed [m²]
   int path_samples = 0;      // path samples used
-  int candidates = 0;        // points segmented as ground near the path
+  int candidates = 0;        // points segmented as ground in the region
   int ransac_inliers = 0;    // inliers of the RANSAC plane
   int inliers = 0;           // points in the weighted fit
   int iterations = 0;        // Gauss-Newton iterations
@@ -139,6 +159,10 @@ struct GroundFit {
 // must be the key-frame's own sample; the others in path order.
 std::vector<int> segment_ground(const LocalMap& map, const std::vector<PathSample>& path,
                                 int keyframe_sample, const GroundFitConfig& config);
+// Step 1, the fallback region: ground in the disc of config.disc_radius()
+// around the vehicle's contact point, across its up.
+std::vector<int> segment_ground_disc(const LocalMap& map, const PathSample& vehicle,
+                                     const GroundFitConfig& config);
 
 struct RansacResult {
   bool found = false;
@@ -166,7 +190,8 @@ WeightedFit fit_cp_plane(const std::vector<Eigen::Vector3d>& points,
 Eigen::Matrix3d scaled_covariance(const Eigen::Vector3d& cp, const Eigen::Matrix3d& cov_raw,
                                   const GroundFitConfig& config);
 
-// The whole key-frame: steps 1–3 and the acceptance checks.
+// The whole key-frame: steps 1–3 and the acceptance checks, on the path
+// region, then on the disc when the path region has too few points.
 GroundFit fit_keyframe(const LocalMap& map, const std::vector<PathSample>& path, int keyframe_sample,
                        const GroundFitConfig& config, unsigned seed);
 
