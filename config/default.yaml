@@ -211,6 +211,8 @@ ground-fit:
   cov_scale: 1.0  # eq. (13)'s covariance is multiplied by this
   sigma_floor_distance_m: 0.01  # added to the covariance: sigma of the plane distance [m]
   sigma_floor_angle_deg: 0.12  # added to the covariance: sigma of the normal's tilt [deg]
+  local_map_fallback: true  # when the path region gives fewer than min_inliers RANSAC inliers (a short path, e.g. a drive's first metres), take the ground from a disc of the local map under the key-frame; beyond the paper
+  disc_radius_m: 0.0  # that disc's radius across the key-frame's up; 0: height_tolerance_m / tan(path_max_tilt_deg), as far as a ground tilted by the path's own bound stays inside the height band [m]
 
 associate:
   probability: 0.999  # chi-square test probability (3 dof) for the same plane
