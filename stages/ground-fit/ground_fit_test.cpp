@@ -112,6 +112,7 @@ TEST(GroundFit, RecoversAFlatFloorUnderClutter) {
   std::mt19937 rng(1);
   const GroundFit fit = fit_at(Site{}, 0.0, rng);
   ASSERT_TRUE(fit.accepted) << fit.reason;
+  EXPECT_EQ(fit.region, GroundRegion::kPath);  // the paper's region where it has the points
   EXPECT_LT((fit.cp_lidar - Eigen::Vector3d(0, 0, -kLidarHeight)).norm(), 0.005);
   EXPECT_GT(fit.inliers, 1000);
   EXPECT_LT(fit.contact_distance_m, 0.01);
@@ -249,6 +250,85 @@ TEST(GroundFit, SparseLocalMapStillYieldsGround) {
   EXPECT_LT((fit.cp_lidar - Eigen::Vector3d(0, 0, -kLidarHeight)).norm(), 0.01);
 }
 
+// The start of a drive, as on the KITTI 05 head: the key-frame has 5 m of
+// path behind it and none ahead, and its local map holds the scans taken
+// along those 5 m, each seeing the ground only beyond the blind circle of a
+// 64-beam sensor (lowest beam 24.8° down: 1.8 / tan 24.8° = 3.9 m). The strip
+// along the path lies in those circles, so the path region has (almost) no
+// ground; the fit comes from the local map's disc, and it is the true plane.
+TEST(GroundFit, ShortPathTakesTheGroundFromTheLocalMap) {
+  const Site site{20.0, 3.0};  // a ramp starts 20 m ahead: beyond the disc's reach
+  const double blind_m = kLidarHeight / std::tan(24.8 * kDeg);
+  const std::vector<Eigen::Isometry3d> poses = path_poses(site, -5.0, 0.0, 0.25);  // 5 m behind, key-frame last
+  const Eigen::Isometry3d T_kf_world = poses.back().inverse();
+  LocalMap map;
+  std::mt19937 rng(13);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  auto add = [&](const Eigen::Vector3d& p_world) {
+    const Eigen::Vector3d p = T_kf_world * p_world;
+    const Eigen::Matrix3d cov = ray_covariance(p, 0.02, 0.003 * p.norm() + 0.002);
+    map.points.push_back(p + sample(cov, rng));
+    map.covariances.push_back(cov);
+  };
+  for (double x = -25; x <= 25; x += 0.3)
+    for (double y = -12; y <= 12; y += 0.3) {
+      // Only the ground outside every scan's blind circle (the strictest case:
+      // a point one scan misses and another sees is left out too).
+      bool blind = false;
+      for (const Eigen::Isometry3d& T : poses)
+        blind = blind || std::hypot(x - T.translation().x(), y - T.translation().y()) <= blind_m;
+      if (blind) continue;
+      add({x, y, site.z(x)});
+      if (u(rng) < 0.1) add({x, y, site.z(x) + 0.05 + 2.0 * u(rng)});  // clutter above
+    }
+  for (double x = -10; x <= 10; x += 0.1)  // a row of parked cars' sides, 4 m to the right
+    for (double z = 0.3; z < 1.5; z += 0.1) add({x, -4.0, z});
+
+  GroundFitConfig config;
+  int s = 0;
+  const std::vector<PathSample> path = path_near(poses, poses.size() - 1, lidar_base(), config, &s);
+  EXPECT_EQ(s, int(path.size()) - 1);  // nothing ahead of the key-frame
+  EXPECT_NEAR(config.disc_radius(), config.height_tolerance_m / std::tan(config.path_max_tilt_deg * kDeg), 1e-12);
+
+  const GroundFit fit = fit_keyframe(map, path, s, config, 9);
+  ASSERT_TRUE(fit.accepted) << fit.reason;
+  EXPECT_EQ(fit.region, GroundRegion::kLocalMap);
+  EXPECT_LT(fit.path_ransac_inliers, config.min_inliers);
+  EXPECT_NE(fit.path_reason.find("too few"), std::string::npos) << fit.path_reason;
+  EXPECT_GT(fit.inliers, 1000);
+  EXPECT_LT((fit.cp_lidar - Eigen::Vector3d(0, 0, -kLidarHeight)).norm(), 0.005);
+  EXPECT_LT(normal_angle(fit.cp_lidar, Eigen::Vector3d::UnitZ()), 0.05 * kDeg);
+
+  // Without the fallback the same key-frame has no ground observation: the
+  // paper's region alone is what KITTI's first key-frames had.
+  config.local_map_fallback = false;
+  const GroundFit path_only = fit_keyframe(map, path, s, config, 9);
+  EXPECT_FALSE(path_only.accepted);
+  EXPECT_EQ(path_only.region, GroundRegion::kPath);
+  EXPECT_EQ(path_only.ransac_inliers, fit.path_ransac_inliers);
+}
+
+// A disc radius set explicitly bounds the region: a disc that holds fewer
+// ground points than min_inliers gives no fit, with the disc's reason.
+TEST(GroundFit, DiscRadiusBoundsTheRegion) {
+  LocalMap map;
+  for (double x = 3; x <= 15; x += 0.2)  // ground only 3–15 m ahead
+    for (double y = -3; y <= 3; y += 0.2) {
+      map.points.push_back({x, y, -kLidarHeight});
+      map.covariances.push_back(Eigen::Matrix3d::Identity() * 1e-4);
+    }
+  const PathSample vehicle{{0, 0, -kLidarHeight}, Eigen::Vector3d::UnitZ(), Eigen::Vector3d::UnitX()};
+  GroundFitConfig config;
+  const size_t all = segment_ground_disc(map, vehicle, config).size();
+  EXPECT_GT(all, 1000u);
+  config.disc_radius_m = 2.5;
+  EXPECT_EQ(segment_ground_disc(map, vehicle, config).size(), 0u);
+  const GroundFit fit = fit_keyframe(map, {vehicle}, 0, config, 1);
+  EXPECT_FALSE(fit.accepted);
+  EXPECT_EQ(fit.region, GroundRegion::kLocalMap);
+  EXPECT_NE(fit.reason.find("local map's disc"), std::string::npos) << fit.reason;
+}
+
 TEST(GroundFit, RejectsWithAReason) {
   std::mt19937 rng(5);
   GroundFitConfig few;
@@ -329,6 +409,13 @@ TEST(GroundFit, StageWritesPlanesValidAgainstTheSchema) {
   EXPECT_EQ(gs::testing::schema_errors(doc, "planes.schema.json"), "");
   ASSERT_EQ(doc["keyframes"].size(), 4u);
   EXPECT_TRUE(doc["keyframes"][3]["rejected"].get<bool>());
+  // The path along the flat floor holds its ground: the paper's region, no fallback.
+  EXPECT_EQ(doc["keyframes"][1]["region"], "path");
+  EXPECT_EQ(ctx.qa.quality()["accepted_by_region"]["path"], 3);
+  EXPECT_EQ(ctx.qa.quality()["accepted_by_region"]["local_map"], 0);
+  // The key-frame without ground tried the disc too, and says what the path gave.
+  EXPECT_EQ(doc["keyframes"][3]["region"], "local_map");
+  EXPECT_TRUE(doc["keyframes"][3].contains("path_region"));
   EXPECT_NEAR(doc["keyframes"][1]["cp_lidar"][2].get<double>(), -kLidarHeight, 0.01);
 }
 
