@@ -10,7 +10,10 @@
 #include <set>
 #include <sstream>
 
+#include "io/json_artifact.hpp"
 #include "io/session.hpp"
+#include "io/trajectory.hpp"
+#include "pipeline/geometry.hpp"
 #include "pipeline/files.hpp"
 #include "tests/testing.hpp"
 
@@ -292,6 +295,57 @@ TEST(EndToEnd, MapsRunsEverySessionAndSummarizes) {
 }  // namespace
 
 namespace {
+
+// Mean frame-to-frame error of a trajectory against the ground truth [m, deg].
+std::pair<double, double> frame_to_frame_error(const gs::io::Trajectory& est, const gs::io::Trajectory& gt) {
+  EXPECT_EQ(est.size(), gt.size());
+  double trans = 0, rot = 0;
+  const size_t n = std::min(est.size(), gt.size());
+  for (size_t k = 1; k < n; ++k) {
+    const Eigen::Isometry3d err = (gt[k - 1].T.inverse() * gt[k].T).inverse() * (est[k - 1].T.inverse() * est[k].T);
+    trans += err.translation().norm() / double(n - 1);
+    rot += gs::rotation_angle(err.linear()) * 180.0 / M_PI / double(n - 1);
+  }
+  return {trans, rot};
+}
+
+// Real data (issue 16): on the KITTI 05 head every key-frame has a ground fit
+// (the first ones have under 5 m of path, so the ground comes from the local
+// map's disc), each plane lies near the KITTI setup's 1.73 m below the
+// Velodyne, and the ground constraints leave Ground-Odom's frame-to-frame
+// error no worse than ICP-Odom's.
+TEST(KittiRealData, Kitti05HeadEveryKeyframeHasAGroundFit) {
+  GS_REQUIRE_SHARED_DATA();
+  for (const char* s : {"odometry", "keyframe-export", "ground-fit", "associate", "optimize"})
+    if (!built(s)) GTEST_SKIP() << s << " is not built";
+  const fs::path session = gs::testing::shared_data() / "kitti-05-head" / "sequences" / "05";
+  ASSERT_TRUE(fs::exists(session / "velodyne")) << session;
+  TempDir dir;
+  const fs::path work = dir / "work";
+  const auto r = make_map(session, work, gs::testing::source_dir() / "config" / "kitti.yaml");
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+
+  const auto planes = gs::io::read_artifact(work / "ground-fit" / "planes.json", "groundslam.planes", 1);
+  EXPECT_EQ(gs::testing::schema_errors(planes, "planes.schema.json"), "");
+  ASSERT_GE(planes["keyframes"].size(), 5u);
+  EXPECT_EQ(planes["rejected"], 0);
+  for (const auto& kf : planes["keyframes"]) {
+    ASSERT_FALSE(kf["rejected"].get<bool>()) << kf.dump();
+    const Eigen::Vector3d cp(kf["cp_lidar"][0].get<double>(), kf["cp_lidar"][1].get<double>(),
+                             kf["cp_lidar"][2].get<double>());
+    EXPECT_NEAR(cp.norm(), 1.73, 0.05) << "key-frame " << kf["id"];  // the KITTI setup's Velodyne height
+  }
+  const auto qa = nlohmann::json::parse(gs::read_file(work / "ground-fit" / "qa.json"));
+  const auto& by_region = qa["quality"]["accepted_by_region"];
+  EXPECT_EQ(by_region["path"].get<int>() + by_region["local_map"].get<int>(), int(planes["keyframes"].size()));
+  EXPECT_GT(by_region["local_map"].get<int>(), 0);  // the first key-frame's path is too short
+
+  const auto gt = gs::io::read_ground_truth(gs::io::open_session(session));
+  const auto icp = frame_to_frame_error(gs::io::read_tum(work / "odometry" / "trajectory.tum"), gt);
+  const auto ground = frame_to_frame_error(gs::io::read_tum(work / "optimize" / "trajectory.tum"), gt);
+  EXPECT_LE(ground.first, icp.first * 1.05) << "Ground-Odom " << ground.first << " m, ICP-Odom " << icp.first;
+  EXPECT_LE(ground.second, icp.second * 1.05) << "Ground-Odom " << ground.second << " deg, ICP-Odom " << icp.second;
+}
 
 const char* kAllStages[] = {"simulate", "deskew", "odometry", "keyframe-export", "ground-fit", "associate",
                             "optimize", "loop-close", "assemble-map", "evaluate", "report", "info", "import"};
