@@ -208,12 +208,12 @@ std::vector<int> segment_ground(const LocalMap& map, const std::vector<PathSampl
   return with_ground_normals(map, near, sample_of, path, config);
 }
 
-std::vector<int> segment_ground_disc(const LocalMap& map, const PathSample& vehicle,
+std::vector<int> segment_ground_disc(const LocalMap& map, const PathSample& vehicle, double radius_m,
                                      const GroundFitConfig& config) {
   // The ground the vehicle stands on, assumed one plane near it (paper §IV-C),
   // in every direction instead of along a path that is not there yet: height
   // along the vehicle's up within the band, distance across it within the disc.
-  const double r2 = config.disc_radius() * config.disc_radius();
+  const double r2 = radius_m * radius_m;
   std::vector<int> near;
   for (size_t k = 0; k < map.points.size(); ++k) {
     const Eigen::Vector3d d = map.points[k] - vehicle.contact;
@@ -386,6 +386,7 @@ GroundFit fit_keyframe(const LocalMap& map, const std::vector<PathSample>& full_
   // Only the ground the vehicle stands on: at a ramp junction or on a
   // vertical curve the path beyond is another plane, whose points within the
   // height band would tilt the fit.
+  const int full_sample = keyframe_sample;
   const std::vector<PathSample> path = path_on_own_plane(full_path, &keyframe_sample, config.path_max_tilt_deg);
   const PathSample& vehicle = path[size_t(keyframe_sample)];
   GroundFit out = fit_region(map, segment_ground(map, path, keyframe_sample, config), vehicle,
@@ -396,8 +397,17 @@ GroundFit fit_keyframe(const LocalMap& map, const std::vector<PathSample>& full_
   // key-frame. Other rejections (ill-conditioned, no convergence, CP
   // singularity) are the plane's, not the region's, and stand.
   if (out.accepted || out.ransac_inliers >= config.min_inliers || !config.local_map_fallback) return out;
-  GroundFit disc = fit_region(map, segment_ground_disc(map, vehicle, config), vehicle,
+  // The disc assumes one plane all round the key-frame. Where the path shows
+  // the ground bending (path_on_own_plane cut it: a ramp's start, a vertical
+  // curve), the disc ends at the nearest sample beyond the cut.
+  double radius_m = config.disc_radius();
+  const int lo = full_sample - keyframe_sample, hi = lo + int(path.size());
+  for (int i = 0; i < int(full_path.size()); ++i)
+    if (i < lo || i >= hi)
+      radius_m = std::min(radius_m, (full_path[size_t(i)].contact - vehicle.contact).norm());
+  GroundFit disc = fit_region(map, segment_ground_disc(map, vehicle, radius_m, config), vehicle,
                               GroundRegion::kLocalMap, config, seed);
+  disc.disc_radius_m = radius_m;
   disc.path_samples = out.path_samples;
   disc.path_ransac_inliers = out.ransac_inliers;
   disc.path_reason = out.reason;
@@ -441,7 +451,8 @@ json to_json(int keyframe_id, int scan, const GroundFit& fit) {
             {"iterations", fit.iterations},
             {"converged", fit.converged}};
   if (fit.region == GroundRegion::kLocalMap)
-    j["path_region"] = {{"ransac_inliers", fit.path_ransac_inliers}, {"reason", fit.path_reason}};
+    j["path_region"] = {{"ransac_inliers", fit.path_ransac_inliers}, {"reason", fit.path_reason},
+                        {"disc_radius_m", fit.disc_radius_m}};
   if (fit.inliers > 0)
     j["residuals"] = {{"rms_m", fit.residuals.rms_m},
                       {"mean_m", fit.residuals.mean_m},

@@ -10,8 +10,9 @@
 //      path, as at a drive's start, most of it in the sensor's blind circle),
 //      the region is a disc of the local map under the key-frame instead
 //      (local_map_fallback; beyond the paper): within disc_radius_m of the
-//      wheel contact point across the key-frame's up, the same height band and
-//      normal test against the key-frame's up;
+//      wheel contact point across the key-frame's up (no further than the
+//      path stays on the key-frame's plane, where it is cut), the same height
+//      band and normal test against the key-frame's up;
 //   2. an initial CP plane Π_0 by RANSAC among planes that contain the wheel
 //      contact point (within contact_tolerance_m) and whose normal is within
 //      max_plane_normal_angle_deg of the vehicle's up: at a ramp junction the
@@ -140,6 +141,7 @@ struct GroundFit {
   GroundRegion region = GroundRegion::kPath;              // the region the fit (or its rejection) is from
   int path_ransac_inliers = 0;  // the path region's RANSAC inliers (its reason in path_reason) when region is kLocalMap
   std::string path_reason;      // why the path region gave no fit, when region is kLocalMap
+  double disc_radius_m = 0.0;   // the disc's radius, when region is kLocalMap: disc_radius(), or less where the path's plane ends nearer [m]
   Eigen::Vector3d cp_lidar = Eigen::Vector3d::Zero();     // Π in the key-frame's LiDAR frame [m]
   Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();          // Σ_Π, scaled and floored [m²]
   Eigen::Matrix3d cov_raw = Eigen::Matrix3d::Zero();      // eq. (13) as computed [m²]
@@ -159,9 +161,9 @@ struct GroundFit {
 // must be the key-frame's own sample; the others in path order.
 std::vector<int> segment_ground(const LocalMap& map, const std::vector<PathSample>& path,
                                 int keyframe_sample, const GroundFitConfig& config);
-// Step 1, the fallback region: ground in the disc of config.disc_radius()
-// around the vehicle's contact point, across its up.
-std::vector<int> segment_ground_disc(const LocalMap& map, const PathSample& vehicle,
+// Step 1, the fallback region: ground in the disc of radius_m around the
+// vehicle's contact point, across its up.
+std::vector<int> segment_ground_disc(const LocalMap& map, const PathSample& vehicle, double radius_m,
                                      const GroundFitConfig& config);
 
 struct RansacResult {

@@ -308,6 +308,34 @@ TEST(GroundFit, ShortPathTakesTheGroundFromTheLocalMap) {
   EXPECT_EQ(path_only.ransac_inliers, fit.path_ransac_inliers);
 }
 
+// The disc assumes one plane all round the key-frame: where the path shows a
+// ramp starting 2 m ahead, the disc ends there, and with the nearby ground in
+// the blind circle there is no fit rather than one over both planes.
+TEST(GroundFit, DiscEndsWhereThePathLeavesThePlane) {
+  const Site site{2.0, 4.0};
+  const std::vector<Eigen::Isometry3d> poses = path_poses(site, -5.0, 10.0, 0.25);
+  const Eigen::Isometry3d T_kf_world = poses[20].inverse();  // x = 0
+  LocalMap map;
+  const double blind_m = kLidarHeight / std::tan(24.8 * kDeg);
+  for (double x = -20; x <= 20; x += 0.3)
+    for (double y = -10; y <= 10; y += 0.3) {
+      bool blind = false;  // the scans up to the key-frame's: none sees inside its blind circle
+      for (size_t i = 0; i <= 20; ++i)
+        blind = blind || std::hypot(x - poses[i].translation().x(), y) <= blind_m;
+      if (blind) continue;
+      map.points.push_back(T_kf_world * Eigen::Vector3d(x, y, site.z(x)));
+      map.covariances.push_back(Eigen::Matrix3d::Identity() * 1e-4);
+    }
+  const GroundFitConfig config;
+  int s = 0;
+  const std::vector<PathSample> path = path_near(poses, 20, lidar_base(), config, &s);
+  const GroundFit fit = fit_keyframe(map, path, s, config, 2);
+  EXPECT_EQ(fit.region, GroundRegion::kLocalMap);
+  EXPECT_NEAR(fit.disc_radius_m, 2.0, config.path_step_m);
+  EXPECT_FALSE(fit.accepted);
+  EXPECT_NE(fit.reason.find("local map's disc"), std::string::npos) << fit.reason;
+}
+
 // A disc radius set explicitly bounds the region: a disc that holds fewer
 // ground points than min_inliers gives no fit, with the disc's reason.
 TEST(GroundFit, DiscRadiusBoundsTheRegion) {
@@ -319,10 +347,10 @@ TEST(GroundFit, DiscRadiusBoundsTheRegion) {
     }
   const PathSample vehicle{{0, 0, -kLidarHeight}, Eigen::Vector3d::UnitZ(), Eigen::Vector3d::UnitX()};
   GroundFitConfig config;
-  const size_t all = segment_ground_disc(map, vehicle, config).size();
+  const size_t all = segment_ground_disc(map, vehicle, config.disc_radius(), config).size();
   EXPECT_GT(all, 1000u);
   config.disc_radius_m = 2.5;
-  EXPECT_EQ(segment_ground_disc(map, vehicle, config).size(), 0u);
+  EXPECT_EQ(segment_ground_disc(map, vehicle, config.disc_radius(), config).size(), 0u);
   const GroundFit fit = fit_keyframe(map, {vehicle}, 0, config, 1);
   EXPECT_FALSE(fit.accepted);
   EXPECT_EQ(fit.region, GroundRegion::kLocalMap);
