@@ -102,11 +102,15 @@ deskew:
   accel_bias_walk_m_s3_sqrt_hz: 0.001  # accelerometer bias random walk [m/s³/√Hz]
   init_gyro_bias_sigma_rad_s: 0.01  # 1σ of the initial gyro bias when the start is not still [rad/s]
   init_accel_bias_sigma_m_s2: 0.1  # 1σ of the initial accelerometer bias [m/s²]
+  gyro_axis_error_sigma: 0.01  # 1σ of the gyro's scale-factor/misalignment column along the turn axis (MEMS datasheets: ±1 % scale, ±1 % cross-axis)
   wheel_speed_sigma_m_s: 0.05  # 1σ of a wheel speed measurement [m/s]
   nhc_sigma_m_s: 0.05  # 1σ of the non-holonomic constraint (lateral, vertical base velocity ≈ 0) [m/s]
   gate_chi2: 16.27  # reject a velocity update whose NIS exceeds this (χ²₃ 99.9 %; 0: no gate)
   max_imu_gap_s: 0.05  # IMU intervals longer than this are counted and warned about [s]
   output_blend_s: 10.0  # the output motion follows the filter's pose with this time constant (0: pure chain of increments) [s]
+  output_tilt_blend_s: 0.5  # ... and its roll/pitch with this one: five sweeps, so a sweep sees a fifth of a tilt correction (0: pure chain) [s]
+  noise_adapt_s: 20.0  # the noise scale follows the velocity NIS with this time constant (0: no adaptation) [s]
+  noise_scale_max: 25.0  # bound of the noise scale: a gyro 5x noisier in density than configured (issue 16's recording) [variance ratio]
 
 odometry:
   vertical_angle_correction_deg: 0.0  # elevation correction applied to every point (KITTI's HDL-64E needs ~0.2; 0: none) [deg]

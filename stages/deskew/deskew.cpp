@@ -64,6 +64,66 @@ Eigen::Matrix3d level_from_gravity(const Eigen::Vector3d& f_imu, double& roll, d
       .toRotationMatrix();
 }
 
+// Mean wheel speed over [a, b] (the samples inside; else interpolated at the
+// middle); false outside the wheel data.
+bool mean_wheel_speed(const std::vector<io::WheelSample>& wheel, double a, double b, double& v_m_s) {
+  double sum = 0.0;
+  size_t n = 0;
+  for (const auto& w : wheel)
+    if (w.t >= a && w.t <= b) sum += w.v, ++n;
+  if (n) return v_m_s = sum / double(n), true;
+  return wheel_speed_at(wheel, 0.5 * (a + b), v_m_s);
+}
+
+// Gravity in the IMU frame at the first sample while moving (issue 16): the
+// accelerometer minus the acceleration that the wheel speed and the gyro
+// predict, over the first n samples, each rotated into the first sample's
+// frame by the gyro's integration R_0i:
+//   g u_0 = mean_i(R_0i f_i) − (R_0T v_T − v_0) / T,
+// v_i = R_imu_base (v_wheel,i e_x + ω_b,i × r) the IMU's velocity in its own
+// frame (no side slip; r the IMU in the base frame, ω_b = R_base_imu ω_m):
+// the mean acceleration over the window is the change of velocity over it,
+// so the centripetal and lever-arm terms need no differentiation.
+struct MovingAlignment {
+  bool ok = false;
+  Eigen::Vector3d gravity_imu = Eigen::Vector3d::Zero();  // g u_0 [m/s²]
+  Eigen::Vector3d v_imu_0 = Eigen::Vector3d::Zero();      // v_0 [m/s]
+  double mean_speed_m_s = 0.0;
+  double accel_m_s2 = 0.0;  // |(R_0T v_T − v_0) / T|, the acceleration removed
+  double window_s = 0.0;
+};
+MovingAlignment moving_alignment(const std::vector<io::ImuSample>& imu, const std::vector<io::WheelSample>& wheel,
+                                 size_t n, const Eigen::Isometry3d& T_base_imu) {
+  MovingAlignment m;
+  if (n < 10 || wheel.empty()) return m;
+  const double t0 = imu.front().t, t1 = imu[n - 1].t, half = std::min(0.05, 0.25 * (t1 - t0));
+  const Eigen::Matrix3d R_base_imu = T_base_imu.linear();
+  const Eigen::Vector3d r_base = T_base_imu.translation();
+  double v0 = 0.0, v1 = 0.0;
+  if (!(t1 > t0) || !mean_wheel_speed(wheel, t0, t0 + 2 * half, v0) || !mean_wheel_speed(wheel, t1 - 2 * half, t1, v1))
+    return m;
+  const auto v_imu = [&](double v_wheel, const Eigen::Vector3d& gyro) -> Eigen::Vector3d {
+    return R_base_imu.transpose() * (v_wheel * Eigen::Vector3d::UnitX() + (R_base_imu * gyro).cross(r_base));
+  };
+  Eigen::Matrix3d R_0i = Eigen::Matrix3d::Identity();
+  Eigen::Vector3d f_sum = imu[0].accel;
+  double speed_sum = std::abs(v0);
+  for (size_t i = 1; i < n; ++i) {
+    R_0i = R_0i * so3_exp(0.5 * (imu[i].gyro + imu[i - 1].gyro) * (imu[i].t - imu[i - 1].t));
+    f_sum += R_0i * imu[i].accel;
+    double v = 0.0;
+    if (wheel_speed_at(wheel, imu[i].t, v)) speed_sum += std::abs(v);
+  }
+  m.v_imu_0 = v_imu(v0, imu[0].gyro);
+  const Eigen::Vector3d accel = (R_0i * v_imu(v1, imu[n - 1].gyro) - m.v_imu_0) / (t1 - t0);
+  m.gravity_imu = f_sum / double(n) - accel;
+  m.accel_m_s2 = accel.norm();
+  m.mean_speed_m_s = speed_sum / double(n);
+  m.window_s = t1 - t0;
+  m.ok = true;
+  return m;
+}
+
 // No IMU: the base moves along its x axis at the wheel speed, no rotation
 // (trapezoid on the speed).
 MotionResult wheel_dead_reckoning(const std::vector<io::WheelSample>& wheel,
@@ -118,6 +178,12 @@ void DeskewConfig::validate() const {
   positive("init_gyro_bias_sigma_rad_s", init_gyro_bias_sigma_rad_s);
   positive("init_accel_bias_sigma_m_s2", init_accel_bias_sigma_m_s2);
   positive("wheel_speed_sigma_m_s", wheel_speed_sigma_m_s);
+  positive("gyro_axis_error_sigma", gyro_axis_error_sigma);
+  if (!(output_tilt_blend_s >= 0.0))
+    throw ConfigError(strf("deskew.output_tilt_blend_s must be >= 0, got %g", output_tilt_blend_s));
+  if (!(noise_adapt_s >= 0.0)) throw ConfigError(strf("deskew.noise_adapt_s must be >= 0, got %g", noise_adapt_s));
+  if (!(noise_scale_max >= 1.0))
+    throw ConfigError(strf("deskew.noise_scale_max must be >= 1, got %g", noise_scale_max));
   positive("nhc_sigma_m_s", nhc_sigma_m_s);
   positive("max_imu_gap_s", max_imu_gap_s);
   if (!(output_blend_s >= 0.0))
@@ -218,6 +284,28 @@ MotionResult estimate_motion(const std::vector<io::ImuSample>& imu,
       if (w.t <= t0 + window_s && std::abs(w.v) > config.still_speed_m_s) still = false;
     if (still) break;
   }
+  // At rest but vibrating (an engine, a rough floor): the wheels stand still
+  // over the whole first window while the IMU does not. Levelled as at rest;
+  // the gyro bias is the window's mean rate, known to the vibration's spread.
+  bool vibrating = false;
+  double gyro_spread_rad_s = 0.0;  // 1σ of the window's mean gyro rate from the samples' scatter
+  if (!still && !wheel.empty() && wheel.front().t <= t0 + 0.1) {
+    bool at_rest = true;
+    for (const auto& w : wheel)
+      if (w.t <= t0 + first_window_s && std::abs(w.v) > config.still_speed_m_s) at_rest = false;
+    if (at_rest) {
+      gyro_mean.setZero();
+      accel_mean.setZero();
+      for (n = 0; n < imu.size() && (n == 0 || imu[n].t <= t0 + first_window_s); ++n)
+        gyro_mean += imu[n].gyro, accel_mean += imu[n].accel;
+      gyro_mean /= double(n);
+      accel_mean /= double(n);
+      double ss = 0.0;
+      for (size_t i = 0; i < n; ++i) ss += (imu[i].gyro - gyro_mean).squaredNorm() / 3.0;
+      gyro_spread_rad_s = std::sqrt(ss / double(std::max<size_t>(1, n - 1)) / double(n));
+      still = vibrating = n >= 10;
+    }
+  }
   rep.still_at_start = still;
   rep.init_samples = n;
   rep.gravity_m_s2 = accel_mean.norm();
@@ -225,7 +313,34 @@ MotionResult estimate_motion(const std::vector<io::ImuSample>& imu,
     throw InputError(imu_file, strf("the mean specific force over the first %.2f s is %.3f m/s², "
                           "far from gravity (9.81): accelerations must be in m/s², gravity included",
                           config.init_window_s, rep.gravity_m_s2));
-  if (!still)
+  // Moving: gravity is the accelerometer minus the predicted acceleration.
+  const MovingAlignment moving = still ? MovingAlignment{} : moving_alignment(imu, wheel, n, T_base_imu);
+  const Eigen::Vector3d up_imu = moving.ok ? moving.gravity_imu : accel_mean;
+  // Its 1σ: the accelerometer bias over g (as at rest), the gyro bias over
+  // the window (rotating the samples into the first one's frame, and ω × v),
+  // the wheel noise of the velocity change (10 samples at each end) and a 1 %
+  // wheel scale error on the acceleration removed; at least 0.2°.
+  double moving_tilt_sigma = 2.0 / kDeg;
+  if (moving.ok) {
+    const double g = kGravity_m_s2, bg = config.init_gyro_bias_sigma_rad_s;
+    const double T = std::max(moving.window_s, 0.1);
+    moving_tilt_sigma = std::max(0.2 / kDeg, std::sqrt(std::pow(config.init_accel_bias_sigma_m_s2 / g, 2) +
+                                                       std::pow(bg * T / 2, 2) +
+                                                       std::pow(bg * moving.mean_speed_m_s / g, 2) +
+                                                       std::pow(2 * config.wheel_speed_sigma_m_s / std::sqrt(10.0) / (T * g), 2) +
+                                                       std::pow(0.01 * moving.accel_m_s2 / g, 2)));
+  }
+  if (vibrating)
+    rep.warnings.push_back(strf("the wheels stand still over the first %.2f s but the IMU vibrates: levelled "
+                                "from the mean, the gyro bias from the mean rate (1σ %.4f rad/s)",
+                                first_window_s, gyro_spread_rad_s));
+  else if (moving.ok)
+    rep.warnings.push_back(strf(
+        "the vehicle is moving at the start (%.1f m/s): roll and pitch are levelled from the accelerometer minus "
+        "the acceleration that the wheel speed and the gyro predict (%.2f m/s² over %.2f s), 1σ %.2f°; the gyro "
+        "bias starts at 0",
+        moving.mean_speed_m_s, moving.accel_m_s2, moving.window_s, moving_tilt_sigma * kDeg));
+  else if (!still)
     rep.warnings.push_back(strf(
         "the vehicle is not still over the first %.2f s (nor its first half or quarter): roll and pitch are levelled from a "
         "moving average, the gyro bias starts at 0",
@@ -235,28 +350,33 @@ MotionResult estimate_motion(const std::vector<io::ImuSample>& imu,
                                 rep.gravity_m_s2));
 
   NominalState x0;
-  x0.R_odom_imu = level_from_gravity(accel_mean, rep.roll_deg, rep.pitch_deg);
+  x0.R_odom_imu = level_from_gravity(up_imu, rep.roll_deg, rep.pitch_deg);
   rep.roll_deg *= kDeg;
   rep.pitch_deg *= kDeg;
+  rep.moving_start = moving.ok;
   if (still) x0.gyro_bias_rad_s = gyro_mean;
   rep.gyro_bias_init_rad_s = x0.gyro_bias_rad_s;
   double v0_m_s = 0.0;
-  if (!still && wheel_speed_at(wheel, t0, v0_m_s))
+  if (moving.ok)
+    x0.v_odom_imu = x0.R_odom_imu * moving.v_imu_0;
+  else if (!still && wheel_speed_at(wheel, t0, v0_m_s))
     x0.v_odom_imu = x0.R_odom_imu * T_base_imu.linear().transpose() * Eigen::Vector3d(v0_m_s, 0, 0);
 
-  Vector15d sigma0;
+  ErrVector sigma0;
   const double window_s = std::max(imu[n - 1].t - t0, 1e-3);
-  const double bg_sigma = still ? std::max(1e-4, 3.0 * config.gyro_noise_rad_s_sqrt_hz / std::sqrt(window_s))
+  const double bg_sigma = still ? std::max({1e-4, 3.0 * config.gyro_noise_rad_s_sqrt_hz / std::sqrt(window_s),
+                                            gyro_spread_rad_s})
                                 : config.init_gyro_bias_sigma_rad_s;
   // Levelled at rest, the tilt is known to the accelerometer bias over g
   // (the two are indistinguishable until the vehicle turns).
-  const double tilt_sigma = still ? std::max(0.2 / kDeg, config.init_accel_bias_sigma_m_s2 / kGravity_m_s2) : 2.0 / kDeg;
+  const double tilt_sigma = still ? std::max(0.2 / kDeg, config.init_accel_bias_sigma_m_s2 / kGravity_m_s2) : moving_tilt_sigma;
   sigma0 << tilt_sigma, tilt_sigma, 1e-4,     // roll, pitch from gravity; yaw 0 by definition
       1e-4, 1e-4, 1e-4,                       // the odom origin is the IMU at t0
       Eigen::Vector3d::Constant(still ? 0.02 : (wheel.empty() ? 1.0 : 0.2)),
       Eigen::Vector3d::Constant(bg_sigma),
-      Eigen::Vector3d::Constant(config.init_accel_bias_sigma_m_s2);
-  const Matrix15d P0 = sigma0.cwiseAbs2().asDiagonal();
+      Eigen::Vector3d::Constant(config.init_accel_bias_sigma_m_s2),
+      Eigen::Vector3d::Constant(config.gyro_axis_error_sigma);
+  const ErrMatrix P0 = sigma0.cwiseAbs2().asDiagonal();
   EkfNoise noise{config.gyro_noise_rad_s_sqrt_hz, config.accel_noise_m_s2_sqrt_hz,
                  config.gyro_bias_walk_rad_s2_sqrt_hz, config.accel_bias_walk_m_s3_sqrt_hz};
   Ekf ekf(x0, P0, noise);
@@ -287,11 +407,27 @@ MotionResult estimate_motion(const std::vector<io::ImuSample>& imu,
   out.tilt_sigma_deg.push_back(tilt_sigma_deg());
   size_t next_wheel = 0;  // first wheel sample not yet used
   while (next_wheel < wheel.size() && wheel[next_wheel].t <= t0) ++next_wheel;
+  const Eigen::Vector3d turn_axis_imu = T_base_imu.linear().row(2).transpose();  // the base's up
+  // The noise scale s follows the velocity updates' NIS per dof, r:
+  // s ← s (1 + α (r − 1)), α = 1 / (updates in noise_adapt_s), clamped to
+  // [1, noise_scale_max]; r taken at most at the gate, so that gated updates
+  // count too. Its fixed point is the s at which r averages 1.
+  double noise_scale = 1.0, scale_sum = 0.0;
+  size_t scale_n = 0;
+  const double wheel_rate_hz = wheel.size() > 1 ? double(wheel.size() - 1) / (wheel.back().t - wheel.front().t) : 100.0;
+  const double adapt_gain = config.noise_adapt_s > 0 ? 1.0 / (config.noise_adapt_s * std::max(1.0, wheel_rate_hz)) : 0.0;
+  const auto adapt = [&](double nis, int rows) {
+    if (adapt_gain <= 0.0) return;
+    const double r = std::min(nis, config.gate_chi2 > 0 ? config.gate_chi2 : nis) / double(rows);
+    noise_scale = std::clamp(noise_scale * (1.0 + adapt_gain * (r - 1.0)), 1.0, config.noise_scale_max);
+    ekf.set_noise_scale(noise_scale);
+  };
   for (size_t k = 1; k < imu.size(); ++k) {
     ImuInterval interval;
     interval.dt_s = imu[k].t - imu[k - 1].t;
     interval.gyro_rad_s = 0.5 * (imu[k].gyro + imu[k - 1].gyro);
     interval.accel_m_s2 = 0.5 * (imu[k].accel + imu[k - 1].accel);
+    interval.turn_axis_imu = turn_axis_imu;
     rep.max_imu_interval_s = std::max(rep.max_imu_interval_s, interval.dt_s);
     if (interval.dt_s > config.max_imu_gap_s) ++rep.imu_gaps;
     const Eigen::Isometry3d T_before = ekf.state().T_odom_imu();
@@ -306,23 +442,40 @@ MotionResult estimate_motion(const std::vector<io::ImuSample>& imu,
       ++next_wheel;
       ++rep.wheel_samples_used;
     }
-    double v_m_s = 0.0;
-    if (fresh && wheel_speed_at(wheel, imu[k].t, v_m_s))
-      ekf.update_base_velocity(imu[k].gyro, T_base_imu, Eigen::Vector3d(v_m_s, 0, 0), wheel_sigma,
-                               0, 3, config.gate_chi2, rep.wheel);
-    else if (wheel.empty())
-      ekf.update_base_velocity(imu[k].gyro, T_base_imu, Eigen::Vector3d::Zero(), wheel_sigma, 1, 2,
-                               config.gate_chi2, rep.nhc_only);
+    double v_m_s = 0.0, nis = 0.0;
+    const Eigen::Vector3d sigma = std::sqrt(noise_scale) * wheel_sigma;
+    if (fresh && wheel_speed_at(wheel, imu[k].t, v_m_s)) {
+      ekf.update_base_velocity(imu[k].gyro, T_base_imu, Eigen::Vector3d(v_m_s, 0, 0), sigma, 0, 3,
+                               config.gate_chi2, rep.wheel, &nis);
+      adapt(nis, 3);
+    } else if (wheel.empty()) {
+      ekf.update_base_velocity(imu[k].gyro, T_base_imu, Eigen::Vector3d::Zero(), sigma, 1, 2,
+                               config.gate_chi2, rep.nhc_only, &nis);
+      adapt(nis, 2);
+    }
+    scale_sum += noise_scale;
+    ++scale_n;
+    rep.noise_scale_max = std::max(rep.noise_scale_max, noise_scale);
     rep.max_speed_m_s = std::max(rep.max_speed_m_s, ekf.state().v_odom_imu.norm());
-    const Vector6d to_filter = se3_log(T_out_imu.inverse() * ekf.state().T_odom_imu());
+    Vector6d to_filter = se3_log(T_out_imu.inverse() * ekf.state().T_odom_imu());
     rep.max_output_offset_m = std::max(rep.max_output_offset_m, to_filter.tail<3>().norm());
     rep.max_output_offset_deg = std::max(rep.max_output_offset_deg, to_filter.head<3>().norm() * kDeg);
-    if (config.output_blend_s > 0.0)
-      T_out_imu = T_out_imu * se3_exp(std::min(1.0, interval.dt_s / config.output_blend_s) * to_filter);
+    // Pulled towards the filter: the tilt (rotation across up) with time
+    // constant output_tilt_blend_s, so that the motion's roll and pitch are the
+    // filter's, whose σ tilt_sigma.txt states; yaw and position with output_blend_s.
+    const Eigen::Vector3d up_out = T_out_imu.linear().transpose() * Eigen::Vector3d::UnitZ();
+    const Eigen::Vector3d rot = to_filter.head<3>();
+    const Eigen::Vector3d rot_yaw = up_out * up_out.dot(rot);
+    const auto gain = [&](double tau_s) { return tau_s > 0.0 ? std::min(1.0, interval.dt_s / tau_s) : 0.0; };
+    to_filter.head<3>() = gain(config.output_blend_s) * rot_yaw + gain(config.output_tilt_blend_s) * (rot - rot_yaw);
+    to_filter.tail<3>() *= gain(config.output_blend_s);
+    T_out_imu = T_out_imu * se3_exp(to_filter);
     T_out_imu.linear() = Eigen::Quaterniond(T_out_imu.linear()).normalized().toRotationMatrix();
     out.T_odom_lidar.push_back({imu[k].t, T_out_imu * T_imu_lidar});
     out.tilt_sigma_deg.push_back(tilt_sigma_deg());
   }
+  rep.noise_scale_final = noise_scale;
+  rep.noise_scale_mean = scale_n ? scale_sum / double(scale_n) : 1.0;
   rep.final_state = ekf.state();
   rep.final_sigma = ekf.covariance().diagonal().cwiseSqrt();
   if (rep.imu_gaps)
@@ -334,6 +487,14 @@ MotionResult estimate_motion(const std::vector<io::ImuSample>& imu,
     rep.warnings.push_back(strf("%zu of %zu velocity updates failed the χ² gate (%.1f %%): wheel "
                                 "slip, wrong extrinsics or noise settings",
                                 rejected, tried, 100.0 * double(rejected) / double(tried)));
+  // The noise model does not fit when the adaptation had to scale it: say by how much.
+  if (rep.noise_scale_max >= 2.0)
+    rep.warnings.push_back(strf(
+        "the EKF's noise model does not fit this IMU/wheel: its velocity NIS per dof ran above 1, so its process "
+        "and measurement noise were scaled up to %.1fx (mean %.1fx, at the end %.1fx; bound deskew.noise_scale_max "
+        "%.0f%s): set deskew's noise densities to the sensor's",
+        rep.noise_scale_max, rep.noise_scale_mean, rep.noise_scale_final, config.noise_scale_max,
+        rep.noise_scale_max >= config.noise_scale_max ? ", reached: the filter's σ are too small still" : ""));
   return out;
 }
 
@@ -484,6 +645,7 @@ nlohmann::json run(const DeskewConfig& config, StageContext& ctx) {
       doc["filter"] = {
           {"initialization",
            {{"still", rep.still_at_start},
+            {"moving", rep.moving_start},
             {"window_s", config.init_window_s},
             {"samples", rep.init_samples},
             {"gravity_m_s2", rep.gravity_m_s2},
@@ -496,7 +658,12 @@ nlohmann::json run(const DeskewConfig& config, StageContext& ctx) {
           {"imu_gaps", rep.imu_gaps},
           {"max_imu_interval_s", rep.max_imu_interval_s},
           {"max_speed_m_s", rep.max_speed_m_s},
+          {"noise_scale", {{"max", rep.noise_scale_max},
+                           {"mean", rep.noise_scale_mean},
+                           {"final", rep.noise_scale_final},
+                           {"bound", config.noise_scale_max}}},
           {"output_offset", {{"blend_s", config.output_blend_s},
+                             {"tilt_blend_s", config.output_tilt_blend_s},
                              {"max_m", rep.max_output_offset_m},
                              {"max_deg", rep.max_output_offset_deg}}},
           {"final",
@@ -504,6 +671,8 @@ nlohmann::json run(const DeskewConfig& config, StageContext& ctx) {
             {"gyro_bias_sigma_rad_s", vec(rep.final_sigma.segment<3>(kBg))},
             {"accel_bias_m_s2", vec(xf.accel_bias_m_s2)},
             {"accel_bias_sigma_m_s2", vec(rep.final_sigma.segment<3>(kBa))},
+            {"gyro_axis_error", vec(xf.gyro_axis_error)},
+            {"gyro_axis_error_sigma", vec(rep.final_sigma.segment<3>(kKg))},
             {"position_sigma_m", vec(rep.final_sigma.segment<3>(kPos))},
             {"attitude_sigma_deg", vec(rep.final_sigma.segment<3>(kTheta) * kDeg)},
             {"position_m", vec(xf.p_odom_imu)}}}};
@@ -512,6 +681,9 @@ nlohmann::json run(const DeskewConfig& config, StageContext& ctx) {
       ctx.qa.quality()["gyro_bias_rad_s"] = vec(xf.gyro_bias_rad_s);
       ctx.qa.quality()["accel_bias_m_s2"] = vec(xf.accel_bias_m_s2);
       ctx.qa.quality()["still_at_start"] = rep.still_at_start;
+      ctx.qa.quality()["moving_start"] = rep.moving_start;
+      ctx.qa.quality()["gyro_axis_error"] = vec(xf.gyro_axis_error);
+      ctx.qa.quality()["noise_scale"] = doc["filter"]["noise_scale"];
       ctx.qa.count("velocity_updates", double(rep.wheel.updates + rep.nhc_only.updates));
       ctx.qa.count("velocity_updates_rejected", double(rep.wheel.rejected + rep.nhc_only.rejected));
       ctx.qa.count("imu_gaps", double(rep.imu_gaps));

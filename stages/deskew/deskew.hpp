@@ -36,11 +36,15 @@ struct DeskewConfig {
   double accel_bias_walk_m_s3_sqrt_hz = 1e-3;   // accelerometer bias random walk [m/s³/√Hz]
   double init_gyro_bias_sigma_rad_s = 0.01;  // 1σ of the initial gyro bias when the start is not still [rad/s]
   double init_accel_bias_sigma_m_s2 = 0.1;   // 1σ of the initial accelerometer bias [m/s²]
+  double gyro_axis_error_sigma = 0.01;       // 1σ of the gyro's scale-factor/misalignment column along the turn axis (MEMS datasheets: ±1 % scale, ±1 % cross-axis)
   double wheel_speed_sigma_m_s = 0.05;       // 1σ of a wheel speed measurement [m/s]
   double nhc_sigma_m_s = 0.05;               // 1σ of the non-holonomic constraint (lateral, vertical base velocity ≈ 0) [m/s]
   double gate_chi2 = 16.27;                  // reject a velocity update whose NIS exceeds this (χ²₃ 99.9 %; 0: no gate)
   double max_imu_gap_s = 0.05;               // IMU intervals longer than this are counted and warned about [s]
   double output_blend_s = 10.0;              // the output motion follows the filter's pose with this time constant (0: pure chain of increments) [s]
+  double output_tilt_blend_s = 0.5;          // ... and its roll/pitch with this one: five sweeps, so a sweep sees a fifth of a tilt correction (0: pure chain) [s]
+  double noise_adapt_s = 20.0;               // the noise scale follows the velocity NIS with this time constant (0: no adaptation) [s]
+  double noise_scale_max = 25.0;             // bound of the noise scale: a gyro 5x noisier in density than configured (issue 16's recording) [variance ratio]
 
   template <class V>
   void visit(V& v) {
@@ -59,6 +63,8 @@ struct DeskewConfig {
     v("init_gyro_bias_sigma_rad_s", init_gyro_bias_sigma_rad_s,
       "1σ of the initial gyro bias when the start is not still [rad/s]");
     v("init_accel_bias_sigma_m_s2", init_accel_bias_sigma_m_s2, "1σ of the initial accelerometer bias [m/s²]");
+    v("gyro_axis_error_sigma", gyro_axis_error_sigma,
+      "1σ of the gyro's scale-factor/misalignment column along the turn axis (MEMS datasheets: ±1 % scale, ±1 % cross-axis)");
     v("wheel_speed_sigma_m_s", wheel_speed_sigma_m_s, "1σ of a wheel speed measurement [m/s]");
     v("nhc_sigma_m_s", nhc_sigma_m_s,
       "1σ of the non-holonomic constraint (lateral, vertical base velocity ≈ 0) [m/s]");
@@ -66,6 +72,12 @@ struct DeskewConfig {
     v("max_imu_gap_s", max_imu_gap_s, "IMU intervals longer than this are counted and warned about [s]");
     v("output_blend_s", output_blend_s,
       "the output motion follows the filter's pose with this time constant (0: pure chain of increments) [s]");
+    v("output_tilt_blend_s", output_tilt_blend_s,
+      "... and its roll/pitch with this one: five sweeps, so a sweep sees a fifth of a tilt correction (0: pure chain) [s]");
+    v("noise_adapt_s", noise_adapt_s,
+      "the noise scale follows the velocity NIS with this time constant (0: no adaptation) [s]");
+    v("noise_scale_max", noise_scale_max,
+      "bound of the noise scale: a gyro 5x noisier in density than configured (issue 16's recording) [variance ratio]");
   }
   // ConfigError when a value is out of range.
   void validate() const;
@@ -92,6 +104,7 @@ PointTimeSource point_time_source(const io::LidarModel& lidar);
 struct FilterReport {
   std::string estimator;                 // "ekf" | "ekf-imu-only" | "wheel-dead-reckoning"
   bool still_at_start = false;           // the initial window was still (gyro bias initialised from it)
+  bool moving_start = false;             // levelled while moving (accelerometer minus predicted acceleration)
   size_t init_samples = 0;               // IMU samples of the initial window
   double gravity_m_s2 = 0.0;             // |mean specific force| over the window
   double roll_deg = 0.0, pitch_deg = 0.0;  // initial attitude of the IMU from gravity (yaw 0)
@@ -102,10 +115,13 @@ struct FilterReport {
   size_t imu_gaps = 0;                   // IMU intervals longer than max_imu_gap_s
   double max_imu_interval_s = 0.0;
   NominalState final_state;              // at the last IMU stamp
-  Vector15d final_sigma = Vector15d::Zero();  // √diag(P) at the last IMU stamp
+  ErrVector final_sigma = ErrVector::Zero();  // √diag(P) at the last IMU stamp
   double max_speed_m_s = 0.0;            // largest estimated speed
   double max_output_offset_m = 0.0;      // largest distance of the output motion from the filter's pose [m]
   double max_output_offset_deg = 0.0;    // largest angle of the output motion from the filter's pose [deg]
+  double noise_scale_max = 1.0;          // the adaptation's largest noise scale (1: the configured noise fits)
+  double noise_scale_mean = 1.0;         // ... its mean over the run
+  double noise_scale_final = 1.0;        // ... at the last IMU stamp
   std::vector<std::string> warnings;     // for qa.json
 };
 

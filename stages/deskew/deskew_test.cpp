@@ -240,6 +240,7 @@ NominalState random_state(std::mt19937& rng) {
   x.v_odom_imu = v3(5.0);
   x.gyro_bias_rad_s = v3(0.02);
   x.accel_bias_m_s2 = v3(0.2);
+  x.gyro_axis_error = v3(0.02);
   return x;
 }
 
@@ -283,13 +284,14 @@ TEST(DeskewEkf, PropagationJacobianMatchesNumeric) {
   std::mt19937 rng(3);
   for (int trial = 0; trial < 5; ++trial) {
     const NominalState x = random_state(rng);
-    ImuInterval imu{Eigen::Vector3d(0.3, -0.5, 1.2), Eigen::Vector3d(1.0, -2.0, 9.5), 0.01 + 0.02 * trial};
-    const Matrix15d F = propagation_jacobian(x, imu);
+    ImuInterval imu{Eigen::Vector3d(0.3, -0.5, 1.2), Eigen::Vector3d(1.0, -2.0, 9.5), 0.01 + 0.02 * trial,
+                    Eigen::Vector3d(0.1, -0.2, 1.0).normalized()};
+    const ErrMatrix F = propagation_jacobian(x, imu);
     const NominalState y = propagate(x, imu);
-    Matrix15d F_num;
+    ErrMatrix F_num;
     const double eps = 1e-6;
-    for (int i = 0; i < 15; ++i) {
-      Vector15d d = Vector15d::Zero();
+    for (int i = 0; i < kErrDim; ++i) {
+      ErrVector d = ErrVector::Zero();
       d(i) = eps;
       F_num.col(i) = (boxminus(propagate(boxplus(x, d), imu), y) -
                       boxminus(propagate(boxplus(x, -d), imu), y)) / (2 * eps);
@@ -304,11 +306,11 @@ TEST(DeskewEkf, BaseVelocityJacobianMatchesNumeric) {
   for (int trial = 0; trial < 5; ++trial) {
     const NominalState x = random_state(rng);
     const Eigen::Vector3d gyro(0.2, -0.1, 0.6);
-    const Matrix3x15d H = base_velocity_jacobian(x, gyro, rig.T_base_imu);
-    Matrix3x15d H_num;
+    const Matrix3xErr H = base_velocity_jacobian(x, gyro, rig.T_base_imu);
+    Matrix3xErr H_num;
     const double eps = 1e-6;
-    for (int i = 0; i < 15; ++i) {
-      Vector15d d = Vector15d::Zero();
+    for (int i = 0; i < kErrDim; ++i) {
+      ErrVector d = ErrVector::Zero();
       d(i) = eps;
       H_num.col(i) = (base_velocity(boxplus(x, d), gyro, rig.T_base_imu) -
                       base_velocity(boxplus(x, -d), gyro, rig.T_base_imu)) / (2 * eps);
@@ -320,8 +322,8 @@ TEST(DeskewEkf, BaseVelocityJacobianMatchesNumeric) {
 TEST(DeskewEkf, BoxplusBoxminusRoundTrip) {
   std::mt19937 rng(11);
   const NominalState x = random_state(rng);
-  Vector15d d;
-  for (int i = 0; i < 15; ++i) d(i) = 0.01 * (i + 1) * (i % 2 ? 1 : -1);
+  ErrVector d;
+  for (int i = 0; i < kErrDim; ++i) d(i) = 0.01 * (i + 1) * (i % 2 ? 1 : -1);
   EXPECT_LT((boxminus(boxplus(x, d), x) - d).norm(), 1e-12);
 }
 

@@ -8,8 +8,15 @@
 // frame (x forward, z up) under the rear axle.
 //
 // Nominal state x: R_odom_imu, p_odom_imu [m], v_odom_imu [m/s] (velocity of
-// the IMU's origin in odom), gyro bias b_g [rad/s], accel bias b_a [m/s²].
-// Error state δx ∈ R¹⁵ = [δθ, δp, δv, δb_g, δb_a], with the project's right
+// the IMU's origin in odom), gyro bias b_g [rad/s], accel bias b_a [m/s²],
+// and the gyro's axis error k about the vehicle's turn axis u (the base's up
+// in the IMU frame): a MEMS gyro reads ω_m = ω + b_g + k (uᵀω), k being the
+// column of its scale-factor and misalignment matrix along u. A ground
+// vehicle turns about u, so this column is what turns rate into error: 0.5°
+// of misalignment tilts the attitude by 0.5° · (angle turned), 1.6° per half
+// turn, which a bias cannot absorb (issue 16: the yaw-rate bias came out
+// −0.020 rad/s for a true 0.002).
+// Error state δx ∈ R¹⁸ = [δθ, δp, δv, δb_g, δb_a, δk], with the project's right
 // perturbation on the rotation: R = R̂ · Exp(δθ); the others add.
 #pragma once
 
@@ -18,12 +25,13 @@
 
 namespace gs::deskew {
 
-using Vector15d = Eigen::Matrix<double, 15, 1>;
-using Matrix15d = Eigen::Matrix<double, 15, 15>;
-using Matrix3x15d = Eigen::Matrix<double, 3, 15>;
+constexpr int kErrDim = 18;  // size of δx
+using ErrVector = Eigen::Matrix<double, kErrDim, 1>;
+using ErrMatrix = Eigen::Matrix<double, kErrDim, kErrDim>;
+using Matrix3xErr = Eigen::Matrix<double, 3, kErrDim>;
 
 // Indices of the blocks of δx.
-constexpr int kTheta = 0, kPos = 3, kVel = 6, kBg = 9, kBa = 12;
+constexpr int kTheta = 0, kPos = 3, kVel = 6, kBg = 9, kBa = 12, kKg = 15;
 
 constexpr double kGravity_m_s2 = 9.80665;
 
@@ -33,21 +41,25 @@ struct NominalState {
   Eigen::Vector3d v_odom_imu = Eigen::Vector3d::Zero();  // [m/s]
   Eigen::Vector3d gyro_bias_rad_s = Eigen::Vector3d::Zero();
   Eigen::Vector3d accel_bias_m_s2 = Eigen::Vector3d::Zero();
+  Eigen::Vector3d gyro_axis_error = Eigen::Vector3d::Zero();  // k [rad/s per rad/s]
+  // The true rate from a measured one: ω = ω_m − b_g − k (uᵀω_m) (first order in k).
+  Eigen::Vector3d rate(const Eigen::Vector3d& gyro_rad_s, const Eigen::Vector3d& turn_axis_imu) const;
   Eigen::Isometry3d T_odom_imu() const;
 };
 
 // x ⊞ δx (right perturbation on R) and its inverse: y ⊟ x = δx with x ⊞ δx = y.
-NominalState boxplus(const NominalState& x, const Vector15d& dx);
-Vector15d boxminus(const NominalState& y, const NominalState& x);
+NominalState boxplus(const NominalState& x, const ErrVector& dx);
+ErrVector boxminus(const NominalState& y, const NominalState& x);
 
 // One IMU interval [t_a, t_b]: the two samples' mean (trapezoid) is held over it.
 struct ImuInterval {
   Eigen::Vector3d gyro_rad_s = Eigen::Vector3d::Zero();   // mean measured rate, IMU frame
   Eigen::Vector3d accel_m_s2 = Eigen::Vector3d::Zero();   // mean specific force, IMU frame
   double dt_s = 0.0;
+  Eigen::Vector3d turn_axis_imu = Eigen::Vector3d::UnitZ();  // u: the base's up in the IMU frame
 };
 
-// Strapdown mechanisation over one interval, with ω = ω_m − b_g, a = a_m − b_a,
+// Strapdown mechanisation over one interval, with ω = ω_m − b_g − k (uᵀω_m), a = a_m − b_a,
 // g = (0, 0, −9.80665) in odom, R_half = Exp(ω dt / 2) (rotation at mid-interval):
 //   R' = R Exp(ω dt)
 //   v' = v + (R R_half a + g) dt
@@ -59,12 +71,12 @@ NominalState propagate(const NominalState& x, const ImuInterval& imu);
 //   δθ' = Exp(ω dt)ᵀ δθ − Jr(ω dt) dt δb_g
 //   δv' = δv − R R_half [a]× R_halfᵀ dt δθ + R R_half [a]× Jr(ω dt/2) (dt/2) dt δb_g − R R_half dt δb_a
 //   δp' = δp + dt δv + (dt/2) · (the δv' terms other than δv)
-Matrix15d propagation_jacobian(const NominalState& x, const ImuInterval& imu);
+ErrMatrix propagation_jacobian(const NominalState& x, const ImuInterval& imu);
 
 // The velocity of the base frame's origin, expressed in the base frame, from
 // the state and the measured gyro rate (rigid body, lever arm r = p_imu_base,
 // the base origin in the IMU frame):
-//   v_base = R_base_imu (R_odom_imuᵀ v + ω × r),  ω = ω_m − b_g.
+//   v_base = R_base_imu (R_odom_imuᵀ v + ω × r),  ω = x.rate(ω_m, u), u = R_base_imuᵀ e_z.
 // A ground vehicle's wheels measure v_base.x; the non-holonomic constraint
 // says v_base.y ≈ 0 (no side slip) and v_base.z ≈ 0 (stays on the ground).
 Eigen::Vector3d base_velocity(const NominalState& x, const Eigen::Vector3d& gyro_rad_s,
@@ -73,7 +85,7 @@ Eigen::Vector3d base_velocity(const NominalState& x, const Eigen::Vector3d& gyro
 //   ∂/∂δθ   = R_base_imu [R_odom_imuᵀ v]×
 //   ∂/∂δv   = R_base_imu R_odom_imuᵀ
 //   ∂/∂δb_g = R_base_imu [r]×
-Matrix3x15d base_velocity_jacobian(const NominalState& x, const Eigen::Vector3d& gyro_rad_s,
+Matrix3xErr base_velocity_jacobian(const NominalState& x, const Eigen::Vector3d& gyro_rad_s,
                                    const Eigen::Isometry3d& T_base_imu);
 
 struct EkfNoise {
@@ -96,26 +108,33 @@ struct InnovationStats {
 
 class Ekf {
  public:
-  Ekf(const NominalState& x0, const Matrix15d& P0, const EkfNoise& noise);
+  Ekf(const NominalState& x0, const ErrMatrix& P0, const EkfNoise& noise);
 
-  // Predicts over one IMU interval: x ← propagate(x), P ← F P Fᵀ + Q.
+  // Predicts over one IMU interval: x ← propagate(x), P ← F P Fᵀ + s·Q, s
+  // the noise scale (set_noise_scale).
   void predict(const ImuInterval& imu);
+  // Multiplies the process noise Q (and, in the caller, the measurement
+  // noise) by s: the adaptation to an IMU noisier than configured.
+  void set_noise_scale(double s) { noise_scale_ = s; }
+  double noise_scale() const { return noise_scale_; }
 
   // Update with the measured base velocity components `rows` of v_base (0 =
   // forward, 1 = lateral, 2 = vertical), measured values `z` and 1σ `sigma`.
   // Rejected (state untouched) when yᵀS⁻¹y exceeds `gate_chi2` (0: no gate).
-  // Returns whether it was accepted.
+  // Returns whether it was accepted; `nis_out` (when given) receives yᵀS⁻¹y
+  // whether accepted or not.
   bool update_base_velocity(const Eigen::Vector3d& gyro_rad_s, const Eigen::Isometry3d& T_base_imu,
                             const Eigen::Vector3d& z, const Eigen::Vector3d& sigma, int first_row,
-                            int rows, double gate_chi2, InnovationStats& stats);
+                            int rows, double gate_chi2, InnovationStats& stats, double* nis_out = nullptr);
 
   const NominalState& state() const { return x_; }
-  const Matrix15d& covariance() const { return P_; }
+  const ErrMatrix& covariance() const { return P_; }
 
  private:
   NominalState x_;
-  Matrix15d P_;
+  ErrMatrix P_;
   EkfNoise noise_;
+  double noise_scale_ = 1.0;
 };
 
 }  // namespace gs::deskew

@@ -1,5 +1,5 @@
 # groundslam-evaluate: trajectory errors against ground truth.
-add_library(groundslam_evaluate STATIC align.cpp metrics.cpp evaluate.cpp)
+add_library(groundslam_evaluate STATIC align.cpp metrics.cpp tilt.cpp evaluate.cpp)
 target_link_libraries(groundslam_evaluate PUBLIC groundslam_io)
 groundslam_warnings(groundslam_evaluate)
 

@@ -6,6 +6,7 @@
 #include <set>
 #include <sstream>
 
+#include "io/deskew_tilt.hpp"
 #include "io/json_artifact.hpp"
 #include "io/session.hpp"
 #include "pipeline/errors.hpp"
@@ -89,6 +90,16 @@ std::string markdown(const std::vector<std::vector<std::string>>& cells) {
   out << "\n";
   for (size_t r = 1; r < cells.size(); ++r) line(cells[r]);
   return out.str();
+}
+
+// ate.md's paragraph on deskew's tilt; empty when it was not evaluated.
+std::string tilt_text(const TiltEvaluation& t) {
+  if (!t.available) return "";
+  return strf("\nDeskew EKF tilt against the truth (%zu frames): RMS %.3f deg (roll %.3f, pitch %.3f, max "
+              "%.3f); the filter's 1 sigma median %.3f deg; %.1f %% of roll/pitch errors within 2 sigma "
+              "(95.4 %% when honest); NEES mean %.2f for %d dof.\n",
+              t.frames, t.rms_deg, t.roll_rms_deg, t.pitch_rms_deg, t.max_deg, t.sigma_median_deg,
+              100.0 * t.within_2sigma_share, t.nees_mean, t.nees_dof);
 }
 
 }  // namespace
@@ -197,12 +208,18 @@ Evaluation run(const EvaluateConfig& config, StageContext& ctx) {
   }
 
   if (!rpe_unavailable.empty()) ctx.qa.warn("no relative error (RPE): " + rpe_unavailable);
+  if (const io::DeskewTiltFiles tilt = io::deskew_tilt_files(ctx.work); !ground_truth.empty() && tilt.present()) {
+    ctx.qa.input(tilt.motion, "deskew_motion");
+    ctx.qa.input(tilt.sigma, "deskew_tilt_sigma");
+    ev.deskew_tilt = evaluate_tilt(ground_truth, io::read_tum(tilt.motion), io::read_tilt_sigma(tilt.sigma));
+    if (!ev.deskew_tilt.available) ctx.qa.warn("deskew's tilt not evaluated: " + ev.deskew_tilt.reason);
+  }
 
   const json doc = to_json(ev);
   const fs::path json_path = ctx.out / "ate.json", md_path = ctx.out / "ate.md";
   io::write_artifact(json_path, doc, "groundslam.ate", 1);
   ctx.qa.output(json_path);
-  write_file_atomic(md_path, "# Absolute trajectory error (RMSE)\n\n" + table(ev));
+  write_file_atomic(md_path, "# Absolute trajectory error (RMSE)\n\n" + table(ev) + tilt_text(ev.deskew_tilt));
   ctx.qa.output(md_path);
 
   ctx.qa.count("trajectories", double(ev.rows.size()));
@@ -217,6 +234,16 @@ Evaluation run(const EvaluateConfig& config, StageContext& ctx) {
         {"rot_deg", row.ate.rot_deg},
         {"rpe_trans_pct", row.rpe.available ? json(row.rpe.trans_pct) : json()},
         {"rpe_rot_deg_per_m", row.rpe.available ? json(row.rpe.rot_deg_per_m) : json()}};
+  if (const TiltEvaluation& t = ev.deskew_tilt; t.available)
+    quality["deskew_tilt"] = {{"frames", t.frames},
+                              {"rms_deg", t.rms_deg},
+                              {"roll_rms_deg", t.roll_rms_deg},
+                              {"pitch_rms_deg", t.pitch_rms_deg},
+                              {"max_deg", t.max_deg},
+                              {"sigma_median_deg", t.sigma_median_deg},
+                              {"within_2sigma_share", t.within_2sigma_share},
+                              {"nees_mean", t.nees_mean},
+                              {"nees_dof", t.nees_dof}};
   return ev;
 }
 

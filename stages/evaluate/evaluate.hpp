@@ -11,6 +11,7 @@
 #include "io/trajectory.hpp"
 #include "pipeline/runtime.hpp"
 #include "stages/evaluate/metrics.hpp"
+#include "stages/evaluate/tilt.hpp"
 
 namespace gs::evaluate {
 
@@ -48,6 +49,7 @@ struct Evaluation {
   std::string matching;             // "stamp" | "index"
   double match_tolerance_s = 0.0;
   std::vector<Row> rows;
+  TiltEvaluation deskew_tilt;       // the deskew EKF's roll/pitch and 1σ against the truth (when deskew wrote them)
 };
 
 // The row name of a work-dir folder (the paper's Table III names).
