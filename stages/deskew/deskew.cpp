@@ -289,21 +289,23 @@ MotionResult estimate_motion(const std::vector<io::ImuSample>& imu,
   // the gyro bias is the window's mean rate, known to the vibration's spread.
   bool vibrating = false;
   double gyro_spread_rad_s = 0.0;  // 1σ of the window's mean gyro rate from the samples' scatter
-  if (!still && !wheel.empty() && wheel.front().t <= t0 + 0.1) {
+  // (Over at least half init_window_s, so that the vibration averages out.)
+  if (!still && !wheel.empty() && wheel.front().t <= t0 + 0.1 && first_window_s >= 0.5 * config.init_window_s) {
     bool at_rest = true;
     for (const auto& w : wheel)
       if (w.t <= t0 + first_window_s && std::abs(w.v) > config.still_speed_m_s) at_rest = false;
     if (at_rest) {
-      gyro_mean.setZero();
-      accel_mean.setZero();
-      for (n = 0; n < imu.size() && (n == 0 || imu[n].t <= t0 + first_window_s); ++n)
-        gyro_mean += imu[n].gyro, accel_mean += imu[n].accel;
-      gyro_mean /= double(n);
-      accel_mean /= double(n);
-      double ss = 0.0;
-      for (size_t i = 0; i < n; ++i) ss += (imu[i].gyro - gyro_mean).squaredNorm() / 3.0;
-      gyro_spread_rad_s = std::sqrt(ss / double(std::max<size_t>(1, n - 1)) / double(n));
-      still = vibrating = n >= 10;
+      Eigen::Vector3d g_sum = Eigen::Vector3d::Zero(), f_sum = Eigen::Vector3d::Zero();
+      size_t m = 0;
+      for (; m < imu.size() && (m == 0 || imu[m].t <= t0 + first_window_s); ++m) g_sum += imu[m].gyro, f_sum += imu[m].accel;
+      const Eigen::Vector3d g_mean = g_sum / double(m), f_mean = f_sum / double(m);
+      if (m >= 10 && std::abs(f_mean.norm() - kGravity_m_s2) < 0.05 * kGravity_m_s2) {
+        double ss = 0.0;
+        for (size_t i = 0; i < m; ++i) ss += (imu[i].gyro - g_mean).squaredNorm() / 3.0;
+        gyro_spread_rad_s = std::sqrt(ss / double(m - 1) / double(m));
+        gyro_mean = g_mean, accel_mean = f_mean, n = m;
+        still = vibrating = true;
+      }
     }
   }
   rep.still_at_start = still;
