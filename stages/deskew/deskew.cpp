@@ -64,15 +64,21 @@ Eigen::Matrix3d level_from_gravity(const Eigen::Vector3d& f_imu, double& roll, d
       .toRotationMatrix();
 }
 
-// Mean wheel speed over [a, b] (the samples inside; else interpolated at the
-// middle); false outside the wheel data.
-bool mean_wheel_speed(const std::vector<io::WheelSample>& wheel, double a, double b, double& v_m_s) {
-  double sum = 0.0;
-  size_t n = 0;
-  for (const auto& w : wheel)
-    if (w.t >= a && w.t <= b) sum += w.v, ++n;
-  if (n) return v_m_s = sum / double(n), true;
-  return wheel_speed_at(wheel, 0.5 * (a + b), v_m_s);
+// The wheel speed at t from a straight line fitted to the samples within
+// `span_s` of it on one side (towards t + side·span_s): the noise of one
+// sample averaged down without the lag of a plain mean. Interpolated when
+// fewer than 3 samples are there; false outside the wheel data.
+bool fitted_wheel_speed(const std::vector<io::WheelSample>& wheel, double t, double span_s, int side, double& v_m_s) {
+  double s0 = 0, s1 = 0, s2 = 0, sv = 0, stv = 0;
+  for (const auto& w : wheel) {
+    const double d = w.t - t;
+    if (d * side < 0 || std::abs(d) > span_s) continue;
+    s0 += 1, s1 += d, s2 += d * d, sv += w.v, stv += d * w.v;
+  }
+  const double det = s0 * s2 - s1 * s1;
+  if (s0 < 3 || !(det > 0)) return wheel_speed_at(wheel, t, v_m_s);
+  v_m_s = (s2 * sv - s1 * stv) / det;  // the line's value at d = 0
+  return true;
 }
 
 // Gravity in the IMU frame at the first sample while moving (issue 16): the
@@ -96,11 +102,11 @@ MovingAlignment moving_alignment(const std::vector<io::ImuSample>& imu, const st
                                  size_t n, const Eigen::Isometry3d& T_base_imu) {
   MovingAlignment m;
   if (n < 10 || wheel.empty()) return m;
-  const double t0 = imu.front().t, t1 = imu[n - 1].t, half = std::min(0.05, 0.25 * (t1 - t0));
+  const double t0 = imu.front().t, t1 = imu[n - 1].t, span = std::min(0.2, 0.5 * (t1 - t0));
   const Eigen::Matrix3d R_base_imu = T_base_imu.linear();
   const Eigen::Vector3d r_base = T_base_imu.translation();
   double v0 = 0.0, v1 = 0.0;
-  if (!(t1 > t0) || !mean_wheel_speed(wheel, t0, t0 + 2 * half, v0) || !mean_wheel_speed(wheel, t1 - 2 * half, t1, v1))
+  if (!(t1 > t0) || !fitted_wheel_speed(wheel, t0, span, +1, v0) || !fitted_wheel_speed(wheel, t1, span, -1, v1))
     return m;
   const auto v_imu = [&](double v_wheel, const Eigen::Vector3d& gyro) -> Eigen::Vector3d {
     return R_base_imu.transpose() * (v_wheel * Eigen::Vector3d::UnitX() + (R_base_imu * gyro).cross(r_base));
@@ -320,7 +326,8 @@ MotionResult estimate_motion(const std::vector<io::ImuSample>& imu,
   const Eigen::Vector3d up_imu = moving.ok ? moving.gravity_imu : accel_mean;
   // Its 1σ: the accelerometer bias over g (as at rest), the gyro bias over
   // the window (rotating the samples into the first one's frame, and ω × v),
-  // the wheel noise of the velocity change (10 samples at each end) and a 1 %
+  // the wheel noise of the velocity change (a line through 20 samples at each end, its
+  // end value to 2σ/√20) and a 1 %
   // wheel scale error on the acceleration removed; at least 0.2°.
   double moving_tilt_sigma = 2.0 / kDeg;
   if (moving.ok) {
@@ -329,7 +336,7 @@ MotionResult estimate_motion(const std::vector<io::ImuSample>& imu,
     moving_tilt_sigma = std::max(0.2 / kDeg, std::sqrt(std::pow(config.init_accel_bias_sigma_m_s2 / g, 2) +
                                                        std::pow(bg * T / 2, 2) +
                                                        std::pow(bg * moving.mean_speed_m_s / g, 2) +
-                                                       std::pow(2 * config.wheel_speed_sigma_m_s / std::sqrt(10.0) / (T * g), 2) +
+                                                       std::pow(std::sqrt(2.0) * 2 * config.wheel_speed_sigma_m_s / std::sqrt(20.0) / (T * g), 2) +
                                                        std::pow(0.01 * moving.accel_m_s2 / g, 2)));
   }
   if (vibrating)

@@ -382,6 +382,118 @@ TEST(DeskewEkf, StartWhileMoving) {
   EXPECT_LT(e.rot_deg, 0.05);
 }
 
+// The tilt error of the motion against the truth: the angle between the
+// LiDAR's true up and the estimated one, and its two components across the
+// true up (roll-like about the LiDAR's x, pitch-like about y) [deg].
+struct TiltError {
+  double angle_deg, roll_deg, pitch_deg;
+};
+TiltError tilt_error(const Eigen::Isometry3d& T_odom_lidar, const Eigen::Isometry3d& T_site_lidar) {
+  const Eigen::Vector3d u_true = T_site_lidar.linear().transpose() * Eigen::Vector3d::UnitZ();
+  const Eigen::Vector3d u_est = T_odom_lidar.linear().transpose() * Eigen::Vector3d::UnitZ();
+  const Eigen::Vector3d axis = u_est.cross(u_true);
+  const double angle = std::atan2(axis.norm(), u_est.dot(u_true));
+  const Eigen::Vector3d e = axis.norm() > 0 ? Eigen::Vector3d(axis.normalized() * angle) : Eigen::Vector3d::Zero();
+  const Eigen::Vector3d a_roll = (Eigen::Vector3d::UnitX() - u_true.x() * u_true).normalized();
+  return {angle * kDeg, e.dot(a_roll) * kDeg, e.dot(u_true.cross(a_roll)) * kDeg};
+}
+
+// Issue 16: started at cruise speed (4 m/s, on the curves, 10 s into the
+// drive), the EKF is levelled from the accelerometer minus the acceleration
+// the wheel and gyro predict; within 10 s its tilt error is under 0.2°, and
+// its σ covers the error: every roll and pitch error within 3σ, 95 % within 2σ.
+TEST(DeskewEkf, CruiseStartLevelsWithinTenSecondsAndItsSigmaCoversTheError) {
+  const Vehicle car;
+  const Rig rig;
+  const double t0 = 10.0;
+  ASSERT_GT(car.state(t0).forward_m_s, 3.0);
+  const Recording rec = record(car, rig, t0, 44.0, !std::getenv("DESKEW_NONOISE"));
+  // The recording's gyro has no scale-factor or misalignment error: configured
+  // as such (a tactical-grade datasheet's 1.5e-4). With the MEMS default
+  // (0.01) the filter needs the turns to learn k and stays within 0.24° here.
+  DeskewConfig config;
+  config.gyro_axis_error_sigma = 2e-4;
+  const MotionResult m = estimate_motion(rec.imu, rec.wheel, rig.T_base_imu, rig.T_base_lidar, config);
+  EXPECT_FALSE(m.report.still_at_start);
+  EXPECT_TRUE(m.report.moving_start);
+  ASSERT_EQ(m.tilt_sigma_deg.size(), m.T_odom_lidar.size());
+  double worst_after_10s = 0.0;
+  size_t within_2sigma = 0, components = 0;
+  for (size_t i = 0; i < m.T_odom_lidar.size(); i += 10) {
+    const double t = m.T_odom_lidar[i].stamp;
+    const TiltError e = tilt_error(m.T_odom_lidar[i].T, car.T_site_base(t) * rig.T_base_lidar);
+    const double sigma = m.tilt_sigma_deg[i];
+    if (t >= t0 + 10.0) worst_after_10s = std::max(worst_after_10s, e.angle_deg);
+    for (double c : {e.roll_deg, e.pitch_deg}) {
+      EXPECT_LE(std::abs(c), 3.0 * sigma) << "t " << t;
+      within_2sigma += std::abs(c) <= 2.0 * sigma;
+      ++components;
+    }
+  }
+  EXPECT_LT(worst_after_10s, 0.2);
+  EXPECT_GE(double(within_2sigma), 0.95 * double(components));
+  // The first pose: levelled to within the σ it claims (not 2°, the old moving average's).
+  const TiltError e0 = tilt_error(m.T_odom_lidar.front().T, car.T_site_base(t0) * rig.T_base_lidar);
+  EXPECT_LE(e0.angle_deg, 2.0 * m.tilt_sigma_deg.front());
+  EXPECT_LT(m.tilt_sigma_deg.front(), 1.0);
+}
+
+// A recording that starts at rest keeps the static alignment: roll, pitch and
+// gyro bias from the window's mean specific force and rate, exactly as
+// before issue 16 (the moving alignment and the vibration branch never run).
+TEST(DeskewEkf, StartAtRestKeepsTheStaticAlignment) {
+  const Vehicle car;
+  const Rig rig;
+  Recording rec = record(car, rig, 0.0, 8.0);
+  for (auto& w : rec.wheel)
+    if (car.state(w.t).forward_m_s == 0.0) w.v = 0.0;  // an encoder at rest reads 0
+  const DeskewConfig config;
+  const MotionResult m = estimate_motion(rec.imu, rec.wheel, rig.T_base_imu, rig.T_base_lidar, config);
+  EXPECT_TRUE(m.report.still_at_start);
+  EXPECT_FALSE(m.report.moving_start);
+  // The window: the first init_window_s (the wheels turn only after 2 s).
+  Eigen::Vector3d gyro = Eigen::Vector3d::Zero(), accel = Eigen::Vector3d::Zero();
+  size_t n = 0;
+  for (; n < rec.imu.size() && rec.imu[n].t <= rec.imu.front().t + config.init_window_s; ++n)
+    gyro += rec.imu[n].gyro, accel += rec.imu[n].accel;
+  gyro /= double(n);
+  accel /= double(n);
+  EXPECT_EQ(m.report.init_samples, n);
+  EXPECT_NEAR(m.report.gravity_m_s2, accel.norm(), 1e-12);
+  EXPECT_NEAR(m.report.roll_deg, std::atan2(accel.y(), accel.z()) * kDeg, 1e-9);
+  EXPECT_NEAR(m.report.pitch_deg, std::atan2(-accel.x(), std::hypot(accel.y(), accel.z())) * kDeg, 1e-9);
+  EXPECT_LT((m.report.gyro_bias_init_rad_s - gyro).norm(), 1e-12);
+  EXPECT_NEAR(m.tilt_sigma_deg.front(), config.init_accel_bias_sigma_m_s2 / kGravity_m_s2 * kDeg, 0.01);
+  // No adaptation needed: the configured noise is pessimistic for this IMU.
+  EXPECT_EQ(m.report.noise_scale_max, 1.0);
+}
+
+// An IMU noisier than configured (white noise 10x the density deskew
+// assumes): the running NIS makes the filter scale its noise up, within its
+// bound, and say so; its NIS per dof is then near 1 again.
+TEST(DeskewEkf, NoiseModelThatDoesNotFitIsScaledAndWarned) {
+  const Vehicle car;
+  const Rig rig;
+  const Recording rec = record(car, rig, 0.0, 40.0);
+  DeskewConfig config;
+  config.gyro_noise_rad_s_sqrt_hz = 2e-5;     // the recording's: 2e-4
+  config.accel_noise_m_s2_sqrt_hz = 2e-4;     // the recording's: 2e-3
+  config.wheel_speed_sigma_m_s = 0.002;       // the recording's: 0.02
+  config.nhc_sigma_m_s = 0.002;
+  const MotionResult m = estimate_motion(rec.imu, rec.wheel, rig.T_base_imu, rig.T_base_lidar, config);
+  EXPECT_GT(m.report.noise_scale_max, 10.0);
+  EXPECT_LE(m.report.noise_scale_max, config.noise_scale_max);
+  bool warned = false;
+  for (const auto& w : m.report.warnings) warned |= w.find("noise model does not fit") != std::string::npos;
+  EXPECT_TRUE(warned);
+  EXPECT_LT(m.report.wheel.nis_sum / m.report.wheel.dof_sum, 3.0);
+  // Without the adaptation the same settings are far off.
+  config.noise_adapt_s = 0.0;
+  const MotionResult fixed = estimate_motion(rec.imu, rec.wheel, rig.T_base_imu, rig.T_base_lidar, config);
+  EXPECT_EQ(fixed.report.noise_scale_max, 1.0);
+  EXPECT_GT(fixed.report.wheel.nis_sum / fixed.report.wheel.dof_sum + double(fixed.report.wheel.rejected), 10.0);
+}
+
 // Static alignment: the odom frame is levelled by gravity.
 TEST(DeskewEkf, StaticAlignmentLevelsTheOdomFrame) {
   const Vehicle car;

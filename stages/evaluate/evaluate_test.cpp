@@ -450,4 +450,36 @@ TEST(EndToEnd, NoMatchingStampExitsWithBadInput) {
 }
 
 }  // namespace
+// Deskew's tilt against the truth (issue 16): a motion rolled 0.5° off the
+// truth, whatever its yaw and position (odom and world differ by both), with
+// a claimed σ of 0.3°: RMS 0.5°, every component within 2σ, NEES 0.25/0.09.
+TEST(DeskewTilt, ErrorShareAndNeesAgainstTheTruth) {
+  const Poses truth = loop_drive(50);
+  io::Trajectory reference = stamped(truth), motion;
+  std::vector<std::pair<double, double>> sigma;
+  for (const auto& p : reference) {
+    Isometry3d T = Isometry3d::Identity();
+    T.linear() = rot_xyz(0, 0, 0.7);  // odom's yaw against the world's
+    T.translation() = Vector3d(5, -3, 1);
+    T = T * p.T;
+    T.linear() = T.linear() * rot_xyz(0.5 * kDeg, 0, 0);  // rolled about the LiDAR's x
+    motion.push_back({p.stamp, T});
+    sigma.emplace_back(p.stamp, 0.3);
+  }
+  const TiltEvaluation t = evaluate_tilt(reference, motion, sigma);
+  ASSERT_TRUE(t.available) << t.reason;
+  EXPECT_EQ(t.frames, reference.size());
+  EXPECT_NEAR(t.rms_deg, 0.5, 1e-3);  // the up vector moves by the roll scaled by its tilt against the LiDAR x
+  EXPECT_NEAR(t.roll_rms_deg, 0.5, 0.01);
+  EXPECT_LT(t.pitch_rms_deg, 0.01);
+  EXPECT_EQ(t.within_2sigma_share, 1.0);
+  EXPECT_NEAR(t.nees_mean, 0.25 / 0.09, 0.01);
+  // A claimed σ of 0.1°: half the components (the rolls) outside 2σ.
+  for (auto& s : sigma) s.second = 0.1;
+  EXPECT_NEAR(evaluate_tilt(reference, motion, sigma).within_2sigma_share, 0.5, 1e-12);
+  // Nothing inside the motion's time span.
+  for (auto& p : motion) p.stamp += 1000.0;
+  EXPECT_FALSE(evaluate_tilt(reference, motion, sigma).available);
+}
+
 }  // namespace gs::evaluate

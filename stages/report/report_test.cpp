@@ -468,32 +468,36 @@ TEST(Verdict, EveryCheckAgainstItsThreshold) {
   io::SessionMeta meta = io::read_session_meta(session / "session.yaml");
   meta.levels = {{0, 0.0}, {1, 3.0}};
   io::write_session_meta(session / "session.yaml", meta);
-  auto write_run = [&](double failed_scans, double nis, double nees, double floors, double rejected_loops) {
+  auto write_run = [&](double failed_scans, double nis, double nees, double floors, double rejected_loops,
+                       double noise_scale) {
     write(work / "odometry" / "qa.json",
           qa_doc("odometry", 1, {{"scans", 101}, {"not_converged_scans", failed_scans}},
                  {{"nees", {{"mean_per_dof", nees}}}}).dump());
-    write(work / "deskew" / "qa.json", qa_doc("deskew", 1, json::object(), {{"nis_mean_per_dof", nis}}).dump());
+    write(work / "deskew" / "qa.json",
+          qa_doc("deskew", 1, json::object(),
+                 {{"nis_mean_per_dof", nis}, {"noise_scale", {{"max", noise_scale}, {"bound", 25.0}}}}).dump());
     write(work / "associate" / "qa.json", qa_doc("associate", 1, {{"floors", floors}}).dump());
     write(work / "loop-close" / "qa.json",
           qa_doc("loop-close", 1, {{"candidates", 10}, {"rejected", rejected_loops}}).dump());
   };
   ReportConfig config;
-  write_run(30, 9.4, 12.0, 1, 8);
+  write_run(30, 9.4, 12.0, 1, 8, 25.0);
   auto checks = run_checks(config, work, session);
-  ASSERT_EQ(checks.size(), 5u) << verdict_text(checks);
+  ASSERT_EQ(checks.size(), 6u) << verdict_text(checks);
   for (const Check& c : checks) EXPECT_FALSE(c.passed) << c.stage << ": " << c.figure;
   EXPECT_FALSE(trusted(checks));
   const std::string text = verdict_text(checks);
-  EXPECT_EQ(text.rfind("verdict: not trusted (5 of 5 checks failed)\n", 0), 0u) << text;
+  EXPECT_EQ(text.rfind("verdict: not trusted (6 of 6 checks failed)\n", 0), 0u) << text;
+  EXPECT_NE(text.find("FAIL deskew: EKF noise model: the EKF scaled its noise up to 25.0x"), std::string::npos) << text;
   EXPECT_NE(text.find("FAIL odometry: odometry failed: ICP failed on 30 of 100 scans (30.0 %"), std::string::npos) << text;
   EXPECT_NE(text.find("FAIL associate: floors: 1 floor(s) found, the session states 2 level(s)"), std::string::npos)
       << text;
   EXPECT_NE(text.find("[" + (work / "deskew" / "qa.json").string() + "]"), std::string::npos) << text;
 
-  write_run(2, 1.1, 0.9, 2, 3);
+  write_run(2, 1.1, 0.9, 2, 3, 3.0);
   checks = run_checks(config, work, session);
   EXPECT_TRUE(trusted(checks)) << verdict_text(checks);
-  EXPECT_EQ(checks.size(), 5u);
+  EXPECT_EQ(checks.size(), 6u);
   // A stage that left its folder without a qa.json fails the verdict.
   fs::create_directories(work / "optimize");
   checks = run_checks(config, work, session);

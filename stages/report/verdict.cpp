@@ -90,6 +90,16 @@ std::vector<Check> run_checks(const ReportConfig& config, const fs::path& work, 
                "the filter is consistent)",
                *nis, config.max_nis_per_dof),
           *nis <= config.max_nis_per_dof, work / "deskew" / "qa.json");
+    // The EKF scales its noise from a running NIS (issue 16): at its bound,
+    // the noise model could not be made to fit and the filter's σ are too small.
+    const auto scale = number_at(dsk, {"quality", "noise_scale", "max"});
+    const auto bound = number_at(dsk, {"quality", "noise_scale", "bound"});
+    if (scale && bound)
+      add("deskew", "EKF noise model",
+          strf("the EKF scaled its noise up to %.1fx to fit the sensors (below its bound %.0fx, "
+               "deskew.noise_scale_max; 1 when the configured noise fits)",
+               *scale, *bound),
+          *scale < *bound, work / "deskew" / "qa.json");
   }
 
   if (const json gf = qa_of("ground-fit"); !gf.is_null()) {
