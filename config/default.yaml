@@ -303,6 +303,23 @@ loop-close:
   plane_loss: "cauchy"  # robust loss on the plane factors (as optimize's)
   plane_loss_scale: 3.0  # scale of the plane loss in sigma (whitened residual)
 
+calibrate:
+  enabled: false  # estimate the calibration (false: write the identity without reading a scan; off by default, see stages/calibrate/README.md)
+  max_scans: 300  # scans sampled evenly over the session at most
+  points_per_scan: 3000  # ground points kept per scan at most (evenly over the firing order)
+  min_range_m: 1.0  # points nearer are dropped (the vehicle) [m]
+  max_range_m: 60.0  # points farther are dropped (grazing returns drop out) [m]
+  band_m: 0.3  # ground points: within this of a floor plane (a 0.3 deg error at 60 m) [m]
+  loss_scale_m: 0.05  # Cauchy loss scale: 2.5 sigma of a 2 cm range noise [m]
+  iterations: 6  # re-weighted least-squares solves
+  min_beam_points: 200  # a beam with fewer ground points keeps the common offset
+  min_points: 5000  # ground points needed at all (else refused)
+  far_range_m: 10.0  # a 0.1 deg elevation error lifts the floor 1.7 cm here, the range noise [m]
+  min_far_share: 0.05  # share of ground points beyond far_range_m at least (else refused)
+  min_incidence_span_deg: 15.0  # 5-95 % quantiles of the incidences at least this far apart (else refused) [deg]
+  max_elevation_sigma_deg: 0.01  # sigma of the common elevation offset at most (else refused): a third of 0.03 deg [deg]
+  max_bias_sigma_m: 0.03  # sigma of the range bias at 80 deg at most (else refused): 20 % of a 0.16 m bias there [m]
+
 assemble-map:
   voxel_m: 0.05  # map voxel (one centroid per voxel) [m]
   octree_resolution_m: 0.1  # OctoMap resolution [m]

@@ -9,6 +9,7 @@
 #include "io/session.hpp"
 #include "io/tilt_check.hpp"
 #include "pipeline/errors.hpp"
+#include "pipeline/files.hpp"
 #include "pipeline/log.hpp"
 #include "pipeline/plane.hpp"
 #include "stages/associate/tilt_check.hpp"
@@ -409,6 +410,20 @@ std::optional<io::Keyframes> ground_keyframes(const io::Keyframes& keyframes,
 namespace {
 // The check's figures for QA: how many priors passed, were inflated or
 // dropped, and why.
+// The odometry rejected deskew's IMU + wheel prediction for the LiDAR alone
+// (odometry.lidar_only_fallback): its filter diverged, so its tilt is no
+// prior either.
+bool odometry_rejected_deskew(const fs::path& work) {
+  const fs::path file = work / "odometry" / "qa.json";
+  if (!fs::exists(file)) return false;
+  const json doc = json::parse(read_file(file), nullptr, false);
+  if (doc.is_discarded()) throw InputError(file, "not JSON");
+  const json* q = doc.contains("quality") ? &doc["quality"] : nullptr;
+  if (!q || !q->contains("deskew_prediction_rejected")) return false;
+  const json& r = (*q)["deskew_prediction_rejected"];
+  return r.is_object() && r.value("kept", "") == "lidar_only";
+}
+
 json tilt_check_summary(const io::TiltCheck& c) {
   auto count = [&](const std::string& verdict, const std::string& reason) {
     int n = 0;
@@ -457,8 +472,16 @@ Association run(const AssociateConfig& config, StageContext& ctx) {
     ctx.qa.input(tilt_files.motion, "deskew motion (gravity-referenced tilt)");
     ctx.qa.input(tilt_files.sigma, "deskew tilt sigma");
     check = check_tilts(kfs, priors, level_fits(associate(kfs, obs, up_lidar, config), config), config);
+    const bool rejected = config.tilt_check && odometry_rejected_deskew(ctx.work);
+    if (rejected) {
+      check.trusted = false;
+      for (io::TiltVerdict& v : check.keyframes) v.verdict = "dropped", v.sigma_scale = 1.0, v.reason = "not trusted";
+      ctx.qa.input(ctx.work / "odometry" / "qa.json", "odometry QA (deskew's prediction rejected)");
+      ctx.qa.warn("the odometry rejected deskew's prediction for the LiDAR alone (odometry/qa.json, "
+                  "deskew_prediction_rejected): the same EKF's tilt priors are all dropped, the graph is the paper's");
+    }
     if (config.level_with_tilt) tilts = io::apply_tilt_check(priors, check);
-    if (!check.trusted) {
+    if (!check.trusted && !rejected) {
       const json q = tilt_check_summary(check);
       ctx.qa.warn(strf("the deskew EKF's tilt disagrees with the LiDAR (%d of %zu priors failed the check): every "
                        "tilt prior dropped, the graph is the paper's",

@@ -493,5 +493,27 @@ TEST(TiltCheck, AGarageWithItsEkfTiltCorruptedStillHasOneFloorPerLevel) {
   EXPECT_EQ(floors(1.5, false).second, 0);  // unchecked (associate.tilt_check false): nothing dropped
 }
 
+// An odometry that rejected deskew's prediction (lidar_only_fallback) takes
+// the EKF's tilt priors with it: every one dropped, even an honest stream.
+TEST(TiltCheck, PriorsOfAnEkfTheOdometryRejectedAreDropped) {
+  std::vector<Eigen::Isometry3d> truth;
+  const Chain c = three_level_garage(8, &truth);
+  gs::testing::TempDir dir;
+  const auto work = dir.path() / "work";
+  write_stage_inputs(work, c, truth, 0.0, [](int) { return 0.0; }, 0.09);
+  std::filesystem::create_directories(work / "odometry");
+  std::ofstream(work / "odometry" / "qa.json")
+      << R"({"quality": {"deskew_prediction_rejected": {"kept": "lidar_only", "failed_scans_with_deskew": 520}}})";
+  StageContext ctx{{}, work, work / "associate", std::nullopt, 1, Qa("associate")};
+  std::filesystem::create_directories(ctx.out);
+  AssociateConfig config;
+  config.up = "lidar-z";
+  const Association a = run(config, ctx);
+  const auto& q = ctx.qa.doc()["quality"]["tilt_check"];
+  EXPECT_FALSE(q["trusted"].get<bool>());
+  EXPECT_EQ(q["dropped"].get<int>(), int(c.kfs.keyframes.size()));
+  EXPECT_EQ(a.floors.size(), 3u);
+}
+
 }  // namespace
 }  // namespace gs::associate
