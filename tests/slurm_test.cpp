@@ -275,8 +275,8 @@ TEST(Slurm, MapsOnASingleNodeCluster) {
   const std::string again = make_maps(sessions, dir / "slurm-out", "slurm", &slurm_rc);
   EXPECT_TRUE(submitted(dir / "slurm-out" / "b").empty()) << again;
   EXPECT_NE(again.find("groundslam: b: up to date"), std::string::npos) << again;
-  EXPECT_EQ(submitted(dir / "slurm-out" / "a"), (std::set<std::string>{"optimize", "loop-close", "assemble-map-floors", "assemble-map-floor",
-                                                   "assemble-map", "evaluate", "report"}))
+  EXPECT_EQ(submitted(dir / "slurm-out" / "a"), (std::set<std::string>{"optimize", "loop-close", "calibrate", "assemble-map-floors",
+                                                   "assemble-map-floor", "assemble-map", "evaluate", "report"}))
       << again;
   EXPECT_NE(again.find("  a: ok"), std::string::npos) << again;
   // c is not done: submitted again, from the stage that failed on.
