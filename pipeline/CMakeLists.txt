@@ -6,6 +6,7 @@ add_library(groundslam_pipeline STATIC
   gicp.cpp
   log.cpp
   motion.cpp
+  parallel.cpp
   plane.cpp
   pose_graph.cpp
   qa.cpp
@@ -25,7 +26,7 @@ target_link_libraries(groundslam_pipeline PRIVATE Ceres::ceres)
 groundslam_warnings(groundslam_pipeline)
 
 groundslam_test(pipeline_test
-  SOURCES config_test.cpp files_test.cpp geometry_test.cpp
+  SOURCES config_test.cpp files_test.cpp geometry_test.cpp parallel_test.cpp
   LIBS groundslam_pipeline)
 
 groundslam_test(registration_test SOURCES registration_test.cpp sliding_map_test.cpp motion_test.cpp LIBS groundslam_pipeline groundslam_io)

@@ -1,5 +1,7 @@
 #include "pipeline/motion.hpp"
 
+#include "pipeline/parallel.hpp"
+
 #include <algorithm>
 #include <cassert>
 #include <stdexcept>
@@ -81,15 +83,16 @@ PointCloud compensate(const PointCloud& scan, const SweepMotion& motion, int bin
   }
   const float inv_dt = float(1.0 / dt);
   const long n = long(scan.size());
-#pragma omp parallel for schedule(static) if (n > 8192)
-  for (long i = 0; i < n; ++i) {
-    const float u = float(scan.time_s[i] - t0) * inv_dt;
-    const int j = std::min(bins - 1, std::max(0, int(u)));
-    const float s = u - float(j);
-    const Eigen::Vector3f& p = scan.xyz[i];
-    // first order of T_j Exp(s ξ_j) p
-    out.xyz[i] = R[j] * (p + s * (w[j].cross(p) + v[j])) + t[j];
-  }
+  parallel::for_range(size_t(n), 4096, [&](size_t begin, size_t end) {
+    for (long i = long(begin); i < long(end); ++i) {
+      const float u = float(scan.time_s[i] - t0) * inv_dt;
+      const int j = std::min(bins - 1, std::max(0, int(u)));
+      const float s = u - float(j);
+      const Eigen::Vector3f& p = scan.xyz[i];
+      // first order of T_j Exp(s ξ_j) p
+      out.xyz[i] = R[j] * (p + s * (w[j].cross(p) + v[j])) + t[j];
+    }
+  });
   return out;
 }
 

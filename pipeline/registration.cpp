@@ -1,11 +1,14 @@
 #include "pipeline/registration.hpp"
 
+#include "pipeline/parallel.hpp"
+
 #include <omp.h>
 
 #include <Eigen/Dense>
 #include <algorithm>
 #include <array>
 #include <cassert>
+#include <functional>
 #include <limits>
 #include <stdexcept>
 
@@ -26,6 +29,14 @@ size_t table_size_for(size_t n) {
 // Fixed number of work chunks: reductions sum the chunks in order, so the
 // result does not depend on the number of threads.
 constexpr int kChunks = 64;
+
+// The kChunks chunks of a loop: on the pool when it pays (parallel), else here.
+void for_each_chunk(bool parallel, const std::function<void(int)>& fn) {
+  if (parallel)
+    parallel::for_chunks(kChunks, fn);
+  else
+    for (int c = 0; c < kChunks; ++c) fn(c);
+}
 
 // Second eigenvalue of a planar neighbourhood: at least this share of the total.
 constexpr double kMinSpread = 0.05;
@@ -283,49 +294,50 @@ void VoxelHashMap::ensure_normals(const std::vector<int>& indices, double radius
     }
   const std::vector<Eigen::Vector3d>& pts = *points_;
   const double r2 = radius_m * radius_m;
-#pragma omp parallel for schedule(dynamic, 64) if (todo_.size() > 512)
-  for (size_t k = 0; k < todo_.size(); ++k) {
-    const int i = todo_[k];
-    const Eigen::Vector3d& c = pts[i];
-    // The k nearest within the radius; moments about the query point (well
-    // conditioned: the offsets are small).
-    thread_local std::vector<std::pair<double, int>> near;
-    near.clear();
-    for_each_near_point(c, radius_m, [&](int j, const Eigen::Vector3d& p) {
-      const double d2 = (p - c).squaredNorm();
-      if (d2 <= r2) near.emplace_back(d2, j);
-    });
-    if (int(near.size()) > max_neighbours) {
-      std::nth_element(near.begin(), near.begin() + max_neighbours, near.end());
-      near.resize(max_neighbours);
-    }
-    Eigen::Vector3d sum = Eigen::Vector3d::Zero();
-    Eigen::Matrix3d sum2 = Eigen::Matrix3d::Zero();
-    const int count = int(near.size());
-    for (const auto& [d2, j] : near) {
-      const Eigen::Vector3d d = pts[j] - c;
-      sum += d;
-      sum2.noalias() += d * d.transpose();
-    }
-    uint8_t state = 2;
-    if (count >= min_neighbours) {
-      const Eigen::Vector3d mean = sum / count;
-      const Eigen::Matrix3d cov = sum2 / count - mean * mean.transpose();
-      Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es;
-      es.computeDirect(cov);
-      const Eigen::Vector3d ev = es.eigenvalues();  // ascending
-      const double total = ev.sum();
-      // Planar: thin across (surface variation λ0/Σλ small) and wide along
-      // two directions (λ1 not negligible: points along one scan ring are a
-      // line, whose smallest-eigenvalue direction is arbitrary).
-      if (total > 0 && ev(0) / total <= max_curvature && ev(1) >= kMinSpread * total) {
-        normals_[i] = es.eigenvectors().col(0).normalized();
-        centroids_[i] = c + mean;
-        state = 1;
+  parallel::for_range(todo_.size(), 256, [&](size_t begin, size_t end) {
+    for (size_t k = begin; k < end; ++k) {
+      const int i = todo_[k];
+      const Eigen::Vector3d& c = pts[i];
+      // The k nearest within the radius; moments about the query point (well
+      // conditioned: the offsets are small).
+      thread_local std::vector<std::pair<double, int>> near;
+      near.clear();
+      for_each_near_point(c, radius_m, [&](int j, const Eigen::Vector3d& p) {
+        const double d2 = (p - c).squaredNorm();
+        if (d2 <= r2) near.emplace_back(d2, j);
+      });
+      if (int(near.size()) > max_neighbours) {
+        std::nth_element(near.begin(), near.begin() + max_neighbours, near.end());
+        near.resize(max_neighbours);
       }
+      Eigen::Vector3d sum = Eigen::Vector3d::Zero();
+      Eigen::Matrix3d sum2 = Eigen::Matrix3d::Zero();
+      const int count = int(near.size());
+      for (const auto& [d2, j] : near) {
+        const Eigen::Vector3d d = pts[j] - c;
+        sum += d;
+        sum2.noalias() += d * d.transpose();
+      }
+      uint8_t state = 2;
+      if (count >= min_neighbours) {
+        const Eigen::Vector3d mean = sum / count;
+        const Eigen::Matrix3d cov = sum2 / count - mean * mean.transpose();
+        Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es;
+        es.computeDirect(cov);
+        const Eigen::Vector3d ev = es.eigenvalues();  // ascending
+        const double total = ev.sum();
+        // Planar: thin across (surface variation λ0/Σλ small) and wide along
+        // two directions (λ1 not negligible: points along one scan ring are a
+        // line, whose smallest-eigenvalue direction is arbitrary).
+        if (total > 0 && ev(0) / total <= max_curvature && ev(1) >= kMinSpread * total) {
+          normals_[i] = es.eigenvectors().col(0).normalized();
+          centroids_[i] = c + mean;
+          state = 1;
+        }
+      }
+      normal_state_[i] = state;
     }
-    normal_state_[i] = state;
-  }
+  });
 }
 
 // ---------------------------------------------------------------------------
@@ -424,11 +436,10 @@ IcpResult register_point_to_plane(const std::vector<Eigen::Vector3d>& source,
   // Nearest map point of every source point at T, normals for the matched.
   const bool parallel = n > 1024;  // below, threads cost more than they save
   auto associate = [&](const Eigen::Isometry3d& T) {
-#pragma omp parallel for schedule(dynamic, 4) if (parallel)
-    for (int c = 0; c < kChunks; ++c) {
+    for_each_chunk(parallel, [&](int c) {
       const size_t end = std::min(n, (c + 1) * chunk_len);
       for (size_t i = c * chunk_len; i < end; ++i) match[i] = target.nearest(T * source[i], max_d);
-    }
+    });
     target.ensure_normals(match, config.normal_radius_m, config.normal_min_neighbours,
                           config.normal_max_neighbours, config.normal_max_curvature);
   };
@@ -437,8 +448,7 @@ IcpResult register_point_to_plane(const std::vector<Eigen::Vector3d>& source,
   // Censi's Σ_i B_i Σ_z B_iᵀ.
   auto linearize = [&](const Eigen::Isometry3d& T, bool censi) {
     const Eigen::Matrix3d R = T.linear();
-#pragma omp parallel for schedule(dynamic, 4) if (parallel)
-    for (int c = 0; c < kChunks; ++c) {
+    for_each_chunk(parallel, [&](int c) {
       Accumulator& acc = chunks[c];
       acc.clear();
       const size_t end = std::min(n, (c + 1) * chunk_len);
@@ -467,7 +477,7 @@ IcpResult register_point_to_plane(const std::vector<Eigen::Vector3d>& source,
           acc.M.noalias() += (w * w) * (Bp * Sp * Bp.transpose() + Bm * Sm * Bm.transpose());
         }
       }
-    }
+    });
     return sum_chunks(chunks);
   };
 

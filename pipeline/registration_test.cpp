@@ -12,6 +12,7 @@
 #include <random>
 
 #include "io/pcd.hpp"
+#include "pipeline/parallel.hpp"
 #include "pipeline/registration_test_scene.hpp"
 #include "tests/testing.hpp"
 
@@ -274,10 +275,13 @@ TEST(Icp, ThreadCountDoesNotChangeTheResult) {
   map2.build(target, 1.0);
   const int threads = omp_get_max_threads();
   omp_set_num_threads(1);
+  parallel::set_threads(1);
   const IcpResult a = register_point_to_plane(source, map1, Eigen::Isometry3d::Identity(), {}, {});
   omp_set_num_threads(std::max(2, threads));
+  parallel::set_threads(std::max(2, threads));
   const IcpResult b = register_point_to_plane(source, map2, Eigen::Isometry3d::Identity(), {}, {});
   omp_set_num_threads(threads);
+  parallel::set_threads(1);
   EXPECT_EQ(a.iterations, b.iterations);
   EXPECT_EQ(a.T_target_source.matrix(), b.T_target_source.matrix());
   EXPECT_EQ(a.covariance, b.covariance);

@@ -11,6 +11,7 @@
 #include "pipeline/errors.hpp"
 #include "pipeline/files.hpp"
 #include "pipeline/log.hpp"
+#include "pipeline/parallel.hpp"
 
 #ifndef GROUNDSLAM_CONFIG_DIR
 #define GROUNDSLAM_CONFIG_DIR "config"
@@ -114,6 +115,7 @@ int run_stage(int argc, char** argv, const StageSpec& spec, const ConfigHooks& h
     }
     ctx.threads = threads > 0 ? threads : omp_get_num_procs();
     omp_set_num_threads(ctx.threads);
+    parallel::set_threads(ctx.threads);  // the ICP's loops (pipeline/parallel.hpp)
 
     fs::path qa_path;
     if (spec.needs_work) {

@@ -9,6 +9,7 @@
 #include <stdexcept>
 
 #include "pipeline/errors.hpp"
+#include "pipeline/parallel.hpp"
 
 namespace gs {
 
@@ -75,19 +76,20 @@ void SlidingMap::move(const Eigen::Isometry3d& T_new_old, const Matrix6d& cov_xi
   const Eigen::Matrix3d S_ww = cov_xi.topLeftCorner<3, 3>(), S_wv = cov_xi.topRightCorner<3, 3>(),
                         S_vv = cov_xi.bottomRightCorner<3, 3>();
   const long n = long(points_.size());
-#pragma omp parallel for schedule(static) if (n > 4096)
-  for (long i = 0; i < n; ++i) {
-    const Eigen::Vector3d p = points_[i];
-    // J_ξ Σ_ξ J_ξᵀ = R K Σ_ξ Kᵀ Rᵀ with K = [-[p]×, I]:
-    //   K Σ Kᵀ = P S_ww Pᵀ - P S_wv - S_vw Pᵀ + S_vv, P = [p]×
-    const Eigen::Matrix3d P = hat(p);
-    const Eigen::Matrix3d PSwv = P * S_wv;
-    const Eigen::Matrix3d K = P * S_ww * P.transpose() - PSwv - PSwv.transpose() + S_vv;
-    // eq. (6): Σ_p' = J_R Σ_R J_Rᵀ + J_p Σ_p J_pᵀ + Σ_t (J Σ Jᵀ, J_p = R)
-    covariances_[i] = R * (covariances_[i] + K) * R.transpose();
-    // eq. (5): p' = R p + t
-    points_[i] = R * p + t;
-  }
+  parallel::for_range(size_t(n), 2048, [&](size_t begin, size_t end) {
+    for (long i = long(begin); i < long(end); ++i) {
+      const Eigen::Vector3d p = points_[i];
+      // J_ξ Σ_ξ J_ξᵀ = R K Σ_ξ Kᵀ Rᵀ with K = [-[p]×, I]:
+      //   K Σ Kᵀ = P S_ww Pᵀ - P S_wv - S_vw Pᵀ + S_vv, P = [p]×
+      const Eigen::Matrix3d P = hat(p);
+      const Eigen::Matrix3d PSwv = P * S_wv;
+      const Eigen::Matrix3d K = P * S_ww * P.transpose() - PSwv - PSwv.transpose() + S_vv;
+      // eq. (6): Σ_p' = J_R Σ_R J_Rᵀ + J_p Σ_p J_pᵀ + Σ_t (J Σ Jᵀ, J_p = R)
+      covariances_[i] = R * (covariances_[i] + K) * R.transpose();
+      // eq. (5): p' = R p + t
+      points_[i] = R * p + t;
+    }
+  });
   // A rigid motion: the index's normals move with the points.
   from_.resize(points_.size());
   std::iota(from_.begin(), from_.end(), 0);
@@ -125,17 +127,18 @@ MaintenanceStats SlidingMap::maintain(const std::vector<Eigen::Vector3d>& scan,
 
   // Step 1: association of the registered scan points with the map.
   match_.assign(scan.size(), -1);
-#pragma omp parallel for schedule(dynamic, 256) if (n > 2048)
-  for (long i = 0; i < n; ++i) {
-    const int j = index_.nearest(scan[i], search_m);
-    if (j < 0) continue;
-    if (mahalanobis) {
-      const Eigen::Vector3d d = scan[i] - points_[j];
-      const Eigen::Matrix3d S = scan_cov[i] + covariances_[j];
-      if (d.dot(S.ldlt().solve(d)) > config_.association_chi2) continue;
+  parallel::for_range(size_t(n), 1024, [&](size_t begin, size_t end) {
+    for (long i = long(begin); i < long(end); ++i) {
+      const int j = index_.nearest(scan[i], search_m);
+      if (j < 0) continue;
+      if (mahalanobis) {
+        const Eigen::Vector3d d = scan[i] - points_[j];
+        const Eigen::Matrix3d S = scan_cov[i] + covariances_[j];
+        if (d.dot(S.ldlt().solve(d)) > config_.association_chi2) continue;
+      }
+      match_[i] = j;
     }
-    match_[i] = j;
-  }
+  });
 
   // Step 2: associated map points take their observation's covariance (in
   // scan order: the last observation of a map point wins, deterministically).
