@@ -34,7 +34,7 @@ help:
 	@echo "  make map-only    make map without the build step"
 	@echo "  make maps        map every session under SESSIONS=DIR into OUT=DIR (ENGINE=local: -j parallel, -k past failures)"
 	@echo "  make maps-only   make maps without the build step"
-	@echo "  make bench       odometry speed and memory (BENCH_PRESET=garage|garage-small)"
+	@echo "  make bench       speed and memory: the odometry's variants, the whole chain per stage, threads under load (bench/)"
 	@echo "  make ablation    the paper's four variants on SESSION into WORK (WORK/ablation.md)"
 	@echo "  make matrix      the scenario matrix: simulated cases through the chain and evaluate (bench/matrix.md, .json)"
 	@echo "  make map ... SET=calibrate.enabled=true   with the LiDAR calibrated from the floors (groundslam-calibrate, before assemble-map)"
@@ -54,7 +54,8 @@ help:
 	@echo "  THREADS=N        threads per stage (default: all cores)"
 	@echo "  LOG_LEVEL=L      the stages' log level: debug | info | warn | error | quiet (default info)"
 	@echo "  DEMO=DIR         make demo's folder (default demo/)"
-	@echo "  BENCH_PRESET=P   make bench's simulated preset (default garage)"
+	@echo "  BENCH_PRESET=P   make bench's simulated preset (default garage); BENCH_SESSION=DIR a recorded one instead"
+	@echo "  BENCH=\"odometry chain threads\"  make bench's parts (default all three); BENCH_JOBS=N make -jN for the chain's floors"
 	@echo "  MATRIX_CASES=L   make matrix: the cases to run (default every case); MATRIX_OUT=DIR (default bench/); MATRIX_SET=\"s.k=v ...\" on every case"
 
 deps:
@@ -133,8 +134,16 @@ maps-chain: $(if $(filter maps,$(MAKECMDGOALS)),build)
 # Benchmarks (speed and memory are measured here, never in timed tests).
 # BENCH_PRESET=garage-small for a quick run.
 BENCH_PRESET ?= garage
+# Three parts, each alone with BENCH=odometry|chain|threads: the odometry's
+# variants (bench/odometry.json), the whole chain stage by stage
+# (bench/chain.json, .md; BENCH_JOBS=2 for make -j2 over floors) and the
+# odometry under a competing load at every thread count (bench/threads.json, .md).
+BENCH ?= odometry chain threads
+BENCH_JOBS ?= 1
 bench: build
-	scripts/bench-odometry $(BIN) $(abspath $(BUILD))/bench-cache $(ROOT)/bench/odometry.json $(BENCH_PRESET)
+	$(if $(filter odometry,$(BENCH)),scripts/bench-odometry $(BIN) $(abspath $(BUILD))/bench-cache $(ROOT)/bench/odometry.json $(BENCH_PRESET))
+	$(if $(filter chain,$(BENCH)),BENCH_JOBS=$(BENCH_JOBS) scripts/bench-chain $(BIN) $(abspath $(BUILD))/bench-cache $(ROOT)/bench $(BENCH_PRESET))
+	$(if $(filter threads,$(BENCH)),scripts/bench-threads $(BIN) $(abspath $(BUILD))/bench-cache $(ROOT)/bench/threads.json $(BENCH_PRESET))
 
 # The paper's four variants on one session (WORK/ablation.md, Tables I–IV).
 ablation: build
