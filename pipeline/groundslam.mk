@@ -87,12 +87,12 @@ reads.deskew :=
 reads.odometry := deskew
 reads.keyframe-export := deskew odometry
 reads.ground-fit := keyframe-export
-reads.associate := keyframe-export ground-fit
+reads.associate := deskew keyframe-export ground-fit
 reads.optimize := keyframe-export associate
 reads.loop-close := keyframe-export associate optimize
 reads.calibrate := deskew odometry optimize loop-close
 reads.assemble-map := deskew odometry optimize loop-close associate calibrate
-reads.evaluate := odometry optimize loop-close
+reads.evaluate := deskew odometry optimize loop-close
 reads.report := $(CHAIN) evaluate
 
 # What a stage cannot run without (a subset of what it reads).
