@@ -24,10 +24,22 @@
 // d² = rᵀ S⁻¹ r ≤ χ²₂(p): the prior passes. Otherwise the σ of the prior's
 // own terms (σ_a, σ_b, σ_j) is scaled by the smallest k ≤ max_inflation that
 // makes it pass: the prior enters with σ·k (inflated); no such k: dropped.
-// The worse of the two tests decides. When more than max_dropped_share of
-// the priors are dropped (of those the level floors tested, when any were)
-// the EKF is not trusted at all and every prior is dropped: the graph is
-// then the paper's eq. (19) graph.
+// The worse of the two tests decides.
+//
+// The run's test of the EKF's claimed σ: an offset constant over the run
+// passes every relative window by construction, and one of 3–4 claimed σ
+// passes each absolute window too (1° against 0.27° claimed and 0.2° of
+// floor: d² ≈ 9 < χ²₂(0.999) = 13.8), yet a filter that far off at every
+// floor is not what it claims. The absolute statistic of M disjoint blocks
+// of key-frames (the window's width each, no key-frame shared) adds up to
+//   D(k) = Σ_m d²_m(k) ~ χ²_2M   when σ·k is right.
+// D(1) ≤ χ²_2M(p): the claim holds. Otherwise the scale the floors support,
+// D(k̂) = 2M (its expectation, a moment estimate as a filter's NIS
+// inflation), is the least σ scale of every prior (reason "run"); k̂ >
+// max_inflation: the EKF is not trusted. Not trusted either when more than
+// max_dropped_share of the priors are dropped (of those the level floors
+// tested, when any were). Not trusted: every prior is dropped, and the
+// graph is the paper's eq. (19) graph.
 #pragma once
 
 #include <Eigen/Core>
