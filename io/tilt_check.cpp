@@ -24,7 +24,6 @@ json tilt_check_json(const TiltCheck& c) {
               {"run_windows", c.run_windows},
               {"run_chi2", c.run_chi2},
               {"run_threshold_chi2", c.run_threshold_chi2},
-              {"run_sigma_scale", c.run_sigma_scale},
               {"priors", int(c.keyframes.size())},
               {"passed", c.count("pass")},
               {"inflated", c.count("inflated")},
@@ -56,7 +55,6 @@ TiltCheck read_tilt_check(const fs::path& file) {
     c.run_windows = json_int(doc, "run_windows", file, "tilt check", 0);
     c.run_chi2 = doc.at("run_chi2").get<double>();
     c.run_threshold_chi2 = doc.at("run_threshold_chi2").get<double>();
-    c.run_sigma_scale = doc.at("run_sigma_scale").get<double>();
     for (const json& k : doc.at("keyframes")) {
       TiltVerdict v;
       v.keyframe = json_int(k, "id", file, "tilt verdict", 0);

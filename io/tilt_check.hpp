@@ -6,7 +6,7 @@
 //
 //   {"schema": "groundslam.tilt_check", "version": 1, "checked", "trusted",
 //    "threshold_chi2", "max_inflation", "run_windows", "run_chi2", "run_threshold_chi2",
-//    "run_sigma_scale", "priors", "passed", "inflated", "dropped",
+//    "priors", "passed", "inflated", "dropped",
 //    "keyframes": [{"id", "verdict": "pass|inflated|dropped", "sigma_scale",
 //                   "reason", "chi2_relative", "chi2_absolute", "level_fits"}]}
 #pragma once
@@ -25,10 +25,9 @@ struct TiltVerdict {
   std::string verdict = "pass";  // pass | inflated | dropped
   double sigma_scale = 1.0;      // the prior enters with its σ times this (1 when passed)
   // Why: "" (passed), "relative" (its tilt change against the odometry's),
-  // "absolute" (its tilt against the level floors' fitted normals), "run"
-  // (inflated by the whole run's test of the EKF's σ against the level
-  // floors), "not trusted" (the run's test failed beyond inflation, or too
-  // many priors of the run dropped), "unchecked" (check off).
+  // "absolute" (its tilt against the level floors' fitted normals), "not
+  // trusted" (the run's test against the level floors failed, or too many
+  // priors of the run dropped), "unchecked" (check off).
   std::string reason;
   double chi2_relative = -1.0;  // the window's statistic (2 dof) at scale 1, -1 when not tested
   double chi2_absolute = -1.0;  // likewise
@@ -45,7 +44,6 @@ struct TiltCheck {
   int run_windows = 0;             // blocks with level-floor fits (0: no run test)
   double run_chi2 = -1.0;          // Σ d² at the claimed σ, -1 when not tested
   double run_threshold_chi2 = -1.0;  // χ²_{2·run_windows} at the check's probability, -1 when not tested
-  double run_sigma_scale = 1.0;    // the least σ scale of every prior (1: the claim holds), -1: beyond max_inflation, not trusted
   std::vector<TiltVerdict> keyframes;  // one per key-frame with a prior, in key-frame order
   int count(const std::string& verdict) const;
 };

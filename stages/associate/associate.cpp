@@ -443,11 +443,9 @@ json tilt_check_summary(const io::TiltCheck& c) {
           {"dropped_relative", count("dropped", "relative")},
           {"dropped_absolute", count("dropped", "absolute")},
           {"dropped_not_trusted", count("dropped", "not trusted")},
-          {"inflated_run", count("inflated", "run")},
           {"run_windows", c.run_windows},
           {"run_chi2", c.run_chi2},
           {"run_threshold_chi2", c.run_threshold_chi2},
-          {"run_sigma_scale", c.run_sigma_scale},
           {"rejected_share", priors ? double(dropped) / priors : 0.0}};
 }
 }  // namespace
@@ -486,10 +484,10 @@ Association run(const AssociateConfig& config, StageContext& ctx) {
                   "deskew_prediction_rejected): the same EKF's tilt priors are all dropped, the graph is the paper's");
     }
     if (config.level_with_tilt) tilts = io::apply_tilt_check(priors, check);
-    if (!check.trusted && !rejected && check.run_sigma_scale < 0) {
+    if (!check.trusted && !rejected && check.run_chi2 > check.run_threshold_chi2) {
       ctx.qa.warn(strf("the deskew EKF's tilt disagrees with the level floors over the run (sum of chi2 %.1f over %d "
-                       "blocks > %.1f even with its sigma x%.1f): every tilt prior dropped, the graph is the paper's",
-                       check.run_chi2, check.run_windows, check.run_threshold_chi2, check.max_inflation));
+                       "blocks > %.1f): every tilt prior dropped, the graph is the paper's",
+                       check.run_chi2, check.run_windows, check.run_threshold_chi2));
     } else if (!check.trusted && !rejected) {
       const json q = tilt_check_summary(check);
       ctx.qa.warn(strf("the deskew EKF's tilt disagrees with the LiDAR (%d of %zu priors failed the check): every "
@@ -505,10 +503,10 @@ Association run(const AssociateConfig& config, StageContext& ctx) {
   ctx.qa.count("tilt_priors_passed", double(check.count("pass")));
   ctx.qa.count("tilt_priors_inflated", double(check.count("inflated")));
   ctx.qa.count("tilt_priors_dropped", double(check.count("dropped")));
-  log::info(strf("tilt priors: %d passed, %d inflated, %d dropped%s; run test %.1f / %.1f over %d blocks, sigma x%.2f",
+  log::info(strf("tilt priors: %d passed, %d inflated, %d dropped%s; run test %.1f / %.1f over %d blocks",
                  check.count("pass"), check.count("inflated"), check.count("dropped"),
                  check.trusted ? "" : " (EKF not trusted)", check.run_chi2, check.run_threshold_chi2,
-                 check.run_windows, check.run_sigma_scale));
+                 check.run_windows));
 
   bool levelled = false;
   if (!tilts.empty()) kfs = level_keyframes(kfs, tilts), levelled = true;

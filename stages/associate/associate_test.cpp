@@ -380,9 +380,8 @@ TEST(TiltCheck, ARollOffsetIsDroppedAndTheEkfNotTrusted) {
 
 // The same 1.5° offset from an EKF that claims 0.4° (consumer grade): each
 // absolute window alone passes it (d² ≈ 2.25 / (0.4² + 0.2²) ≈ 11 <
-// χ²₂(0.999) = 13.8), the run's sum over disjoint blocks does not, and the
-// σ scale the floors support (≈ 2.6) is beyond max_inflation: not trusted,
-// every prior dropped. The same claim without the offset holds. 60 m of
+// χ²₂(0.999) = 13.8), the run's sum over disjoint blocks does not: not
+// trusted, every prior dropped. The same claim without the offset holds. 60 m of
 // level floor: 6 blocks of 11 key-frames.
 TEST(TiltCheck, AnOffsetUnderEachWindowsThresholdFailsTheRunsTest) {
   const Profile level{[](double) { return 0.0; }, [](double) { return 0.0; }};
@@ -398,7 +397,6 @@ TEST(TiltCheck, AnOffsetUnderEachWindowsThresholdFailsTheRunsTest) {
   EXPECT_LT(windows_over, tested / 4);  // the windows alone would let most of it in
   EXPECT_GE(check.run_windows, 3);
   EXPECT_GT(check.run_chi2, check.run_threshold_chi2);
-  EXPECT_EQ(check.run_sigma_scale, -1.0);
   EXPECT_FALSE(check.trusted);
   EXPECT_EQ(check.count("dropped"), int(priors.size()));
   EXPECT_TRUE(io::apply_tilt_check(priors, check).empty());
@@ -406,7 +404,6 @@ TEST(TiltCheck, AnOffsetUnderEachWindowsThresholdFailsTheRunsTest) {
   const io::TiltCheck honest = check_tilts(c.kfs, ekf_priors(c, 0.0, kNoPitchError, 0.4), fits, config);
   EXPECT_TRUE(honest.trusted);
   EXPECT_LE(honest.run_chi2, honest.run_threshold_chi2);
-  EXPECT_EQ(honest.run_sigma_scale, 1.0);
   EXPECT_EQ(honest.count("pass"), int(priors.size()));
 }
 

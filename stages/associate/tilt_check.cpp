@@ -36,12 +36,12 @@ struct Window {
     const Eigen::Matrix2d S = S_other + k * k * S_prior;
     return r.dot(S.ldlt().solve(r));
   }
-  // The smallest scale in [k_min, k_max] that passes (bisection: d² falls
-  // with k), or nullopt when even k_max does not.
-  std::optional<double> scale(double threshold, double k_min, double k_max) const {
-    if (chi2(k_min) <= threshold) return k_min;
+  // The smallest scale in [1, k_max] that passes (bisection: d² falls with
+  // k), or nullopt when even k_max does not.
+  std::optional<double> scale(double threshold, double k_max) const {
+    if (chi2(1.0) <= threshold) return 1.0;
     if (chi2(k_max) > threshold) return std::nullopt;
-    double lo = k_min, hi = k_max;
+    double lo = 1.0, hi = k_max;
     for (int i = 0; i < 40; ++i) {
       const double mid = 0.5 * (lo + hi);
       (chi2(mid) <= threshold ? hi : lo) = mid;
@@ -70,14 +70,6 @@ double chi2_quantile_even(int m, double p) {
     (cdf(mid) < p ? lo : hi) = mid;
   }
   return hi;
-}
-
-// The run's absolute windows together: D(k) = Σ_m d²_m(k) over windows that
-// share no key-frame, χ² with 2M dof when the priors' σ times k is right.
-double run_chi2(const std::vector<Window>& windows, double k) {
-  double d2 = 0.0;
-  for (const Window& w : windows) d2 += w.chi2(k);
-  return d2;
 }
 
 }  // namespace
@@ -166,15 +158,9 @@ io::TiltCheck check_tilts(const io::Keyframes& kfs, const std::vector<pose_graph
     return w;
   };
 
-  // The run's test of the EKF's claimed σ: the absolute windows of a
-  // partition of the key-frames into blocks of the window's width (no
-  // key-frame shared, so their d² add up to χ²_2M under the claim). A
-  // constant offset passes every relative window by construction and may
-  // stay under each absolute window's threshold (1° against 0.27° claimed
-  // and 0.2° of floor: d² ≈ 9 < χ²₂(0.999) = 13.8), but not the run's sum.
-  // Rejected: the σ scale the floors support, D(k̂) = 2M (its expectation;
-  // a moment estimate, as a filter's NIS inflation), is the least every
-  // prior enters with; more than max_inflation: not trusted.
+  // The run's test of the EKF's claimed σ (tilt_check.hpp): the absolute
+  // windows of a partition of the key-frames into blocks of the window's
+  // width, no key-frame shared, their d² summed: χ²_2M under the claim.
   std::vector<Window> blocks;
   if (!prior.empty()) {
     const int width = 2 * half + 1;
@@ -184,38 +170,23 @@ io::TiltCheck check_tilts(const io::Keyframes& kfs, const std::vector<pose_graph
     }
   }
   out.run_windows = int(blocks.size());
-  double run_scale = 1.0;
-  bool run_rejected = false;
+  bool run_failed = false;
   if (!blocks.empty()) {
-    const int M = int(blocks.size());
-    out.run_chi2 = run_chi2(blocks, 1.0);
-    out.run_threshold_chi2 = chi2_quantile_even(M, config.tilt_check_probability);
-    if (out.run_chi2 > out.run_threshold_chi2) {
-      const double k_max = config.tilt_check_max_inflation;
-      if (run_chi2(blocks, k_max) > 2.0 * M) {
-        run_rejected = true;
-      } else {
-        double lo = 1.0, hi = k_max;
-        for (int i = 0; i < 40; ++i) {
-          const double mid = 0.5 * (lo + hi);
-          (run_chi2(blocks, mid) <= 2.0 * M ? hi : lo) = mid;
-        }
-        run_scale = hi;
-      }
-    }
+    out.run_chi2 = 0.0;
+    for (const Window& w : blocks) out.run_chi2 += w.chi2(1.0);
+    out.run_threshold_chi2 = chi2_quantile_even(out.run_windows, config.tilt_check_probability);
+    run_failed = out.run_chi2 > out.run_threshold_chi2;
   }
-  out.run_sigma_scale = run_rejected ? -1.0 : run_scale;
 
   for (const auto& [k, o] : prior) {
     io::TiltVerdict v;
     v.keyframe = k;
-    double scale = run_scale;
+    double scale = 1.0;
     bool dropped = false;
-    if (run_scale > 1.0) v.reason = "run";
     auto judge = [&](const std::optional<Window>& w, const char* name, double* chi2) {
       if (!w) return;
       *chi2 = w->chi2(1.0);
-      const std::optional<double> s = w->scale(out.threshold_chi2, run_scale, config.tilt_check_max_inflation);
+      const std::optional<double> s = w->scale(out.threshold_chi2, config.tilt_check_max_inflation);
       if (!s) {
         if (!dropped) v.reason = name;
         dropped = true;
@@ -241,7 +212,7 @@ io::TiltCheck check_tilts(const io::Keyframes& kfs, const std::vector<pose_graph
   const double share = tested > 0 ? double(tested_dropped) / tested
                                   : out.keyframes.empty() ? 0.0
                                                           : double(out.count("dropped")) / double(out.keyframes.size());
-  if (run_rejected || share > config.tilt_check_max_dropped_share) {
+  if (run_failed || share > config.tilt_check_max_dropped_share) {
     out.trusted = false;
     for (io::TiltVerdict& v : out.keyframes)
       if (v.verdict != "dropped") v.verdict = "dropped", v.sigma_scale = 1.0, v.reason = "not trusted";

@@ -32,14 +32,16 @@
 // floor: d² ≈ 9 < χ²₂(0.999) = 13.8), yet a filter that far off at every
 // floor is not what it claims. The absolute statistic of M disjoint blocks
 // of key-frames (the window's width each, no key-frame shared) adds up to
-//   D(k) = Σ_m d²_m(k) ~ χ²_2M   when σ·k is right.
-// D(1) ≤ χ²_2M(p): the claim holds. Otherwise the scale the floors support,
-// D(k̂) = 2M (its expectation, a moment estimate as a filter's NIS
-// inflation), is the least σ scale of every prior (reason "run"); k̂ >
-// max_inflation: the EKF is not trusted. Not trusted either when more than
-// max_dropped_share of the priors are dropped (of those the level floors
-// tested, when any were). Not trusted: every prior is dropped, and the
-// graph is the paper's eq. (19) graph.
+//   D = Σ_m d²_m ~ χ²_2M   when the claimed σ is right.
+// D ≤ χ²_2M(p): the claim holds. Otherwise the EKF is not trusted: the sum
+// cannot tell a σ claimed too small from an error the blocks share (an
+// offset, a bias), and the graph, taking each key-frame's prior as
+// independent, follows a shared error whatever σ scale the priors get
+// (measured: small16-moving-consumer's priors at 2× σ still cost Ground-Odom
+// 0.021 → 0.078 m). Not trusted either when more than max_dropped_share of
+// the priors are dropped (of those the level floors tested, when any were).
+// Not trusted: every prior is dropped, and the graph is the paper's eq. (19)
+// graph.
 #pragma once
 
 #include <Eigen/Core>
