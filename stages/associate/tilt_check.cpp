@@ -55,13 +55,15 @@ Eigen::Matrix3d tangent_projector(const Eigen::Vector3d& u) {
 }
 
 // Quantile of χ² with an even number of degrees of freedom 2m at
-// probability p: P(χ²_2m ≤ x) = 1 − e^{−x/2} Σ_{i<m} (x/2)^i / i! (closed
-// form for even dof), inverted by bisection.
+// probability p: P(χ²_2m ≤ x) = 1 − Σ_{i<m} e^{−λ} λ^i / i!, λ = x/2 (closed
+// form for even dof; the terms in logs, any m), inverted by bisection.
 double chi2_quantile_even(int m, double p) {
   auto cdf = [m](double x) {
-    double term = 1.0, sum = 0.0;
-    for (int i = 0; i < m; ++i) sum += term, term *= 0.5 * x / (i + 1);
-    return 1.0 - std::exp(-0.5 * x) * sum;
+    const double lambda = 0.5 * x;
+    if (lambda <= 0) return 0.0;
+    double sum = 0.0;
+    for (int i = 0; i < m; ++i) sum += std::exp(i * std::log(lambda) - lambda - std::lgamma(i + 1.0));
+    return 1.0 - sum;
   };
   double lo = 0.0, hi = 2.0 * m + 10.0;
   while (cdf(hi) < p) hi *= 2.0;
