@@ -54,6 +54,26 @@ Eigen::Matrix3d tangent_projector(const Eigen::Vector3d& u) {
   return Eigen::Matrix3d::Identity() - u * u.transpose();
 }
 
+// Quantile of χ² with an even number of degrees of freedom 2m at
+// probability p: P(χ²_2m ≤ x) = 1 − Σ_{i<m} e^{−λ} λ^i / i!, λ = x/2 (closed
+// form for even dof; the terms in logs, any m), inverted by bisection.
+double chi2_quantile_even(int m, double p) {
+  auto cdf = [m](double x) {
+    const double lambda = 0.5 * x;
+    if (lambda <= 0) return 0.0;
+    double sum = 0.0;
+    for (int i = 0; i < m; ++i) sum += std::exp(i * std::log(lambda) - lambda - std::lgamma(i + 1.0));
+    return 1.0 - sum;
+  };
+  double lo = 0.0, hi = 2.0 * m + 10.0;
+  while (cdf(hi) < p) hi *= 2.0;
+  for (int i = 0; i < 100; ++i) {
+    const double mid = 0.5 * (lo + hi);
+    (cdf(mid) < p ? lo : hi) = mid;
+  }
+  return hi;
+}
+
 }  // namespace
 
 std::vector<LevelFit> level_fits(const Association& a, const AssociateConfig& config) {
@@ -116,14 +136,14 @@ io::TiltCheck check_tilts(const io::Keyframes& kfs, const std::vector<pose_graph
                 (pa.sigma_rad * pa.sigma_rad * tangent_projector(p) + pb.sigma_rad * pb.sigma_rad * tangent_projector(pb.up_kf)) * B;
     return w;
   };
-  // absolute: the window's level-floor fits at key-frames with priors.
-  auto absolute = [&](int k, int* n) -> std::optional<Window> {
+  // absolute: the level-floor fits of key-frames lo..hi with priors.
+  auto absolute = [&](int lo, int hi, int* n) -> std::optional<Window> {
     Window w;
     Eigen::Matrix2d fit_cov = Eigen::Matrix2d::Zero();
     double prior_var = 0;
     *n = 0;
     for (const LevelFit& f : fits) {
-      if (f.keyframe < k - half || f.keyframe > k + half || !prior.count(f.keyframe)) continue;
+      if (f.keyframe < lo || f.keyframe > hi || !prior.count(f.keyframe)) continue;
       const pose_graph::TiltObservation& o = *prior.at(f.keyframe);
       const Eigen::Vector3d n_up = f.normal_kf.dot(o.up_kf) < 0 ? Eigen::Vector3d(-f.normal_kf) : f.normal_kf;
       const Eigen::Matrix<double, 3, 2> B = tangent_basis(o.up_kf);
@@ -139,6 +159,26 @@ io::TiltCheck check_tilts(const io::Keyframes& kfs, const std::vector<pose_graph
     w.S_prior = prior_var / N * Eigen::Matrix2d::Identity();
     return w;
   };
+
+  // The run's test of the EKF's claimed σ (tilt_check.hpp): the absolute
+  // windows of a partition of the key-frames into blocks of the window's
+  // width, no key-frame shared, their d² summed: χ²_2M under the claim.
+  std::vector<Window> blocks;
+  if (!prior.empty()) {
+    const int width = 2 * half + 1;
+    for (int lo = prior.begin()->first; lo <= prior.rbegin()->first; lo += width) {
+      int n = 0;
+      if (const std::optional<Window> w = absolute(lo, lo + width - 1, &n)) blocks.push_back(*w);
+    }
+  }
+  out.run_windows = int(blocks.size());
+  bool run_failed = false;
+  if (!blocks.empty()) {
+    out.run_chi2 = 0.0;
+    for (const Window& w : blocks) out.run_chi2 += w.chi2(1.0);
+    out.run_threshold_chi2 = chi2_quantile_even(out.run_windows, config.tilt_check_probability);
+    run_failed = out.run_chi2 > out.run_threshold_chi2;
+  }
 
   for (const auto& [k, o] : prior) {
     io::TiltVerdict v;
@@ -158,7 +198,7 @@ io::TiltCheck check_tilts(const io::Keyframes& kfs, const std::vector<pose_graph
       }
     };
     judge(relative(k), "relative", &v.chi2_relative);
-    judge(absolute(k, &v.level_fits), "absolute", &v.chi2_absolute);
+    judge(absolute(k - half, k + half, &v.level_fits), "absolute", &v.chi2_absolute);
     v.verdict = dropped ? "dropped" : scale > 1.0 ? "inflated" : "pass";
     v.sigma_scale = dropped ? 1.0 : scale;
     if (v.verdict == "pass") v.reason.clear();
@@ -174,7 +214,7 @@ io::TiltCheck check_tilts(const io::Keyframes& kfs, const std::vector<pose_graph
   const double share = tested > 0 ? double(tested_dropped) / tested
                                   : out.keyframes.empty() ? 0.0
                                                           : double(out.count("dropped")) / double(out.keyframes.size());
-  if (share > config.tilt_check_max_dropped_share) {
+  if (run_failed || share > config.tilt_check_max_dropped_share) {
     out.trusted = false;
     for (io::TiltVerdict& v : out.keyframes)
       if (v.verdict != "dropped") v.verdict = "dropped", v.sigma_scale = 1.0, v.reason = "not trusted";

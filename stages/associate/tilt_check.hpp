@@ -24,10 +24,24 @@
 // d² = rᵀ S⁻¹ r ≤ χ²₂(p): the prior passes. Otherwise the σ of the prior's
 // own terms (σ_a, σ_b, σ_j) is scaled by the smallest k ≤ max_inflation that
 // makes it pass: the prior enters with σ·k (inflated); no such k: dropped.
-// The worse of the two tests decides. When more than max_dropped_share of
-// the priors are dropped (of those the level floors tested, when any were)
-// the EKF is not trusted at all and every prior is dropped: the graph is
-// then the paper's eq. (19) graph.
+// The worse of the two tests decides.
+//
+// The run's test of the EKF's claimed σ: an offset constant over the run
+// passes every relative window by construction, and one of 3–4 claimed σ
+// passes each absolute window too (1° against 0.27° claimed and 0.2° of
+// floor: d² ≈ 9 < χ²₂(0.999) = 13.8), yet a filter that far off at every
+// floor is not what it claims. The absolute statistic of M disjoint blocks
+// of key-frames (the window's width each, no key-frame shared) adds up to
+//   D = Σ_m d²_m ~ χ²_2M   when the claimed σ is right.
+// D ≤ χ²_2M(p): the claim holds. Otherwise the EKF is not trusted: the sum
+// cannot tell a σ claimed too small from an error the blocks share (an
+// offset, a bias), and the graph, taking each key-frame's prior as
+// independent, follows a shared error whatever σ scale the priors get
+// (measured: small16-moving-consumer's priors at 2× σ still cost Ground-Odom
+// 0.021 → 0.078 m). Not trusted either when more than max_dropped_share of
+// the priors are dropped (of those the level floors tested, when any were).
+// Not trusted: every prior is dropped, and the graph is the paper's eq. (19)
+// graph.
 #pragma once
 
 #include <Eigen/Core>
