@@ -269,6 +269,7 @@ loop-close:
   candidate_stride: 3  # at most one candidate per this many consecutive key-frames
   voxel_m: 0.25  # local maps downsampled to this voxel before ICP [m]
   coarse_correspondence_m: 3.0  # first ICP pass: matches up to this far [m]
+  coarse_voxel_m: 0.0  # first ICP pass on the source local map downsampled to this voxel (faster, may change a decision); 0: the whole map [m]
   icp:  # the fine ICP pass
     max_iterations: 50  # Gauss-Newton iterations at most
     max_correspondence_distance_m: 1.0  # nearest map point farther away: no match [m]

@@ -3,7 +3,7 @@
 #include <Eigen/Eigenvalues>
 #include <algorithm>
 #include <cmath>
-#include <map>
+#include <exception>
 
 #include "io/json_artifact.hpp"
 #include "io/keyframes.hpp"
@@ -33,6 +33,7 @@ void LoopCloseConfig::validate() const {
   require(candidate_stride >= 1, "candidate_stride must be >= 1");
   require(voxel_m > 0, "voxel_m must be > 0");
   require(coarse_correspondence_m > 0, "coarse_correspondence_m must be > 0");
+  require(coarse_voxel_m >= 0, "coarse_voxel_m must be >= 0");
   require(min_fitness >= 0 && min_fitness <= 1, "min_fitness must be in [0, 1]");
   require(min_overlap >= 0 && min_overlap <= 1, "min_overlap must be in [0, 1]");
   require(overlap_distance_m > 0, "overlap_distance_m must be > 0");
@@ -110,12 +111,23 @@ Verification verify_candidate(const std::vector<Eigen::Vector3d>& from_map, cons
     return v;
   }
   const PointNoise noise{config.range_sigma_m, config.angle_sigma_rad};
-  VoxelHashMap target;
-  target.build(from_map, std::max(config.icp.normal_radius_m, config.voxel_m));
   IcpConfig coarse = config.icp;
   coarse.max_correspondence_distance_m = std::max(config.coarse_correspondence_m, config.icp.max_correspondence_distance_m);
   coarse.kernel_scale_m = std::max(config.icp.kernel_scale_m, 0.5 * config.coarse_correspondence_m);
-  const IcpResult c = register_point_to_plane(to_map, target, T_from_to_guess, coarse, noise);
+  // The target's voxels as large as the widest search (coarse matches,
+  // normals): every nearest-neighbour query then visits at most 3³ voxels
+  // (KISS-ICP's layout). The voxel size changes no match (but for exact ties
+  // in distance) and no normal (the searches are exact within their radius;
+  // the k nearest for a normal are chosen by distance, then index), only the
+  // order of a normal's sums (floating-point noise). 1 m voxels made a 3 m
+  // search visit up to 7³ and the verification twice as slow.
+  VoxelHashMap target;
+  target.build(from_map, std::max({coarse.max_correspondence_distance_m, config.icp.normal_radius_m, config.voxel_m}));
+  // Coarse to fine: the coarse pass on a sparser source when coarse_voxel_m is set.
+  const IcpResult c = config.coarse_voxel_m > 0
+                          ? register_point_to_plane(voxel_downsample(to_map, config.coarse_voxel_m), target,
+                                                    T_from_to_guess, coarse, noise)
+                          : register_point_to_plane(to_map, target, T_from_to_guess, coarse, noise);
   const IcpResult f = register_point_to_plane(to_map, target, c.T_target_source, config.icp, noise);
   v.T_from_to = f.T_target_source;
   v.iterations = c.iterations + f.iterations;
@@ -154,6 +166,41 @@ Verification verify_candidate(const std::vector<Eigen::Vector3d>& from_map, cons
     }
   }
   return v;
+}
+
+Eigen::Isometry3d guess_of(const std::vector<Eigen::Isometry3d>& T_world_kf, const Candidate& c) {
+  return T_world_kf[size_t(c.from)].inverse() * T_world_kf[size_t(c.to)];
+}
+
+std::vector<Verification> verify_candidates(const std::vector<Candidate>& candidates,
+                                            const std::vector<Eigen::Isometry3d>& T_world_kf,
+                                            const std::function<std::vector<Eigen::Vector3d>(int)>& local_map,
+                                            const LoopCloseConfig& config, int threads) {
+  std::vector<Verification> out(candidates.size());
+  Progress progress("verifying loops", candidates.size());
+  // One candidate per thread: each loads its two local maps and runs its
+  // ICP on that thread (the nested parallel regions of the registration
+  // then run serially, and it is deterministic whatever the thread count).
+  // With fewer candidates than threads the candidates go one by one and the
+  // registration uses the threads instead.
+  const int n = int(candidates.size());
+  const bool outer = threads > 1 && n >= threads;
+  std::exception_ptr error;
+#pragma omp parallel for schedule(dynamic, 1) num_threads(std::max(1, threads)) if (outer)
+  for (int k = 0; k < n; ++k) {
+    try {
+      const Candidate& c = candidates[size_t(k)];
+      const std::vector<Eigen::Vector3d> from_map = local_map(c.from), to_map = local_map(c.to);
+      out[size_t(k)] = verify_candidate(from_map, to_map, guess_of(T_world_kf, c), c.radius_m, config);
+    } catch (...) {
+#pragma omp critical(loop_close_error)
+      if (!error) error = std::current_exception();
+    }
+    progress.tick();
+  }
+  progress.done();
+  if (error) std::rethrow_exception(error);
+  return out;
 }
 
 namespace {
@@ -274,26 +321,21 @@ Result run(const LoopCloseConfig& config, StageContext& ctx) {
 
   result.candidates = find_candidates(graph.T_world_kf, graph.odometry, floor_of, config);
   log::info(strf("%zu loop candidates", result.candidates.size()));
-  std::map<int, std::vector<Eigen::Vector3d>> maps;
-  auto local_map = [&](int k) -> const std::vector<Eigen::Vector3d>& {
-    auto it = maps.find(k);
-    if (it != maps.end()) return it->second;
-    const fs::path file = io::local_map_path(ctx.work / "keyframe-export", k);
-    return maps[k] = load_local_map(file, config.voxel_m);
-  };
-  Progress progress("verifying loops", result.candidates.size());
-  for (const Candidate& c : result.candidates) {
-    const Eigen::Isometry3d guess = graph.T_world_kf[size_t(c.from)].inverse() * graph.T_world_kf[size_t(c.to)];
-    const Verification v = verify_candidate(local_map(c.from), local_map(c.to), guess, c.radius_m, config);
-    result.verifications.push_back(v);
+  const fs::path kf_dir = ctx.work / "keyframe-export";
+  result.verifications = verify_candidates(
+      result.candidates, graph.T_world_kf,
+      [&](int k) { return load_local_map(io::local_map_path(kf_dir, k), config.voxel_m); }, config, ctx.threads);
+  // The decisions in candidate order, serially: the same loops, in the same
+  // order, whatever the threads.
+  for (size_t k = 0; k < result.candidates.size(); ++k) {
+    const Candidate& c = result.candidates[k];
+    const Verification& v = result.verifications[k];
     if (v.accepted) {
       graph.loops.push_back({c.from, c.to, v.T_from_to, v.cov});
       ++result.accepted;
     }
-    loops["candidates"].push_back(candidate_json(c, v, guess));
-    progress.tick();
+    loops["candidates"].push_back(candidate_json(c, v, guess_of(graph.T_world_kf, c)));
   }
-  progress.done();
   if (!result.candidates.empty()) ctx.qa.input(ctx.work / "keyframe-export", "local maps");
 
   std::vector<Eigen::Isometry3d> final_poses = graph.T_world_kf;

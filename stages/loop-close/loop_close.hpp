@@ -22,6 +22,9 @@
 // min_fitness, symmetric overlap ≥ min_overlap, RMS ≤ max_rms_m, and the
 // correction of the guess within the search radius and max_correction_deg.
 // The edge's covariance is Censi's, calibrated (scale and floors).
+// Candidates are verified in parallel, one per thread (verify_candidates),
+// and decided in candidate order: the accepted loops do not depend on the
+// thread count.
 //
 // Writes WORK/loop-close/loops.json (output_schema/loops.schema.json: every
 // candidate, accepted or not and why), WORK/loop-close/trajectory.tum (one
@@ -31,6 +34,7 @@
 #pragma once
 
 #include <filesystem>
+#include <functional>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
@@ -64,6 +68,7 @@ struct LoopCloseConfig {
   int candidate_stride = 3;              // at most one candidate per this many consecutive key-frames
   double voxel_m = 0.25;                 // local maps downsampled to this voxel before ICP [m]
   double coarse_correspondence_m = 3.0;  // first ICP pass: matches up to this far [m]
+  double coarse_voxel_m = 0.0;           // first ICP pass on the source downsampled to this voxel, 0: the whole local map (the result then changes; off until measured) [m]
   IcpConfig icp = verification_icp();    // the fine ICP pass
   double range_sigma_m = 0.02;           // point noise for Censi's covariance: range 1σ [m]
   double angle_sigma_rad = 0.0015;       // ... angular 1σ [rad]
@@ -95,6 +100,8 @@ struct LoopCloseConfig {
     v("candidate_stride", candidate_stride, "at most one candidate per this many consecutive key-frames");
     v("voxel_m", voxel_m, "local maps downsampled to this voxel before ICP [m]");
     v("coarse_correspondence_m", coarse_correspondence_m, "first ICP pass: matches up to this far [m]");
+    v("coarse_voxel_m", coarse_voxel_m,
+      "first ICP pass on the source local map downsampled to this voxel (faster, may change a decision); 0: the whole map [m]");
     v.section("icp", icp, "the fine ICP pass");
     v("range_sigma_m", range_sigma_m, "point noise for the covariance: range 1-sigma [m]");
     v("angle_sigma_rad", angle_sigma_rad, "point noise for the covariance: angular 1-sigma [rad]");
@@ -151,6 +158,19 @@ struct Verification {
 Verification verify_candidate(const std::vector<Eigen::Vector3d>& from_map, const std::vector<Eigen::Vector3d>& to_map,
                               const Eigen::Isometry3d& T_from_to_guess, double search_radius_m,
                               const LoopCloseConfig& config);
+
+// The graph's guess T_from_to of a candidate: T_world_from⁻¹ T_world_to.
+Eigen::Isometry3d guess_of(const std::vector<Eigen::Isometry3d>& T_world_kf, const Candidate& c);
+
+// verify_candidate for every candidate, from the graph's guess; local_map(k)
+// gives key-frame k's local map, downsampled (called from several threads at
+// once). The candidates are verified in parallel over `threads`, one per
+// thread; the result, one per candidate in their order, does not depend on
+// the thread count.
+std::vector<Verification> verify_candidates(const std::vector<Candidate>& candidates,
+                                            const std::vector<Eigen::Isometry3d>& T_world_kf,
+                                            const std::function<std::vector<Eigen::Vector3d>(int)>& local_map,
+                                            const LoopCloseConfig& config, int threads);
 
 struct Result {
   std::vector<Candidate> candidates;

@@ -122,6 +122,44 @@ TEST(LoopClose, VerificationRejectsTwoLevelsOfTheSameLayout) {
   std::printf("two levels: %s\n", v.reason.c_str());
 }
 
+TEST(LoopClose, ParallelAndSerialVerificationAcceptTheSameLoops) {
+  // Out along y = 0 and back along y = 1.5 with drift; candidates from the
+  // estimate, and pairs too far apart to overlap, so that some are accepted
+  // and some rejected.
+  const auto scene = level(0.0);
+  std::vector<Eigen::Isometry3d> truth, est;
+  std::vector<std::vector<Eigen::Vector3d>> maps;
+  for (int k = 0; k < 40; ++k) {
+    const double x = k < 20 ? 2.0 * k : 2.0 * (39 - k);
+    truth.push_back(pose(x, k < 20 ? 0.0 : 1.5, 1.8, k < 20 ? 0.0 : M_PI));
+    est.push_back(truth.back() * pose(0.02 * k, 0, 0, 0.001 * k));
+    maps.push_back(local_map(scene, truth.back()));
+  }
+  std::vector<Candidate> cands;
+  for (int j = 21; j < 40; j += 6) cands.push_back({39 - j, j, 0, 0.0, 4.0, 40.0});
+  for (int i = 0; i < 2; ++i) cands.push_back({i, 19 - i, 0, 0.0, 4.0, 40.0});  // 32-38 m apart
+  const auto map_of = [&](int k) { return maps[size_t(k)]; };
+  const LoopCloseConfig c;
+  const std::vector<Verification> serial = verify_candidates(cands, est, map_of, c, 1);
+  const std::vector<Verification> parallel = verify_candidates(cands, est, map_of, c, 3);
+  ASSERT_EQ(serial.size(), cands.size());
+  ASSERT_EQ(parallel.size(), cands.size());
+  int accepted = 0;
+  for (size_t k = 0; k < cands.size(); ++k) {
+    EXPECT_EQ(serial[k].accepted, parallel[k].accepted) << k;
+    EXPECT_EQ(serial[k].reason, parallel[k].reason) << k;
+    EXPECT_EQ(serial[k].iterations, parallel[k].iterations) << k;
+    // Bit for bit: the registration sums in fixed chunks, in order.
+    EXPECT_EQ(serial[k].fitness, parallel[k].fitness) << k;
+    EXPECT_EQ(serial[k].overlap, parallel[k].overlap) << k;
+    EXPECT_TRUE(serial[k].T_from_to.matrix() == parallel[k].T_from_to.matrix()) << k;
+    accepted += serial[k].accepted;
+  }
+  std::printf("parallel vs serial: %zu candidates, %d accepted by both\n", cands.size(), accepted);
+  EXPECT_GT(accepted, 0);
+  EXPECT_LT(accepted, int(cands.size()));
+}
+
 TEST(LoopClose, StageOnARevisitWritesEveryCandidate) {
   gs::testing::TempDir dir;
   const fs::path work = dir.path();
