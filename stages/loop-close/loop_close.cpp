@@ -2,6 +2,7 @@
 
 #include <Eigen/Eigenvalues>
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <exception>
 
@@ -172,6 +173,10 @@ Eigen::Isometry3d guess_of(const std::vector<Eigen::Isometry3d>& T_world_kf, con
   return T_world_kf[size_t(c.from)].inverse() * T_world_kf[size_t(c.to)];
 }
 
+int verification_threads(size_t candidates, int threads) {
+  return threads > 1 && candidates >= size_t(threads) ? threads : 1;
+}
+
 std::vector<Verification> verify_candidates(const std::vector<Candidate>& candidates,
                                             const std::vector<Eigen::Isometry3d>& T_world_kf,
                                             const std::function<std::vector<Eigen::Vector3d>(int)>& local_map,
@@ -184,9 +189,9 @@ std::vector<Verification> verify_candidates(const std::vector<Candidate>& candid
   // With fewer candidates than threads the candidates go one by one and the
   // registration uses the threads instead.
   const int n = int(candidates.size());
-  const bool outer = threads > 1 && n >= threads;
+  const int outer = verification_threads(candidates.size(), threads);
   std::exception_ptr error;
-#pragma omp parallel for schedule(dynamic, 1) num_threads(std::max(1, threads)) if (outer)
+#pragma omp parallel for schedule(dynamic, 1) num_threads(outer) if (outer > 1)
   for (int k = 0; k < n; ++k) {
     try {
       const Candidate& c = candidates[size_t(k)];
@@ -322,9 +327,16 @@ Result run(const LoopCloseConfig& config, StageContext& ctx) {
   result.candidates = find_candidates(graph.T_world_kf, graph.odometry, floor_of, config);
   log::info(strf("%zu loop candidates", result.candidates.size()));
   const fs::path kf_dir = ctx.work / "keyframe-export";
+  const auto verify_start = std::chrono::steady_clock::now();
+  const double verify_cpu_start = cpu_seconds();
   result.verifications = verify_candidates(
       result.candidates, graph.T_world_kf,
       [&](int k) { return load_local_map(io::local_map_path(kf_dir, k), config.voxel_m); }, config, ctx.threads);
+  // Where loop-close's time goes (issue #19): loading and verifying the candidates.
+  const json verification = {
+      {"wall_s", std::chrono::duration<double>(std::chrono::steady_clock::now() - verify_start).count()},
+      {"cpu_s", cpu_seconds() - verify_cpu_start},
+      {"parallel_candidates", verification_threads(result.candidates.size(), ctx.threads)}};
   // The decisions in candidate order, serially: the same loops, in the same
   // order, whatever the threads.
   for (size_t k = 0; k < result.candidates.size(); ++k) {
@@ -426,6 +438,7 @@ Result run(const LoopCloseConfig& config, StageContext& ctx) {
   q["ground"] = ground;
   q["reoptimized"] = result.reoptimized;
   q["landmark_frame"] = config.landmark_frame;
+  q["verification"] = verification;
   if (result.reoptimized) {
     q["termination"] = result.solve.termination;
     q["cost_initial"] = result.solve.cost_initial;

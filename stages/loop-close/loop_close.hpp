@@ -162,6 +162,11 @@ Verification verify_candidate(const std::vector<Eigen::Vector3d>& from_map, cons
 // The graph's guess T_from_to of a candidate: T_world_from⁻¹ T_world_to.
 Eigen::Isometry3d guess_of(const std::vector<Eigen::Isometry3d>& T_world_kf, const Candidate& c);
 
+// How many candidates verify_candidates verifies at once: `threads` when
+// there are at least as many candidates, else 1 (the registration itself
+// then runs on the threads).
+int verification_threads(size_t candidates, int threads);
+
 // verify_candidate for every candidate, from the graph's guess; local_map(k)
 // gives key-frame k's local map, downsampled (called from several threads at
 // once). The candidates are verified in parallel over `threads`, one per

@@ -234,6 +234,24 @@ TEST(LoopClose, StageOnARevisitWritesEveryCandidate) {
     after += (out[size_t(k)].T.translation() - truth[size_t(k)].translation()).norm();
   }
   EXPECT_LT(after, 0.5 * before);
+  EXPECT_EQ(ctx.qa.quality()["verification"]["parallel_candidates"], 1);
+  EXPECT_GE(ctx.qa.quality()["verification"]["wall_s"].get<double>(), 0.0);
+
+  // On two threads (two candidates at once): the same candidates, decisions
+  // and registrations, bit for bit; the joint solve (Ceres on two threads)
+  // to floating-point noise.
+  StageContext two{{}, work, work / "loop-close-2", std::nullopt, 2, Qa("loop-close")};
+  fs::create_directories(two.out);
+  run(on, two);
+  EXPECT_EQ(two.qa.quality()["verification"]["parallel_candidates"], 2);
+  json loops2 = io::read_artifact(two.out / "loops.json", "groundslam.loops", 1);
+  json loops1 = loops;
+  for (json* l : {&loops1, &loops2})
+    for (json& c : (*l)["candidates"]) c.erase("chi2_after"), c.erase("weight_after");
+  EXPECT_TRUE(loops1 == loops2);
+  const io::Trajectory out2 = io::read_tum(two.out / "trajectory.tum");
+  ASSERT_EQ(out2.size(), out.size());
+  for (size_t s = 0; s < out.size(); ++s) EXPECT_LT((out2[s].T.matrix() - out[s].T.matrix()).norm(), 1e-9) << s;
 
   // Switched off: optimize's trajectory, a note, no candidates.
   StageContext off{{}, work, work / "loop-close", std::nullopt, 1, Qa("loop-close")};
