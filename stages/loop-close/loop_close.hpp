@@ -17,7 +17,8 @@
 //   One candidate per key-frame j (its nearest i), at most one per
 //   candidate_stride consecutive key-frames.
 // Verification (verify_candidate): point-to-plane ICP (pipeline/registration)
-// of j's local map onto i's from the graph's guess T_i_j, coarse then fine;
+// of j's local map onto i's from the graph's guess T_i_j, coarse then fine
+// (the coarse pass on j's map downsampled to coarse_voxel_m when set);
 // accepted when converged, fitness (matched fraction of the source) ≥
 // min_fitness, symmetric overlap ≥ min_overlap, RMS ≤ max_rms_m, and the
 // correction of the guess within the search radius and max_correction_deg.
@@ -68,7 +69,7 @@ struct LoopCloseConfig {
   int candidate_stride = 3;              // at most one candidate per this many consecutive key-frames
   double voxel_m = 0.25;                 // local maps downsampled to this voxel before ICP [m]
   double coarse_correspondence_m = 3.0;  // first ICP pass: matches up to this far [m]
-  double coarse_voxel_m = 0.0;           // first ICP pass on the source downsampled to this voxel, 0: the whole local map (the result then changes; off until measured) [m]
+  double coarse_voxel_m = 0.0;           // first ICP pass on the source downsampled to this voxel, 0: the whole local map, as the verification always did (1.0 changes the loops: garage 48 of 74 accepted, not 39, the 9 more within 12 mm of the truth; 2.5x less CPU) [m]
   IcpConfig icp = verification_icp();    // the fine ICP pass
   double range_sigma_m = 0.02;           // point noise for Censi's covariance: range 1σ [m]
   double angle_sigma_rad = 0.0015;       // ... angular 1σ [rad]
