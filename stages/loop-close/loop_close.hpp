@@ -69,7 +69,7 @@ struct LoopCloseConfig {
   int candidate_stride = 3;              // at most one candidate per this many consecutive key-frames
   double voxel_m = 0.25;                 // local maps downsampled to this voxel before ICP [m]
   double coarse_correspondence_m = 3.0;  // first ICP pass: matches up to this far [m]
-  double coarse_voxel_m = 0.0;           // first ICP pass on the source downsampled to this voxel, 0: the whole local map, as the verification always did (1.0 changes the loops: garage 48 of 74 accepted, not 39, the 9 more within 12 mm of the truth; 2.5x less CPU) [m]
+  double coarse_voxel_m = 0.0;           // first ICP pass on the source downsampled to this voxel, 0: the whole local map, as the verification always did (1.0: garage 48 of 74 loops accepted, not 39, the 9 more within 12 mm of the truth, 2.4x less CPU; demo32, warehouse32 the same loops) [m]
   IcpConfig icp = verification_icp();    // the fine ICP pass
   double range_sigma_m = 0.02;           // point noise for Censi's covariance: range 1σ [m]
   double angle_sigma_rad = 0.0015;       // ... angular 1σ [rad]
