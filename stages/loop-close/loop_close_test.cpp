@@ -122,6 +122,44 @@ TEST(LoopClose, VerificationRejectsTwoLevelsOfTheSameLayout) {
   std::printf("two levels: %s\n", v.reason.c_str());
 }
 
+TEST(LoopClose, ParallelAndSerialVerificationAcceptTheSameLoops) {
+  // Out along y = 0 and back along y = 1.5 with drift; candidates from the
+  // estimate, and pairs too far apart to overlap, so that some are accepted
+  // and some rejected.
+  const auto scene = level(0.0);
+  std::vector<Eigen::Isometry3d> truth, est;
+  std::vector<std::vector<Eigen::Vector3d>> maps;
+  for (int k = 0; k < 40; ++k) {
+    const double x = k < 20 ? 2.0 * k : 2.0 * (39 - k);
+    truth.push_back(pose(x, k < 20 ? 0.0 : 1.5, 1.8, k < 20 ? 0.0 : M_PI));
+    est.push_back(truth.back() * pose(0.02 * k, 0, 0, 0.001 * k));
+    maps.push_back(local_map(scene, truth.back()));
+  }
+  std::vector<Candidate> cands;
+  for (int j = 21; j < 40; j += 6) cands.push_back({39 - j, j, 0, 0.0, 4.0, 40.0});
+  for (int i = 0; i < 2; ++i) cands.push_back({i, 19 - i, 0, 0.0, 4.0, 40.0});  // 32-38 m apart
+  const auto map_of = [&](int k) { return maps[size_t(k)]; };
+  const LoopCloseConfig c;
+  const std::vector<Verification> serial = verify_candidates(cands, est, map_of, c, 1);
+  const std::vector<Verification> parallel = verify_candidates(cands, est, map_of, c, 3);
+  ASSERT_EQ(serial.size(), cands.size());
+  ASSERT_EQ(parallel.size(), cands.size());
+  int accepted = 0;
+  for (size_t k = 0; k < cands.size(); ++k) {
+    EXPECT_EQ(serial[k].accepted, parallel[k].accepted) << k;
+    EXPECT_EQ(serial[k].reason, parallel[k].reason) << k;
+    EXPECT_EQ(serial[k].iterations, parallel[k].iterations) << k;
+    // Bit for bit: the registration sums in fixed chunks, in order.
+    EXPECT_EQ(serial[k].fitness, parallel[k].fitness) << k;
+    EXPECT_EQ(serial[k].overlap, parallel[k].overlap) << k;
+    EXPECT_TRUE(serial[k].T_from_to.matrix() == parallel[k].T_from_to.matrix()) << k;
+    accepted += serial[k].accepted;
+  }
+  std::printf("parallel vs serial: %zu candidates, %d accepted by both\n", cands.size(), accepted);
+  EXPECT_GT(accepted, 0);
+  EXPECT_LT(accepted, int(cands.size()));
+}
+
 TEST(LoopClose, StageOnARevisitWritesEveryCandidate) {
   gs::testing::TempDir dir;
   const fs::path work = dir.path();
@@ -196,6 +234,24 @@ TEST(LoopClose, StageOnARevisitWritesEveryCandidate) {
     after += (out[size_t(k)].T.translation() - truth[size_t(k)].translation()).norm();
   }
   EXPECT_LT(after, 0.5 * before);
+  EXPECT_EQ(ctx.qa.quality()["verification"]["parallel_candidates"], 1);
+  EXPECT_GE(ctx.qa.quality()["verification"]["wall_s"].get<double>(), 0.0);
+
+  // On two threads (two candidates at once): the same candidates, decisions
+  // and registrations, bit for bit; the joint solve (Ceres on two threads)
+  // to floating-point noise.
+  StageContext two{{}, work, work / "loop-close-2", std::nullopt, 2, Qa("loop-close")};
+  fs::create_directories(two.out);
+  run(on, two);
+  EXPECT_EQ(two.qa.quality()["verification"]["parallel_candidates"], 2);
+  json loops2 = io::read_artifact(two.out / "loops.json", "groundslam.loops", 1);
+  json loops1 = loops;
+  for (json* l : {&loops1, &loops2})
+    for (json& c : (*l)["candidates"]) c.erase("chi2_after"), c.erase("weight_after");
+  EXPECT_TRUE(loops1 == loops2);
+  const io::Trajectory out2 = io::read_tum(two.out / "trajectory.tum");
+  ASSERT_EQ(out2.size(), out.size());
+  for (size_t s = 0; s < out.size(); ++s) EXPECT_LT((out2[s].T.matrix() - out[s].T.matrix()).norm(), 1e-9) << s;
 
   // Switched off: optimize's trajectory, a note, no candidates.
   StageContext off{{}, work, work / "loop-close", std::nullopt, 1, Qa("loop-close")};
