@@ -9,6 +9,7 @@
 
 #include "io/json_artifact.hpp"
 #include "io/keyframes.hpp"
+#include "io/local_map.hpp"
 #include "io/pcd.hpp"
 #include "io/session.hpp"
 #include "io/trajectory.hpp"
@@ -415,27 +416,8 @@ GroundFit fit_keyframe(const LocalMap& map, const std::vector<PathSample>& full_
 }
 
 LocalMap read_local_map(const fs::path& pcd) {
-  const PointCloud cloud = io::read_pcd(pcd);
-  const char* names[6] = {"cxx", "cxy", "cxz", "cyy", "cyz", "czz"};
-  const std::vector<float>* col[6] = {};
-  for (const auto& [name, values] : cloud.extra)
-    for (int k = 0; k < 6; ++k)
-      if (name == names[k]) col[k] = &values;
-  for (int k = 0; k < 6; ++k)
-    if (!col[k]) throw InputError(pcd, std::string("local map has no covariance field '") + names[k] + "'");
-  LocalMap map;
-  map.points.reserve(cloud.size());
-  map.covariances.reserve(cloud.size());
-  for (size_t i = 0; i < cloud.size(); ++i) {
-    Eigen::Matrix3d c;
-    c << (*col[0])[i], (*col[1])[i], (*col[2])[i], (*col[1])[i], (*col[3])[i], (*col[4])[i],
-        (*col[2])[i], (*col[4])[i], (*col[5])[i];
-    if (!c.allFinite() || c.trace() <= 0)
-      throw InputError(pcd, strf("point %zu has an invalid covariance", i));
-    map.points.push_back(cloud.xyz[i].cast<double>());
-    map.covariances.push_back(c);
-  }
-  return map;
+  io::LocalMap m = io::read_local_map(pcd);  // either layout (io/local_map.hpp), covariances checked
+  return LocalMap{std::move(m.points), std::move(m.covariances)};
 }
 
 json to_json(int keyframe_id, int scan, const GroundFit& fit) {

@@ -204,8 +204,8 @@ std::vector<PathSample> path_near(const std::vector<Eigen::Isometry3d>& T_world_
                                   size_t keyframe_pose, const Eigen::Isometry3d& T_lidar_base,
                                   const GroundFitConfig& config, int* keyframe_sample);
 
-// A local map from a PCD with the covariance fields; InputError naming the
-// file when a field is missing.
+// A local map of either layout (io/local_map.hpp: float32 or compact
+// covariance fields); InputError naming the file when it has neither.
 LocalMap read_local_map(const std::filesystem::path& pcd);
 
 // planes.json's entry of a key-frame.

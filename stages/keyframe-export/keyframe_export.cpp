@@ -4,11 +4,18 @@
 
 #include <Eigen/Cholesky>
 #include <algorithm>
+#include <chrono>
 #include <cmath>
+#include <condition_variable>
+#include <deque>
 #include <functional>
 #include <map>
+#include <mutex>
+#include <optional>
+#include <thread>
 
 #include "io/json_artifact.hpp"
+#include "io/local_map.hpp"
 #include "io/pcd.hpp"
 #include "io/scan_reader.hpp"
 #include "io/session.hpp"
@@ -241,25 +248,6 @@ ReplaySettings replay_settings(const KeyframeExportConfig& config, const fs::pat
   return s;
 }
 
-// ---------------------------------------------------------------------------
-// Local maps.
-
-PointCloud local_map_cloud(const std::vector<Eigen::Vector3d>& points, const std::vector<Eigen::Matrix3d>& covs) {
-  PointCloud cloud;
-  cloud.xyz.reserve(points.size());
-  for (const Eigen::Vector3d& p : points) cloud.xyz.push_back(p.cast<float>());
-  // Upper triangle of each 3×3 covariance [m²], the fields ground-fit reads.
-  const char* names[6] = {"cxx", "cxy", "cxz", "cyy", "cyz", "czz"};
-  const int row[6] = {0, 0, 0, 1, 1, 2}, col[6] = {0, 1, 2, 1, 2, 2};
-  for (int k = 0; k < 6; ++k) {
-    std::vector<float> values;
-    values.reserve(covs.size());
-    for (const Eigen::Matrix3d& c : covs) values.push_back(float(c(row[k], col[k])));
-    cloud.extra.emplace_back(names[k], std::move(values));
-  }
-  return cloud;
-}
-
 namespace {
 
 // Every input checked before anything is written.
@@ -314,6 +302,209 @@ std::vector<Eigen::Vector3d> scan_points(const PointCloud& cloud, const ReplaySe
   return points;
 }
 
+using Clock = std::chrono::steady_clock;
+double seconds(Clock::time_point a, Clock::time_point b) { return std::chrono::duration<double>(b - a).count(); }
+
+// Where the replay's time went [s]: the main thread's share (waiting for a
+// prepared scan, moving, maintaining, copying key-frame maps out, waiting for
+// the writer) and the workers' busy time (summed over the workers).
+struct ReplayTiming {
+  double wall_s = 0, wait_read_s = 0, move_s = 0, maintain_s = 0, copy_s = 0, wait_write_s = 0;
+  double read_s = 0, prepare_s = 0, write_s = 0;
+};
+
+// A scan as maintain() takes it.
+struct PreparedScan {
+  std::vector<Eigen::Vector3d> points;       // downsampled at scan_voxel_m, in range
+  std::vector<Eigen::Matrix3d> covariances;  // their sensor covariances
+  std::string error;                         // the reading's failure, if any
+};
+
+// Scans read (decompressed, compensated), range-filtered, downsampled and
+// given their sensor covariances (SlidingMap::prepare_scan, thread-safe) by
+// `workers` threads, at most `window` ahead of the one next() hands out, in
+// scan order. The points are those maintain(scan, noise) would prepare.
+class ScanPrefetch {
+ public:
+  ScanPrefetch(const io::ScanReader& reader, const SlidingMapConfig& map_config, const ReplaySettings& settings,
+               int workers, size_t window)
+      : reader_(reader), preparer_(map_config), settings_(settings), window_(std::max<size_t>(window, 1)),
+        slots_(window_) {
+    for (int w = 0; w < workers; ++w) threads_.emplace_back([this] { work(); });
+  }
+  ~ScanPrefetch() {
+    {
+      const std::lock_guard<std::mutex> lock(mutex_);
+      stop_ = true;
+    }
+    changed_.notify_all();
+    for (std::thread& t : threads_) t.join();
+  }
+  // The next scan in order; InputError when it could not be read.
+  PreparedScan next() {
+    std::unique_lock<std::mutex> lock(mutex_);
+    std::optional<PreparedScan>& slot = slots_[taken_ % window_];
+    changed_.wait(lock, [&] { return slot.has_value(); });
+    PreparedScan scan = std::move(*slot);
+    slot.reset();
+    ++taken_;
+    lock.unlock();
+    changed_.notify_all();
+    if (!scan.error.empty()) throw InputError(scan.error);
+    return scan;
+  }
+  // Summed over the workers [s]: reading (decoding, compensation, range
+  // filter), and downsampling with the sensor covariances.
+  double read_s() const { return read_s_; }
+  double prepare_s() const { return prepare_s_; }
+
+ private:
+  void work() {
+    omp_set_num_threads(1);  // the workers are the parallelism (as the reading loop's nested regions were)
+    std::vector<Eigen::Vector3d> in_range;
+    for (;;) {
+      size_t k;
+      {
+        std::unique_lock<std::mutex> lock(mutex_);
+        changed_.wait(lock, [&] { return stop_ || claimed_ >= reader_.size() || claimed_ < taken_ + window_; });
+        if (stop_ || claimed_ >= reader_.size()) return;
+        k = claimed_++;
+      }
+      const auto t0 = Clock::now();
+      auto t1 = t0;
+      PreparedScan scan;
+      try {
+        in_range = scan_points(reader_.read(k), settings_);
+        t1 = Clock::now();
+        preparer_.prepare_scan(in_range, settings_.noise, scan.points, scan.covariances);
+      } catch (const std::exception& e) {
+        scan.error = e.what();
+      }
+      const auto t2 = Clock::now();
+      {
+        const std::lock_guard<std::mutex> lock(mutex_);
+        slots_[k % window_] = std::move(scan);
+        read_s_ += seconds(t0, t1);
+        prepare_s_ += seconds(t1, t2);
+      }
+      changed_.notify_all();
+    }
+  }
+  const io::ScanReader& reader_;
+  const SlidingMap preparer_;  // its config only: prepare_scan
+  const ReplaySettings& settings_;
+  const size_t window_;
+  std::mutex mutex_;
+  std::condition_variable changed_;
+  std::vector<std::optional<PreparedScan>> slots_;  // scan k in slot k % window
+  size_t claimed_ = 0, taken_ = 0;
+  bool stop_ = false;
+  double read_s_ = 0, prepare_s_ = 0;
+  std::vector<std::thread> threads_;
+};
+
+// Local maps written by a thread of their own (the flush to disk of each
+// file takes longer than the map's update on a loaded disk), a few queued at
+// most. A failed write is rethrown by the next push() or by finish().
+class LocalMapWriter {
+ public:
+  LocalMapWriter(io::PcdEncoding encoding, io::LocalMapLayout layout)
+      : encoding_(encoding), layout_(layout), thread_([this] { work(); }) {}
+  ~LocalMapWriter() {
+    {
+      const std::lock_guard<std::mutex> lock(mutex_);
+      stop_ = true;
+      jobs_.clear();  // a failure is unwinding: what is not written stays unwritten
+    }
+    changed_.notify_all();
+    if (thread_.joinable()) thread_.join();
+  }
+  // Queues a copy of the map; returns the time it waited for room [s].
+  double push(const fs::path& file, const std::vector<Eigen::Vector3d>& points,
+              const std::vector<Eigen::Matrix3d>& covariances) {
+    const auto t0 = Clock::now();
+    std::unique_lock<std::mutex> lock(mutex_);
+    changed_.wait(lock, [&] { return jobs_.size() < kQueue || error_; });
+    if (error_) std::rethrow_exception(error_);
+    const double waited = seconds(t0, Clock::now());
+    // A spent job's buffers, when there is one: no fresh pages to fault in.
+    Job job;
+    if (!spent_.empty()) {
+      job = std::move(spent_.back());
+      spent_.pop_back();
+    }
+    lock.unlock();
+    job.file = file;
+    job.points.assign(points.begin(), points.end());
+    job.covariances.assign(covariances.begin(), covariances.end());
+    lock.lock();
+    jobs_.push_back(std::move(job));
+    lock.unlock();
+    changed_.notify_all();
+    return waited;
+  }
+  // Waits for every queued map to be written.
+  void finish() {
+    {
+      std::unique_lock<std::mutex> lock(mutex_);
+      changed_.wait(lock, [&] { return (jobs_.empty() && !busy_) || error_; });
+      stop_ = true;
+    }
+    changed_.notify_all();
+    thread_.join();
+    if (error_) std::rethrow_exception(error_);
+  }
+  double busy_s() const { return busy_s_; }  // after finish()
+
+ private:
+  static constexpr size_t kQueue = 4;
+  struct Job {
+    fs::path file;
+    std::vector<Eigen::Vector3d> points;
+    std::vector<Eigen::Matrix3d> covariances;
+  };
+  void work() {
+    omp_set_num_threads(1);
+    for (;;) {
+      Job job;
+      {
+        std::unique_lock<std::mutex> lock(mutex_);
+        changed_.wait(lock, [&] { return stop_ || !jobs_.empty(); });
+        if (jobs_.empty()) return;  // stopped
+        job = std::move(jobs_.front());
+        jobs_.pop_front();
+        busy_ = true;
+      }
+      const auto t0 = Clock::now();
+      std::exception_ptr error;
+      try {
+        io::write_local_map(job.file, job.points, job.covariances, layout_, encoding_);
+      } catch (...) {
+        error = std::current_exception();
+      }
+      {
+        const std::lock_guard<std::mutex> lock(mutex_);
+        busy_ = false;
+        busy_s_ += seconds(t0, Clock::now());
+        spent_.push_back(std::move(job));
+        if (error && !error_) error_ = error;
+      }
+      changed_.notify_all();
+      if (error) return;
+    }
+  }
+  const io::PcdEncoding encoding_;
+  const io::LocalMapLayout layout_;
+  std::mutex mutex_;
+  std::condition_variable changed_;
+  std::deque<Job> jobs_;
+  std::vector<Job> spent_;  // written, their buffers kept for the next push()
+  bool busy_ = false, stop_ = false;
+  std::exception_ptr error_;
+  double busy_s_ = 0;
+  std::thread thread_;  // last: started once the rest is built
+};
+
 void remove_outputs(const fs::path& out) {
   if (!fs::is_directory(out)) return;
   fs::remove(out / "keyframes.json");
@@ -361,73 +552,74 @@ Result run(const KeyframeExportConfig& config, StageContext& ctx) {
       config.pcd_encoding == "binary_compressed" ? io::PcdEncoding::binary_compressed : io::PcdEncoding::binary;
 
   std::vector<fs::path> written;
+  ReplayTiming timing;
+  const auto wall_start = Clock::now();
   try {
     SlidingMap map(map_config);
     // Chain from the last key-frame a to scan k: T_ak (from the trajectory) and Σ_ak.
     Matrix6d cov_kf_scan = Matrix6d::Zero();
     long associated = 0, eliminated = 0, added = 0;
     Progress progress("keyframe-export", n);
-    // Scans are read (and decompressed, compensated) in parallel, a batch at a time.
-    const size_t batch = size_t(std::max(1, 2 * ctx.threads));
-    std::vector<PointCloud> clouds;
-    for (size_t first = 0; first < n; first += batch) {
-      const size_t count = std::min(batch, n - first);
-      clouds.assign(count, PointCloud());
-      std::vector<std::string> errors(count);
-#pragma omp parallel for schedule(dynamic)
-      for (long j = 0; j < long(count); ++j) {
-        try {
-          clouds[size_t(j)] = reader.read(first + size_t(j));
-        } catch (const std::exception& e) {
-          errors[size_t(j)] = e.what();
-        }
+    // Scans are prepared (read, decompressed, compensated, range-filtered,
+    // downsampled, with their sensor covariances) by `threads` workers ahead
+    // of the map, which only moves and maintains; the local maps are written
+    // by another thread. The replay's arithmetic is the serial one's.
+    ScanPrefetch prefetch(reader, map_config, settings, std::max(1, ctx.threads), size_t(4 * std::max(1, ctx.threads)));
+    LocalMapWriter writer(encoding, config.local_map_covariance == "float32" ? io::LocalMapLayout::float32
+                                                                             : io::LocalMapLayout::compact);
+    for (size_t k = 0; k < n; ++k) {
+      auto t0 = Clock::now();
+      PreparedScan scan = prefetch.next();
+      auto t1 = Clock::now();
+      timing.wait_read_s += seconds(t0, t1);
+      if (k > 0) {
+        const OdometryEdge& edge = in.edges[k - 1];
+        // The odometry's registration of scan k: T_{k-1}^{k} from the trajectory.
+        const Eigen::Isometry3d T_prev_cur = in.trajectory[k - 1].T.inverse() * in.trajectory[k].T;
+        // eqs. (5)–(6) move the map from L_{k-1} to L_k with T_cur_prev and
+        // its covariance Ad(T_prev_cur) Σ Ad(T_prev_cur)ᵀ.
+        map.move(T_prev_cur.inverse(), covariance_of_inverse(T_prev_cur, edge.cov));
+        cov_kf_scan = compose_covariance(T_prev_cur, cov_kf_scan,
+                                         config.decouple_scan_covariance ? decoupled(edge.cov) : edge.cov);
       }
-      for (const std::string& e : errors)
-        if (!e.empty()) throw InputError(e);
-
-      for (size_t j = 0; j < count; ++j) {
-        const size_t k = first + j;
-        if (k > 0) {
-          const OdometryEdge& edge = in.edges[k - 1];
-          // The odometry's registration of scan k: T_{k-1}^{k} from the trajectory.
-          const Eigen::Isometry3d T_prev_cur = in.trajectory[k - 1].T.inverse() * in.trajectory[k].T;
-          // eqs. (5)–(6) move the map from L_{k-1} to L_k with T_cur_prev and
-          // its covariance Ad(T_prev_cur) Σ Ad(T_prev_cur)ᵀ.
-          map.move(T_prev_cur.inverse(), covariance_of_inverse(T_prev_cur, edge.cov));
-          cov_kf_scan = compose_covariance(T_prev_cur, cov_kf_scan,
-                                           config.decouple_scan_covariance ? decoupled(edge.cov) : edge.cov);
+      auto t2 = Clock::now();
+      timing.move_s += seconds(t1, t2);
+      const MaintenanceStats st = map.maintain(scan.points, scan.covariances);
+      auto t3 = Clock::now();
+      timing.maintain_s += seconds(t2, t3);
+      associated += st.associated, eliminated += st.eliminated, added += st.added;
+      const int id = kf_of_scan[k];
+      if (id >= 0) {
+        io::Keyframe kf;
+        kf.id = id;
+        kf.scan = int(k);
+        kf.stamp = session.stamps[k];
+        kf.T_world_kf = in.trajectory[k].T;
+        if (id > 0) {
+          const io::Keyframe& prev = result.keyframes.keyframes.back();
+          io::KeyframeEdge e;
+          e.from = prev.id;
+          e.to = id;
+          e.T_from_to = prev.T_world_kf.inverse() * kf.T_world_kf;  // p_from = T_from_to p_to
+          e.cov = cov_kf_scan;
+          result.keyframes.edges.push_back(e);
         }
-        const MaintenanceStats st = map.maintain(scan_points(clouds[j], settings), settings.noise);
-        associated += st.associated, eliminated += st.eliminated, added += st.added;
-        const int id = kf_of_scan[k];
-        if (id >= 0) {
-          io::Keyframe kf;
-          kf.id = id;
-          kf.scan = int(k);
-          kf.stamp = session.stamps[k];
-          kf.T_world_kf = in.trajectory[k].T;
-          if (id > 0) {
-            const io::Keyframe& prev = result.keyframes.keyframes.back();
-            io::KeyframeEdge e;
-            e.from = prev.id;
-            e.to = id;
-            e.T_from_to = prev.T_world_kf.inverse() * kf.T_world_kf;  // p_from = T_from_to p_to
-            e.cov = cov_kf_scan;
-            result.keyframes.edges.push_back(e);
-          }
-          result.keyframes.keyframes.push_back(kf);
-          cov_kf_scan.setZero();
-          // The local map: the sliding map now, in L_k (the key-frame's LiDAR frame).
-          const fs::path pcd = io::local_map_path(ctx.out, id);
-          io::write_pcd(pcd, local_map_cloud(map.points(), map.covariances()), encoding);
-          written.push_back(pcd);
-          result.map_sizes.push_back(int(map.size()));
-        }
-        clouds[j] = PointCloud();
-        progress.tick();
+        result.keyframes.keyframes.push_back(kf);
+        cov_kf_scan.setZero();
+        // The local map: the sliding map now, in L_k (the key-frame's LiDAR frame).
+        const fs::path pcd = io::local_map_path(ctx.out, id);
+        written.push_back(pcd);  // removed on a failure, whether or not its write got done
+        timing.wait_write_s += writer.push(pcd, map.points(), map.covariances());
+        result.map_sizes.push_back(int(map.size()));
+        timing.copy_s += seconds(t3, Clock::now());
       }
+      progress.tick();
     }
+    writer.finish();
     progress.done();
+    timing.read_s = prefetch.read_s();
+    timing.prepare_s = prefetch.prepare_s();
+    timing.write_s = writer.busy_s();
     ctx.qa.count("map_associated", double(associated));
     ctx.qa.count("map_eliminated", double(eliminated));
     ctx.qa.count("map_added", double(added));
@@ -435,6 +627,7 @@ Result run(const KeyframeExportConfig& config, StageContext& ctx) {
     for (const fs::path& p : written) fs::remove(p);
     throw;
   }
+  timing.wall_s = seconds(wall_start, Clock::now());
 
   const fs::path kf_file = ctx.out / "keyframes.json";
   io::write_keyframes(kf_file, result.keyframes);
@@ -465,6 +658,11 @@ Result run(const KeyframeExportConfig& config, StageContext& ctx) {
   q["edge_sigma_translation_max_m"] = max_sigma_t;
   q["edge_sigma_rotation_max_deg"] = max_sigma_r / kDeg;
   q["motion_source"] = reader.motion_source();
+  q["replay_timing_s"] = {{"wall", timing.wall_s},           {"wait_for_scans", timing.wait_read_s},
+                          {"move", timing.move_s},           {"maintain", timing.maintain_s},
+                          {"copy_local_maps", timing.copy_s}, {"wait_for_writer", timing.wait_write_s},
+                          {"read_workers", timing.read_s},
+                          {"prepare_workers", timing.prepare_s},    {"write_thread", timing.write_s}};
   q["replay"] = {{"settings_from", settings.source},
                  {"keys_from_odometry", settings.from_odometry},
                  {"sliding_map", config::to_json(settings.sliding_map)},

@@ -101,6 +101,12 @@ struct KeyframeExportConfig {
   // float coordinates and covariances: on garage-small the compressed local
   // maps were 2.6 % larger than binary.
   std::string pcd_encoding = "binary";
+  // Local-map covariances (io/local_map.hpp): compact (default; σ on a log
+  // scale and correlations in 16 bits, 24 bytes a point, Σ within 2.2e-4
+  // relative — the noise model behind it is given to 1–2 digits) | float32
+  // (the 6 upper-triangle values, 36 bytes a point). The points are float32
+  // in both.
+  std::string local_map_covariance = "compact";
   template <class V>
   void visit(V& v) {
     v.section("keyframes", keyframes, "key-frame selection thresholds");
@@ -122,6 +128,9 @@ struct KeyframeExportConfig {
       "(the odometry's drift is systematic and does not follow Censi's cross terms); beyond the paper");
     v.choice("pcd_encoding", pcd_encoding, {"binary", "binary_compressed"},
              "local map PCD encoding (compression does not pay on float covariances: ~3 % larger)");
+    v.choice("local_map_covariance", local_map_covariance, {"compact", "float32"},
+             "local-map covariances: compact (log-scale sigma and correlations in 16 bits, 24 bytes a point, "
+             "within 2.2e-4 relative; the noise model is known to 1-2 digits) or float32 (36 bytes a point)");
   }
   void validate() const;  // ConfigError when a value is out of range
 };
@@ -161,9 +170,6 @@ struct ReplaySettings {
 ReplaySettings replay_settings(const KeyframeExportConfig& config, const std::filesystem::path& odometry_config,
                                const io::LidarModel& lidar);
 
-// The sliding map as a PCD cloud in its own (the key-frame's LiDAR) frame
-// with the covariance fields, and back.
-PointCloud local_map_cloud(const std::vector<Eigen::Vector3d>& points, const std::vector<Eigen::Matrix3d>& covs);
 
 struct Result {
   io::Keyframes keyframes;

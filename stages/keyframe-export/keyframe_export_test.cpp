@@ -12,6 +12,7 @@
 #include <random>
 
 #include "io/json_artifact.hpp"
+#include "io/local_map.hpp"
 #include "io/pcd.hpp"
 #include "io/scan_reader.hpp"
 #include "io/session.hpp"
@@ -237,30 +238,53 @@ TEST_F(BoxRoom, LocalMapsAreTheSlidingMapOnTheRoomsSurfaces) {
       if (p.norm() >= 1.0f && p.norm() <= 100.0f) pts.push_back(p.cast<double>());
     map.maintain(pts, noise);
   }
-  const PointCloud cloud = io::read_pcd(io::local_map_path(ctx.out, kfs.back().id));
-  ASSERT_EQ(cloud.size(), map.size());
+  // The compact layout (the default): the map's points as floats, its
+  // covariances within io/local_map.hpp's rounding.
+  const io::LocalMap local = io::read_local_map(io::local_map_path(ctx.out, kfs.back().id));
+  ASSERT_EQ(local.points.size(), map.size());
   ASSERT_EQ(int(map.size()), result.map_sizes.back());
   ASSERT_GT(map.size(), 1000u);
-  std::map<std::string, const std::vector<float>*> field;
-  for (const auto& [name, values] : cloud.extra) field[name] = &values;
-  for (const char* name : {"cxx", "cxy", "cxz", "cyy", "cyz", "czz"}) ASSERT_TRUE(field.count(name)) << name;
+  EXPECT_EQ(field_names(io::read_pcd(io::local_map_path(ctx.out, kfs.back().id))), "x y z sx sy sz rxy rxz ryz");
 
   // Room frame: T_room_world is the first scan's pose in the room (0, 0, 1.8).
   Eigen::Isometry3d T_room_world = Eigen::Isometry3d::Identity();
   T_room_world.translation() = Eigen::Vector3d(0, 0, 1.8);
   const Eigen::Isometry3d T_room_kf = T_room_world * kfs.back().T_world_kf;
   int far = 0;
-  for (size_t i = 0; i < cloud.size(); ++i) {
-    const Eigen::Vector3d p = cloud.xyz[i].cast<double>();
-    ASSERT_LT((p - map.points()[i]).norm(), 1e-4) << "point " << i;
-    Eigen::Matrix3d c;
-    c << (*field["cxx"])[i], (*field["cxy"])[i], (*field["cxz"])[i], (*field["cxy"])[i], (*field["cyy"])[i],
-        (*field["cyz"])[i], (*field["cxz"])[i], (*field["cyz"])[i], (*field["czz"])[i];
-    ASSERT_LT((c - map.covariances()[i]).norm(), 1e-6 * (1 + map.covariances()[i].norm())) << "point " << i;
+  for (size_t i = 0; i < local.points.size(); ++i) {
+    const Eigen::Vector3d& p = local.points[i];
+    ASSERT_EQ(p, map.points()[i].cast<float>().cast<double>()) << "point " << i;
+    const Eigen::Matrix3d& c = local.covariances[i];
+    const Eigen::Matrix3d& m = map.covariances()[i];
+    for (int r = 0; r < 3; ++r)
+      for (int q = 0; q < 3; ++q)
+        ASSERT_LE(std::abs(c(r, q) - m(r, q)), 2.4e-4 * std::sqrt(m(r, r) * m(q, q))) << "point " << i;
     ASSERT_GT(Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(c).eigenvalues().minCoeff(), 0.0) << "point " << i;
     if (distance_to_room_surface(T_room_kf * p) > 0.02) ++far;
   }
   EXPECT_EQ(far, 0) << "local-map points off the room's surfaces";
+}
+
+// The float32 layout holds the same key-frames and points as the compact
+// one, with the covariances as float32 values of the replayed map's.
+TEST_F(BoxRoom, Float32LocalMapsHoldTheSameMaps) {
+  const fs::path compact_work = fresh_work("compact"), float_work = fresh_work("float32");
+  StageContext compact_ctx = make_context(session_, compact_work), float_ctx = make_context(session_, float_work);
+  KeyframeExportConfig config;
+  const Result compact = run(config, compact_ctx);
+  config.local_map_covariance = "float32";
+  const Result full = run(config, float_ctx);
+  ASSERT_EQ(compact.keyframes.keyframes.size(), full.keyframes.keyframes.size());
+  EXPECT_EQ(compact.map_sizes, full.map_sizes);
+  for (const io::Keyframe& kf : full.keyframes.keyframes) {
+    const fs::path f = io::local_map_path(float_ctx.out, kf.id), c = io::local_map_path(compact_ctx.out, kf.id);
+    EXPECT_EQ(field_names(io::read_pcd(f)), "x y z cxx cxy cxz cyy cyz czz");
+    EXPECT_LT(fs::file_size(c), fs::file_size(f) * 2 / 3 + 400);  // 24 of 36 bytes a point
+    const io::LocalMap a = io::read_local_map(f), b = io::read_local_map(c);
+    ASSERT_EQ(a.points, b.points);
+    for (size_t i = 0; i < a.points.size(); ++i)
+      ASSERT_LT((a.covariances[i] - b.covariances[i]).norm(), 2.4e-4 * a.covariances[i].norm()) << "point " << i;
+  }
 }
 
 TEST_F(BoxRoom, KeyframesAndEdgesAreValidAndComposed) {
