@@ -313,6 +313,13 @@ struct ReplayTiming {
   double read_s = 0, prepare_s = 0, write_s = 0;
 };
 
+// OpenMP regions of the calling thread run on one thread while it lives.
+struct SerialOpenMp {
+  const int threads = omp_get_max_threads();
+  SerialOpenMp() { omp_set_num_threads(1); }
+  ~SerialOpenMp() { omp_set_num_threads(threads); }
+};
+
 // A scan as maintain() takes it.
 struct PreparedScan {
   std::vector<Eigen::Vector3d> points;       // downsampled at scan_voxel_m, in range
@@ -323,7 +330,9 @@ struct PreparedScan {
 // Scans read (decompressed, compensated), range-filtered, downsampled and
 // given their sensor covariances (SlidingMap::prepare_scan, thread-safe) by
 // `workers` threads, at most `window` ahead of the one next() hands out, in
-// scan order. The points are those maintain(scan, noise) would prepare.
+// scan order; next() prepares the scan itself when no worker has taken it
+// yet (so the caller never idles, and 0 workers is the serial replay). The
+// points are those maintain(scan, noise) would prepare.
 class ScanPrefetch {
  public:
   ScanPrefetch(const io::ScanReader& reader, const SlidingMapConfig& map_config, const ReplaySettings& settings,
@@ -344,6 +353,12 @@ class ScanPrefetch {
   PreparedScan next() {
     std::unique_lock<std::mutex> lock(mutex_);
     std::optional<PreparedScan>& slot = slots_[taken_ % window_];
+    if (claimed_ == taken_) {  // no worker has it: the caller prepares it rather than wait
+      ++claimed_;
+      lock.unlock();
+      prepare(taken_);
+      lock.lock();
+    }
     changed_.wait(lock, [&] { return slot.has_value(); });
     PreparedScan scan = std::move(*slot);
     slot.reset();
@@ -360,8 +375,7 @@ class ScanPrefetch {
 
  private:
   void work() {
-    omp_set_num_threads(1);  // the workers are the parallelism (as the reading loop's nested regions were)
-    std::vector<Eigen::Vector3d> in_range;
+    omp_set_num_threads(1);  // the threads are the parallelism (as in the old reading loop, whose regions nested)
     for (;;) {
       size_t k;
       {
@@ -370,25 +384,29 @@ class ScanPrefetch {
         if (stop_ || claimed_ >= reader_.size()) return;
         k = claimed_++;
       }
-      const auto t0 = Clock::now();
-      auto t1 = t0;
-      PreparedScan scan;
-      try {
-        in_range = scan_points(reader_.read(k), settings_);
-        t1 = Clock::now();
-        preparer_.prepare_scan(in_range, settings_.noise, scan.points, scan.covariances);
-      } catch (const std::exception& e) {
-        scan.error = e.what();
-      }
-      const auto t2 = Clock::now();
-      {
-        const std::lock_guard<std::mutex> lock(mutex_);
-        slots_[k % window_] = std::move(scan);
-        read_s_ += seconds(t0, t1);
-        prepare_s_ += seconds(t1, t2);
-      }
-      changed_.notify_all();
+      prepare(k);
     }
+  }
+  // Prepares scan k into its slot.
+  void prepare(size_t k) {
+    const auto t0 = Clock::now();
+    auto t1 = t0;
+    PreparedScan scan;
+    try {
+      const std::vector<Eigen::Vector3d> in_range = scan_points(reader_.read(k), settings_);
+      t1 = Clock::now();
+      preparer_.prepare_scan(in_range, settings_.noise, scan.points, scan.covariances);
+    } catch (const std::exception& e) {
+      scan.error = e.what();
+    }
+    const auto t2 = Clock::now();
+    {
+      const std::lock_guard<std::mutex> lock(mutex_);
+      slots_[k % window_] = std::move(scan);
+      read_s_ += seconds(t0, t1);
+      prepare_s_ += seconds(t1, t2);
+    }
+    changed_.notify_all();
   }
   const io::ScanReader& reader_;
   const SlidingMap preparer_;  // its config only: prepare_scan
@@ -564,7 +582,14 @@ Result run(const KeyframeExportConfig& config, StageContext& ctx) {
     // downsampled, with their sensor covariances) by `threads` workers ahead
     // of the map, which only moves and maintains; the local maps are written
     // by another thread. The replay's arithmetic is the serial one's.
-    ScanPrefetch prefetch(reader, map_config, settings, std::max(1, ctx.threads), size_t(4 * std::max(1, ctx.threads)));
+    // threads - 1 workers and this thread, which moves and maintains the
+    // map and prepares a scan itself when it would wait for one. Its own
+    // parallel loops run serially: beside busy workers their barriers stall
+    // on a descheduled thread (garage on 2 cores: move + maintain 83 s
+    // instead of ~20 s).
+    const SerialOpenMp serial;
+    const int threads = std::max(1, ctx.threads);
+    ScanPrefetch prefetch(reader, map_config, settings, threads - 1, size_t(4 * threads));
     LocalMapWriter writer(encoding, config.local_map_covariance == "float32" ? io::LocalMapLayout::float32
                                                                              : io::LocalMapLayout::compact);
     for (size_t k = 0; k < n; ++k) {
