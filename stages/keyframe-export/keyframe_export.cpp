@@ -5,6 +5,7 @@
 #include <Eigen/Cholesky>
 #include <algorithm>
 #include <chrono>
+#include <ctime>
 #include <cmath>
 #include <condition_variable>
 #include <deque>
@@ -304,12 +305,19 @@ std::vector<Eigen::Vector3d> scan_points(const PointCloud& cloud, const ReplaySe
 
 using Clock = std::chrono::steady_clock;
 double seconds(Clock::time_point a, Clock::time_point b) { return std::chrono::duration<double>(b - a).count(); }
+// CPU time of the calling thread [s].
+double thread_cpu_s() {
+  timespec t{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
+  return double(t.tv_sec) + 1e-9 * double(t.tv_nsec);
+}
 
 // Where the replay's time went [s]: the main thread's share (waiting for a
 // prepared scan, moving, maintaining, copying key-frame maps out, waiting for
 // the writer) and the workers' busy time (summed over the workers).
 struct ReplayTiming {
   double wall_s = 0, wait_read_s = 0, move_s = 0, maintain_s = 0, copy_s = 0, wait_write_s = 0;
+  double main_cpu_s = 0;  // the main thread's CPU time: the critical path on an idle machine
   double read_s = 0, prepare_s = 0, write_s = 0;
 };
 
@@ -572,6 +580,7 @@ Result run(const KeyframeExportConfig& config, StageContext& ctx) {
   std::vector<fs::path> written;
   ReplayTiming timing;
   const auto wall_start = Clock::now();
+  const double cpu_start = thread_cpu_s();
   try {
     SlidingMap map(map_config);
     // Chain from the last key-frame a to scan k: T_ak (from the trajectory) and Σ_ak.
@@ -653,6 +662,7 @@ Result run(const KeyframeExportConfig& config, StageContext& ctx) {
     throw;
   }
   timing.wall_s = seconds(wall_start, Clock::now());
+  timing.main_cpu_s = thread_cpu_s() - cpu_start;
 
   const fs::path kf_file = ctx.out / "keyframes.json";
   io::write_keyframes(kf_file, result.keyframes);
@@ -683,11 +693,16 @@ Result run(const KeyframeExportConfig& config, StageContext& ctx) {
   q["edge_sigma_translation_max_m"] = max_sigma_t;
   q["edge_sigma_rotation_max_deg"] = max_sigma_r / kDeg;
   q["motion_source"] = reader.motion_source();
-  q["replay_timing_s"] = {{"wall", timing.wall_s},           {"wait_for_scans", timing.wait_read_s},
-                          {"move", timing.move_s},           {"maintain", timing.maintain_s},
-                          {"copy_local_maps", timing.copy_s}, {"wait_for_writer", timing.wait_write_s},
+  q["replay_timing_s"] = {{"wall", timing.wall_s},
+                          {"main_thread_cpu", timing.main_cpu_s},
+                          {"wait_for_scans", timing.wait_read_s},
+                          {"move", timing.move_s},
+                          {"maintain", timing.maintain_s},
+                          {"copy_local_maps", timing.copy_s},
+                          {"wait_for_writer", timing.wait_write_s},
                           {"read_workers", timing.read_s},
-                          {"prepare_workers", timing.prepare_s},    {"write_thread", timing.write_s}};
+                          {"prepare_workers", timing.prepare_s},
+                          {"write_thread", timing.write_s}};
   q["replay"] = {{"settings_from", settings.source},
                  {"keys_from_odometry", settings.from_odometry},
                  {"sliding_map", config::to_json(settings.sliding_map)},
