@@ -13,8 +13,15 @@
 // Key-frames: scan 0, then every scan whose pose relative to the last
 // key-frame exceeds distance_m or angle_deg, or whose stamp is time_s past
 // it. At each key-frame the sliding map, in the key-frame's LiDAR frame, is
-// its local map: kf_NNNNNN.pcd with x y z and the covariance fields
-// cxx cxy cxz cyy cyz czz [m²] (the names ground-fit reads).
+// its local map: kf_NNNNNN.pcd with x y z and each point's covariance [m²]
+// (io/local_map.hpp: compact 16-bit σ and correlations by default, or the
+// float32 fields cxx cxy cxz cyy cyz czz; ground-fit reads either).
+//
+// Only the map's move and maintenance are serial; the scans are prepared
+// (read, compensated, downsampled) by threads - 1 workers ahead of it, and
+// the local maps written by a thread of their own, with the serial replay's
+// arithmetic (the float32 layout's files are byte for byte the serial
+// stage's).
 //
 // Edges between consecutive key-frames a → c: T_ac = T_world_a⁻¹ T_world_c,
 // with the covariance composed along the odometry chain, first order, in the
