@@ -588,11 +588,10 @@ Result run(const KeyframeExportConfig& config, StageContext& ctx) {
     long associated = 0, eliminated = 0, added = 0;
     Progress progress("keyframe-export", n);
     // Scans are prepared (read, decompressed, compensated, range-filtered,
-    // downsampled, with their sensor covariances) by `threads` workers ahead
-    // of the map, which only moves and maintains; the local maps are written
-    // by another thread. The replay's arithmetic is the serial one's.
-    // threads - 1 workers and this thread, which moves and maintains the
-    // map and prepares a scan itself when it would wait for one. Its own
+    // downsampled, with their sensor covariances) by threads - 1 workers
+    // ahead of this thread, which moves and maintains the map and prepares a
+    // scan itself when it would wait for one; the local maps are written by
+    // another thread. The replay's arithmetic is the serial one's. Its own
     // parallel loops run serially: beside busy workers their barriers stall
     // on a descheduled thread (garage on 2 cores: move + maintain 83 s
     // instead of ~20 s).
