@@ -266,10 +266,13 @@ TEST_F(BoxRoom, LocalMapsAreTheSlidingMapOnTheRoomsSurfaces) {
 }
 
 // The float32 layout holds the same key-frames and points as the compact
-// one, with the covariances as float32 values of the replayed map's.
+// one, with the covariances as float32 values of the replayed map's; and
+// one thread (no workers: the map's thread prepares every scan) replays
+// what two do.
 TEST_F(BoxRoom, Float32LocalMapsHoldTheSameMaps) {
   const fs::path compact_work = fresh_work("compact"), float_work = fresh_work("float32");
   StageContext compact_ctx = make_context(session_, compact_work), float_ctx = make_context(session_, float_work);
+  float_ctx.threads = 1;
   KeyframeExportConfig config;
   const Result compact = run(config, compact_ctx);
   config.local_map_covariance = "float32";
