@@ -13,8 +13,15 @@
 // Key-frames: scan 0, then every scan whose pose relative to the last
 // key-frame exceeds distance_m or angle_deg, or whose stamp is time_s past
 // it. At each key-frame the sliding map, in the key-frame's LiDAR frame, is
-// its local map: kf_NNNNNN.pcd with x y z and the covariance fields
-// cxx cxy cxz cyy cyz czz [m²] (the names ground-fit reads).
+// its local map: kf_NNNNNN.pcd with x y z and each point's covariance [m²]
+// (io/local_map.hpp: compact 16-bit σ and correlations by default, or the
+// float32 fields cxx cxy cxz cyy cyz czz; ground-fit reads either).
+//
+// Only the map's move and maintenance are serial; the scans are prepared
+// (read, compensated, downsampled) by threads - 1 workers ahead of it, and
+// the local maps written by a thread of their own, with the serial replay's
+// arithmetic (the float32 layout's files are byte for byte the serial
+// stage's).
 //
 // Edges between consecutive key-frames a → c: T_ac = T_world_a⁻¹ T_world_c,
 // with the covariance composed along the odometry chain, first order, in the
@@ -101,6 +108,12 @@ struct KeyframeExportConfig {
   // float coordinates and covariances: on garage-small the compressed local
   // maps were 2.6 % larger than binary.
   std::string pcd_encoding = "binary";
+  // Local-map covariances (io/local_map.hpp): compact (default; σ on a log
+  // scale and correlations in 16 bits, 24 bytes a point, Σ within 2.2e-4
+  // relative — the noise model behind it is given to 1–2 digits) | float32
+  // (the 6 upper-triangle values, 36 bytes a point). The points are float32
+  // in both.
+  std::string local_map_covariance = "compact";
   template <class V>
   void visit(V& v) {
     v.section("keyframes", keyframes, "key-frame selection thresholds");
@@ -122,6 +135,9 @@ struct KeyframeExportConfig {
       "(the odometry's drift is systematic and does not follow Censi's cross terms); beyond the paper");
     v.choice("pcd_encoding", pcd_encoding, {"binary", "binary_compressed"},
              "local map PCD encoding (compression does not pay on float covariances: ~3 % larger)");
+    v.choice("local_map_covariance", local_map_covariance, {"compact", "float32"},
+             "local-map covariances: compact (log-scale sigma and correlations in 16 bits, 24 bytes a point, "
+             "within 2.2e-4 relative; the noise model is known to 1-2 digits) or float32 (36 bytes a point)");
   }
   void validate() const;  // ConfigError when a value is out of range
 };
@@ -161,9 +177,6 @@ struct ReplaySettings {
 ReplaySettings replay_settings(const KeyframeExportConfig& config, const std::filesystem::path& odometry_config,
                                const io::LidarModel& lidar);
 
-// The sliding map as a PCD cloud in its own (the key-frame's LiDAR) frame
-// with the covariance fields, and back.
-PointCloud local_map_cloud(const std::vector<Eigen::Vector3d>& points, const std::vector<Eigen::Matrix3d>& covs);
 
 struct Result {
   io::Keyframes keyframes;
