@@ -1,0 +1,51 @@
+// The floors' quality figures: ground thickness, the bowl metric and the
+// rasters of the report.
+#pragma once
+
+#include <Eigen/Core>
+#include <limits>
+#include <nlohmann/json.hpp>
+#include <vector>
+
+namespace gs::assemble_map {
+
+struct Thickness {
+  int points = 0;                 // ground points (voxel centroids)
+  double rms_m = 0.0;             // RMS distance to their plane
+  Eigen::Vector3d normal = Eigen::Vector3d::UnitZ();  // fitted, oriented up
+  double offset_m = 0.0;          // nᵀ p of the fitted plane
+};
+// Ground points: within band_m of the plane (n, d); voxel-centroid filtered.
+std::vector<Eigen::Vector3d> ground_points(const std::vector<Eigen::Vector3d>& points, const Eigen::Vector3d& n,
+                                           double d, double band_m, double voxel_m);
+// Their least-squares plane (PCA) and the RMS distance to it; (n, d) orients it.
+Thickness plane_thickness(const std::vector<Eigen::Vector3d>& ground, const Eigen::Vector3d& n, double d);
+// ground_points, then plane_thickness.
+Thickness ground_thickness(const std::vector<Eigen::Vector3d>& points, const Eigen::Vector3d& n, double d,
+                           double band_m, double voxel_m);
+
+// The bowl metric (issue 18): the median signed residual n·p − d of the
+// ground points farther than far_m from the path minus that of those within
+// near_m, distances horizontal (in the plane ⟂ n) to the nearest path point
+// (the floor's key-frame positions). > 0: the rim above the centre (a bowl,
+// the paper's Fig. 1a), < 0: a dome, 0 on a flat floor. NaN when either
+// set is empty.
+struct Bowl {
+  double near_m = 0, far_m = 0;
+  int near_points = 0, far_points = 0;
+  double near_median_m = std::numeric_limits<double>::quiet_NaN();
+  double far_median_m = std::numeric_limits<double>::quiet_NaN();
+  double bowl_m = std::numeric_limits<double>::quiet_NaN();
+};
+Bowl bowl_metric(const std::vector<Eigen::Vector3d>& ground, const Eigen::Vector3d& n, double d,
+                 const std::vector<Eigen::Vector3d>& path, double near_m, double far_m);
+
+// Rasters: "top" max z per x-y cell, "side" counts per x-z cell.
+nlohmann::json raster_top(const std::vector<Eigen::Vector3d>& points, double cell_m, int max_cells);
+nlohmann::json raster_side(const std::vector<Eigen::Vector3d>& points, double cell_m, int max_cells);
+// Mean signed distance [m] of the ground points (within band_m of the plane
+// n·p = d) to that plane per x, y cell (kind "ground_residual").
+nlohmann::json raster_ground_residual(const std::vector<Eigen::Vector3d>& points, const Eigen::Vector3d& n,
+                                      double d, double band_m, double cell_m, int max_cells);
+
+}  // namespace gs::assemble_map
