@@ -171,20 +171,25 @@ $(call done,$(1)): $(WORK)/.config/$(1).yaml $(BIN)/groundslam-$(1) $(SESSION_IN
 endef
 $(foreach s,$(filter-out assemble-map,$(FINAL)),$(eval $(call stage_rule,$(s))))
 
-# assemble-map: one run per floor (floor_K.qa.json, in parallel under -j),
-# then the site run, which merges them into qa.json. The floor ids are in
-# WORK/associate/floors.json, known only once associate has run, so a
-# sub-make reads them and makes the floor targets (-j reaches it through the
-# jobserver).
+# assemble-map: one run for the site and every floor whose floor_K.qa.json is
+# out of date, in one pass over the scans (--floors K,...: floor_K.* and
+# floor_K.qa.json, then map.* and qa.json merging the floors'). The floor ids
+# are in WORK/associate/floors.json, known only once associate has run, so a
+# sub-make (PLAN=1) lists the floors to assemble. Each floor has its own rule
+# too (--floor K, one run each: Slurm's floor array, or one floor's map):
+# the site run then finds them up to date and assembles the site alone.
+comma := ,
 ifneq ($(filter assemble-map,$(FINAL)),)
 floor_ids = $(shell grep -o '"id": *[0-9]*' $(WORK)/associate/floors.json 2>/dev/null | grep -o '[0-9]*$$')
 assemble_prereqs = $(WORK)/.config/assemble-map.yaml $(BIN)/groundslam-assemble-map $(SESSION_INDEX) \
     $(foreach r,$(reads.assemble-map),$(if $(filter $(r),$(FINAL)),$(call done,$(r))))
 $(call done,assemble-map): $(assemble_prereqs) | $(PREFLIGHT)
-	@$(call run,assemble-map,$(MAKE) --no-print-directory -s -f $(GS_MK) assemble-floors \
-	  && { echo "groundslam: running assemble-map (site)"; \
-	       $(BIN)/groundslam-assemble-map $(COMMON) --config $(WORK)/.config/assemble-map.yaml \
-	       || $(call failed,assemble-map,$(WORK)/assemble-map/error.txt); })
+	@$(call run,assemble-map,set -o pipefail; \
+	  floors=$$($(MAKE) --no-print-directory -s -f $(GS_MK) assemble-floors PLAN=1 \
+	    | sed -n 's/^groundslam: todo assemble-map --floor \([0-9]*\)$$/\1/p' | paste -sd$(comma) -) \
+	  && echo "groundslam: running assemble-map (site$${floors:+$(comma) floors $$floors})" \
+	  && $(BIN)/groundslam-assemble-map $(COMMON) --config $(WORK)/.config/assemble-map.yaml $${floors:+--floors $$floors} \
+	  || $(call failed,assemble-map,$(WORK)/assemble-map/error.txt))
 
 .PHONY: assemble-floors
 assemble-floors: $(foreach k,$(floor_ids),$(WORK)/assemble-map/floor_$(k).qa.json)

@@ -36,6 +36,7 @@
 #pragma once
 
 #include <string>
+#include <vector>
 
 #include "pipeline/runtime.hpp"
 #include "stages/assemble-map/floor_qa.hpp"
@@ -100,6 +101,7 @@ struct AssembleMapConfig {
 struct Result {
   size_t scans = 0, points = 0, voxels = 0;
 };
-Result run(const AssembleMapConfig& config, StageContext& ctx);
+// --floor K: floor K's map; else the site's, and with `with_floors` those floors' in the same pass.
+Result run(const AssembleMapConfig& config, StageContext& ctx, const std::vector<int>& with_floors = {});
 
 }  // namespace gs::assemble_map

@@ -5,9 +5,18 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <fstream>
+#include <iterator>
 #include <random>
 #include <tuple>
 
+#include "io/json_artifact.hpp"
+#include "io/keyframes.hpp"
+#include "io/pcd.hpp"
+#include "io/trajectory.hpp"
+#include "pipeline/files.hpp"
+#include "pipeline/log.hpp"
+#include "pipeline/registration.hpp"
 #include "tests/testing.hpp"
 
 namespace gs::assemble_map {
@@ -242,6 +251,94 @@ TEST(AssembleMap, BowlMetric) {
   const Bowl n = bowl_metric(narrow, Eigen::Vector3d::UnitZ(), 0.3, path, 5.0, 20.0);
   EXPECT_EQ(n.far_points, 0);
   EXPECT_TRUE(std::isnan(n.bowl_m));
+}
+
+namespace fs = std::filesystem;
+
+// A work dir for the box session: the truth as the final trajectory, every
+// scan a key-frame, floor 0 the first three scans, floor 1 the last three
+// (the same physical floor: two parts of the scans), the middle ones on none.
+fs::path box_work(const fs::path& dir, const fs::path& session, int scans) {
+  const fs::path work = dir;
+  fs::create_directories(work / "odometry");
+  fs::create_directories(work / "keyframe-export");
+  fs::create_directories(work / "associate");
+  fs::create_directories(work / "assemble-map");
+  const io::Trajectory truth = io::read_tum(session / "ground_truth.tum");
+  io::write_tum(work / "odometry" / "trajectory.tum", truth);
+  io::Keyframes kfs;
+  for (int i = 0; i < scans; ++i) kfs.keyframes.push_back({i, i, truth[size_t(i)].stamp, truth[size_t(i)].T});
+  io::write_keyframes(work / "keyframe-export" / "keyframes.json", kfs);
+  nlohmann::json floors = {{"floors", nlohmann::json::array()}};
+  floors["floors"].push_back({{"id", 0}, {"keyframes", {0, 1, 2}}, {"normal", {0, 0, 1}}, {"height_m", 0.0}});
+  floors["floors"].push_back({{"id", 1}, {"keyframes", {scans - 3, scans - 2, scans - 1}}, {"normal", {0, 0, 1}}, {"height_m", 0.0}});
+  io::write_artifact(work / "associate" / "floors.json", floors, "groundslam.floors", 1);
+  return work;
+}
+
+StageContext box_context(const fs::path& session, const fs::path& work, std::optional<int> floor) {
+  StageContext ctx{session, work, work / "assemble-map", floor, 2, Qa("assemble-map")};
+  // The header run_stage writes.
+  ctx.qa.doc().update({{"started_at", "2026-01-01T00:00:00Z"}, {"version_groundslam", "test"}, {"config", nlohmann::json::object()},
+                       {"config_file", ""}, {"threads", 2}});
+  return ctx;
+}
+
+std::string bytes_of(const fs::path& f) {
+  std::ifstream in(f, std::ios::binary);
+  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
+}
+
+// Streamed site assembly (issue 19): the site run that assembles its floors in
+// the same pass merges the floors' voxel sums and the rest's into the site's;
+// it gives the same voxels as the site run alone (every scan into one map, in
+// memory), centroids within float rounding, and each floor exactly the map and
+// OctoMap of its own run.
+TEST(AssembleMap, StreamedSiteGivesTheSameVoxelsAsInMemory) {
+  gs::testing::TempDir dir;
+  const int scans = 8;
+  const fs::path session = gs::testing::write_box_session(dir / "session", scans);
+  const fs::path streamed = box_work(dir / "streamed", session, scans);
+  const fs::path apart = box_work(dir / "apart", session, scans);
+  AssembleMapConfig config;
+  config.octree_scan_stride = 2;
+  StageContext one = box_context(session, streamed, std::nullopt);
+  const Result r = run(config, one, {0, 1});
+  StageContext site = box_context(session, apart, std::nullopt);
+  const Result in_memory = run(config, site);
+  for (int k : {0, 1}) {
+    StageContext f = box_context(session, apart, k);
+    run(config, f);
+    gs::write_file_atomic(apart / "assemble-map" / strf("floor_%d.qa.json", k), f.qa.doc().dump());
+    EXPECT_EQ(bytes_of(streamed / "assemble-map" / strf("floor_%d.pcd", k)),
+              bytes_of(apart / "assemble-map" / strf("floor_%d.pcd", k))) << "floor " << k;
+    const auto a = nlohmann::json::parse(bytes_of(streamed / "assemble-map" / strf("floor_%d.qa.json", k)));
+    EXPECT_EQ(a.at("counts").at("voxels"), f.qa.doc().at("counts").at("voxels"));
+    EXPECT_EQ(a.at("counts").at("octree_occupied_leaves"), f.qa.doc().at("counts").at("octree_occupied_leaves"));
+    EXPECT_EQ(a.at("counts").at("octree_free_leaves"), f.qa.doc().at("counts").at("octree_free_leaves"));
+    EXPECT_DOUBLE_EQ(a.at("quality").at("ground_thickness_m").get<double>(),
+                     f.qa.doc().at("quality").at("ground_thickness_m").get<double>());
+    EXPECT_EQ(gs::testing::schema_errors(a, "qa.schema.json"), "");
+  }
+  EXPECT_EQ(r.scans, size_t(scans));
+  EXPECT_EQ(r.points, in_memory.points);
+  ASSERT_EQ(r.voxels, in_memory.voxels);
+  const PointCloud a = io::read_pcd(streamed / "assemble-map" / "map.pcd");
+  const PointCloud b = io::read_pcd(apart / "assemble-map" / "map.pcd");
+  ASSERT_EQ(a.size(), b.size());
+  ASSERT_GT(a.size(), 1000u);
+  double max_diff = 0;
+  for (size_t i = 0; i < a.size(); ++i) {
+    // The same voxel (sorted by voxel in both), the centroid within float rounding of the sums.
+    ASSERT_EQ(voxel_key((a.xyz[i].cast<double>() / config.voxel_m).array().floor().cast<int>().matrix()),
+              voxel_key((b.xyz[i].cast<double>() / config.voxel_m).array().floor().cast<int>().matrix())) << i;
+    max_diff = std::max(max_diff, double((a.xyz[i] - b.xyz[i]).norm()));
+  }
+  EXPECT_LT(max_diff, 1e-5);
+  // The site's OctoMap: the same scans cast, the same tree.
+  EXPECT_EQ(one.qa.doc()["counts"]["octree_occupied_leaves"], site.qa.doc()["counts"]["octree_occupied_leaves"]);
+  EXPECT_EQ(one.qa.doc()["counts"]["octree_free_leaves"], site.qa.doc()["counts"]["octree_free_leaves"]);
+  EXPECT_EQ(bytes_of(streamed / "assemble-map" / "map.bt"), bytes_of(apart / "assemble-map" / "map.bt"));
 }
 
 }  // namespace

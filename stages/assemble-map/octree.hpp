@@ -27,6 +27,7 @@ struct OctreeStats {
   size_t max_batch_cells = 0;  // the largest batch (cells with counts)
   size_t max_nodes = 0;        // the tree's size before the final prune
   double tree_update_s = 0;    // time in the tree updates (the batches' flushes)
+  double ray_s = 0, add_s = 0, finish_s = 0;  // ray casting, counts + tree updates, finish + write (build_octree)
 };
 struct RayKeys {
   std::vector<uint64_t> free, occupied;  // packed octomap keys, unique within the scan

@@ -6,7 +6,6 @@
 
 namespace gs::assemble_map {
 
-namespace {
 // The voxel of a voxel_key (pipeline/registration.hpp).
 Eigen::Vector3d voxel_corner(uint64_t k, double voxel_m) {
   constexpr int64_t kOffset = int64_t(1) << 20;
@@ -15,7 +14,28 @@ Eigen::Vector3d voxel_corner(uint64_t k, double voxel_m) {
                          double(int64_t(k & kMask) - kOffset)) *
          voxel_m;
 }
-}  // namespace
+
+void merge_sums(std::vector<VoxelSum>& v) {
+  std::stable_sort(v.begin(), v.end(), [](const VoxelSum& a, const VoxelSum& b) { return a.key < b.key; });
+  size_t out = 0;
+  for (size_t i = 0; i < v.size(); ++i) {
+    if (out > 0 && v[out - 1].key == v[i].key) {
+      VoxelSum& m = v[out - 1];
+      for (int j = 0; j < 3; ++j) m.sum[j] += v[i].sum[j];
+      m.n += v[i].n;
+    } else {
+      v[out++] = v[i];
+    }
+  }
+  v.resize(out);
+}
+
+std::vector<Eigen::Vector3d> centroids(const std::vector<VoxelSum>& sorted, double voxel_m) {
+  std::vector<Eigen::Vector3d> out;
+  out.reserve(sorted.size());
+  for (const VoxelSum& v : sorted) out.push_back(centroid(v, voxel_m));
+  return out;
+}
 
 void VoxelCentroids::add(const Eigen::Vector3d& p) {
   const Eigen::Vector3d q = p * inv_;
@@ -27,27 +47,17 @@ void VoxelCentroids::add(const Eigen::Vector3d& p) {
   ++cell.n;
 }
 
-std::vector<std::pair<uint64_t, Eigen::Vector3d>> VoxelCentroids::keyed_centroids() const {
-  std::vector<std::pair<uint64_t, Eigen::Vector3d>> kc;
-  kc.reserve(cells_.size());
-  const double voxel_m = 1.0 / inv_;
-  cells_.for_each([&](uint64_t k, const Cell& c) {
-    kc.emplace_back(k, voxel_corner(k, voxel_m) + Eigen::Vector3d(c.sum[0], c.sum[1], c.sum[2]) / double(c.n));
-  });
-  return kc;
+void VoxelCentroids::sums(std::vector<VoxelSum>& out) const {
+  out.reserve(out.size() + cells_.size());
+  cells_.for_each([&](uint64_t k, const Cell& c) { out.push_back({k, {c.sum[0], c.sum[1], c.sum[2]}, c.n}); });
 }
 
-namespace {
-std::vector<Eigen::Vector3d> sorted_by_key(std::vector<std::pair<uint64_t, Eigen::Vector3d>> kc) {
-  std::sort(kc.begin(), kc.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
-  std::vector<Eigen::Vector3d> out;
-  out.reserve(kc.size());
-  for (const auto& e : kc) out.push_back(e.second);
-  return out;
+std::vector<Eigen::Vector3d> VoxelCentroids::centroids() const {
+  std::vector<VoxelSum> s;
+  sums(s);
+  merge_sums(s);
+  return assemble_map::centroids(s, 1.0 / inv_);
 }
-}  // namespace
-
-std::vector<Eigen::Vector3d> VoxelCentroids::centroids() const { return sorted_by_key(keyed_centroids()); }
 
 double SigmaModel::normal_m(double range_m_, double cos_incidence) const {
   const double c2 = std::min(1.0, cos_incidence * cos_incidence);
@@ -120,34 +130,39 @@ uint64_t MapVoxels::column_key(uint64_t voxel, uint8_t plane) const {
   return voxel_key(Eigen::Vector3i(xy.x(), xy.y(), int(plane)));
 }
 
-std::vector<Eigen::Vector3d> MapVoxels::centroids(FusionStats* stats) const {
-  FusionStats st;
-  if (planes_.empty()) {
-    if (stats) *stats = st;
-    return other_.centroids();
-  }
+void MapVoxels::sums(std::vector<VoxelSum>& out, FusionStats& stats) const {
+  other_.sums(out);
+  if (planes_.empty()) return;
   FlatTable<BestBin> best(ground_.size() / 4);
   ground_.for_each([&](uint64_t k, const GroundCell& c) {
     BestBin& b = best[column_key(k, c.plane)];
     b.bin = std::min(b.bin, c.bin);
   });
-  std::vector<std::pair<uint64_t, Eigen::Vector3d>> kc = other_.keyed_centroids();
   ground_.for_each([&](uint64_t k, const GroundCell& c) {
     const int top = best.find(column_key(k, c.plane))->bin + 1;  // the last bin kept
-    Eigen::Vector3d sum = Eigen::Vector3d::Zero();
-    uint32_t n = 0;
+    VoxelSum v{k, {0, 0, 0}, 0};
     for (int j = 0; j < 2; ++j)
-      if (c.bin + j <= top) sum += Eigen::Vector3d(c.sum[j][0], c.sum[j][1], c.sum[j][2]), n += c.n[j];
-    if (n == 0) return;
-    kc.emplace_back(k, voxel_corner(k, voxel_m_) + sum / double(n));
-    st.kept_points += n;
-    ++st.kept_voxels;
+      if (c.bin + j <= top)
+        for (int i = 0; i < 3; ++i) v.sum[i] += c.sum[j][i];
+    for (int j = 0; j < 2; ++j)
+      if (c.bin + j <= top) v.n += c.n[j];
+    if (v.n == 0) return;
+    out.push_back(v);
+    stats.kept_points += v.n;
+    ++stats.kept_voxels;
   });
-  st.ground_points = ground_points_;
-  st.ground_voxels = ground_.size();
-  st.columns = best.size();
+  stats.ground_points += ground_points_;
+  stats.ground_voxels += ground_.size();
+  stats.columns += best.size();
+}
+
+std::vector<Eigen::Vector3d> MapVoxels::centroids(FusionStats* stats) const {
+  FusionStats st;
+  std::vector<VoxelSum> s;
+  sums(s, st);
   if (stats) *stats = st;
-  return sorted_by_key(std::move(kc));
+  merge_sums(s);
+  return assemble_map::centroids(s, voxel_m_);
 }
 
 }  // namespace gs::assemble_map

@@ -82,6 +82,24 @@ class FlatTable {
   size_t size_ = 0;
 };
 
+// A voxel's points: their sum relative to the voxel's corner (float keeps
+// ~1e-8 m) and count; the centroid corner + sum / n. Sums of the same voxel
+// from parts of the scans add up (merge_sums).
+struct VoxelSum {
+  uint64_t key = 0;  // voxel_key (pipeline/registration.hpp)
+  float sum[3] = {0, 0, 0};
+  uint32_t n = 0;
+};
+// The voxel's corner [m].
+Eigen::Vector3d voxel_corner(uint64_t key, double voxel_m);
+inline Eigen::Vector3d centroid(const VoxelSum& v, double voxel_m) {
+  return voxel_corner(v.key, voxel_m) + Eigen::Vector3d(v.sum[0], v.sum[1], v.sum[2]) / double(v.n);
+}
+// Sorted by key, the sums of equal keys added (in the order given): one entry a voxel.
+void merge_sums(std::vector<VoxelSum>& sums);
+// The centroids of sums sorted by key.
+std::vector<Eigen::Vector3d> centroids(const std::vector<VoxelSum>& sorted, double voxel_m);
+
 // Voxel-hash of centroids (flat: ~64 bytes a voxel, no allocation per point).
 class VoxelCentroids {
  public:
@@ -89,8 +107,8 @@ class VoxelCentroids {
   void add(const Eigen::Vector3d& p);
   // Sorted by voxel (x, then y, then z index): the same order for the same points.
   std::vector<Eigen::Vector3d> centroids() const;
-  // Unsorted, with their voxel_key (pipeline/registration.hpp).
-  std::vector<std::pair<uint64_t, Eigen::Vector3d>> keyed_centroids() const;
+  // Unsorted, appended to `out`.
+  void sums(std::vector<VoxelSum>& out) const;
   size_t size() const { return cells_.size(); }
 
  private:
@@ -125,6 +143,11 @@ struct FusionStats {
   size_t ground_points = 0, kept_points = 0;  // returns into ground voxels, and those kept
   size_t ground_voxels = 0, kept_voxels = 0;  // ground voxels, and those with a kept return
   size_t columns = 0;                         // ground columns (x, y of the voxel, floor)
+  FusionStats& operator+=(const FusionStats& o) {
+    ground_points += o.ground_points, kept_points += o.kept_points, ground_voxels += o.ground_voxels;
+    kept_voxels += o.kept_voxels, columns += o.columns;
+    return *this;
+  }
 };
 // The map's voxels with the ground fused range-aware. A ground voxel: its
 // centre within band_m of a floor's plane; its column: the voxel's x, y and
@@ -152,6 +175,8 @@ class MapVoxels {
   void add(const Eigen::Vector3d& p_world, const Eigen::Vector3d& origin_world) { add(p_world, tag(p_world, origin_world)); }
   // Sorted by voxel as VoxelCentroids::centroids; `stats` filled when given.
   std::vector<Eigen::Vector3d> centroids(FusionStats* stats = nullptr) const;
+  // Unsorted, appended to `out` (a ground voxel: its kept returns); `stats` added to.
+  void sums(std::vector<VoxelSum>& out, FusionStats& stats) const;
 
  private:
   struct GroundCell {
