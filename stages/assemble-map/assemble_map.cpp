@@ -360,8 +360,13 @@ Result run(const AssembleMapConfig& config, StageContext& ctx, const std::vector
   size_t site_voxels = 0;
   if (site) {
     std::vector<VoxelSum> sums;
+    auto in_site = [&](const MapPart& p) { return p.name == "site" ? p.has_voxels : merged_site; };
+    size_t total = 0;
+    for (const MapPart& p : parts)
+      if (in_site(p)) total += p.voxels.size();
+    sums.reserve(total);
     for (MapPart& p : parts)
-      if (p.name == "site" ? p.has_voxels : merged_site) {
+      if (in_site(p)) {
         sums.insert(sums.end(), p.voxels.begin(), p.voxels.end());
         std::vector<VoxelSum>().swap(p.voxels);
       }
@@ -379,27 +384,24 @@ Result run(const AssembleMapConfig& config, StageContext& ctx, const std::vector
   }
   for (MapPart& p : parts) std::vector<VoxelSum>().swap(p.voxels);
 
-  // The OctoMaps from the pass's samples, two trees at a time (the largest first).
-  std::vector<size_t> trees;
-  for (size_t i = 0; i < parts.size(); ++i)
-    if (parts[i].octree) trees.push_back(i);
-  std::stable_sort(trees.begin(), trees.end(), [&](size_t a, size_t b) {
-    return parts[a].octree_scans.size() > parts[b].octree_scans.size();
-  });
+  // The OctoMaps from the pass's samples, one tree at a time (the memory of one); each
+  // scan's samples freed once no tree left takes them.
+  log::info(strf("voxel maps written, peak RSS %.0f MiB", peak_rss_mib()));
+  std::vector<int> uses(n_scans, 0);
+  for (const MapPart& p : parts)
+    if (p.octree)
+      for (size_t s : p.octree_scans) ++uses[s];
+  size_t n_trees = 0;
   std::vector<OctreeStats> tree_stats(parts.size());
-  std::exception_ptr error;
-#pragma omp parallel for schedule(dynamic, 1) num_threads(std::max(1, std::min(2, ctx.threads)))
-  for (int j = 0; j < int(trees.size()); ++j) {
-    try {
-      const MapPart& p = parts[trees[size_t(j)]];
-      const fs::path bt = ctx.out / (p.floor ? strf("floor_%d.bt", *p.floor) : std::string("map.bt"));
-      tree_stats[trees[size_t(j)]] = build_octree(config, p, samples, traj, bt);
-    } catch (...) {
-#pragma omp critical(assemble_map_error)
-      if (!error) error = std::current_exception();
-    }
+  for (size_t i = 0; i < parts.size(); ++i) {
+    const MapPart& p = parts[i];
+    if (!p.octree) continue;
+    const fs::path bt = ctx.out / (p.floor ? strf("floor_%d.bt", *p.floor) : std::string("map.bt"));
+    tree_stats[i] = build_octree(config, p, samples, traj, bt);
+    ++n_trees;
+    for (size_t s : p.octree_scans)
+      if (--uses[s] == 0) std::vector<Eigen::Vector3f>().swap(samples.points[s]);
   }
-  if (error) std::rethrow_exception(error);
   samples.points.clear();
   const double t_octree = lap();
 
@@ -437,7 +439,7 @@ Result run(const AssembleMapConfig& config, StageContext& ctx, const std::vector
                                   {"octrees", t_octree}, {"qa", t_write_qa}};
   log::info(strf("timing [s]: read+transform %.2f, voxels %.2f, centroids %.2f, pcd %.2f, floor QA+rasters %.2f, "
                  "octrees %.2f (%zu trees), QA files %.2f",
-                 timing.read_s, timing.voxels_s, timing.extract_s, t_pcd, t_qa, t_octree, trees.size(), t_write_qa));
+                 timing.read_s, timing.voxels_s, timing.extract_s, t_pcd, t_qa, t_octree, n_trees, t_write_qa));
   return result;
 }
 

@@ -5,16 +5,21 @@
 // space by ray casting from scans downsampled to ~octree_points_per_scan
 // points (max ray length, discretized insertion). Without --floor: every
 // scan, ramps included → map.pcd + map.bt, and the floor_K.qa.json merged
-// into qa.json (floors, parallelism).
+// into qa.json (floors, parallelism). With --floors K,... (what `make map`
+// runs) the site run assembles those floors too, in its one pass over the
+// scans (scan_pass.hpp): each floor's files as its own run writes them, its
+// floor_K.qa.json with the shared run's time and memory (and without the
+// compensation counts, which the site's qa.json has for every scan).
 //
 // A scan belongs to the floor of the last key-frame at or before it
 // (associate/floors.json lists each floor's key-frames); scans of key-frames
 // without a floor (ramps) go to the site map only.
 //
 // Memory is bounded by streaming: a chunk of 4 × threads scans at a time
-// (read, transformed and ray cast in parallel through io::ScanReader, then
-// accumulated in scan order), a flat voxel hash of centroids (~48 bytes a
-// voxel: the map's size, not the session's), the octree and one batch of
+// (read and transformed in parallel through io::ScanReader, summed into the
+// voxels in parallel shards), flat voxel hashes of sums (32-64 bytes a voxel:
+// the maps' size, not the session's), the octrees' stride-sampled points (12
+// bytes a point); then the OctoMaps one at a time, each with one batch of
 // ray-cast cell counts.
 //
 // Ground fusion (issue 18, ground_fusion: nearest; off by default): the map voxels near a

@@ -6,6 +6,7 @@
 #include <exception>
 
 #include "pipeline/log.hpp"
+#include "pipeline/qa.hpp"
 
 namespace gs::assemble_map {
 
@@ -154,6 +155,9 @@ void scan_pass(const AssembleMapConfig& config, const io::ScanReader& reader, co
   // The parts' voxels, sorted; each shard's table freed once read.
   for (size_t k = 0; k < parts.size(); ++k) {
     std::vector<VoxelSum>& v = parts[k].voxels;
+    size_t n = 0;
+    for (const MapVoxels& m : shards[k]) n += m.size();
+    v.reserve(n);
     for (MapVoxels& m : shards[k]) {
       m.sums(v, parts[k].fusion);
       m = MapVoxels(config.voxel_m);
@@ -161,31 +165,60 @@ void scan_pass(const AssembleMapConfig& config, const io::ScanReader& reader, co
     merge_sums(v);
   }
   timing.extract_s += seconds_since(t0);
+  log::info(strf("%s: the pass's peak RSS %.0f MiB", what.c_str(), peak_rss_mib()));
 }
 
 OctreeStats build_octree(const AssembleMapConfig& config, const MapPart& part, const OctreeSamples& samples,
                          const io::Trajectory& traj, const std::filesystem::path& file) {
   Octree tree(config.octree_resolution_m, config.max_ray_m, config.octree_batch_scans);
-  std::vector<Eigen::Vector3d> world;
-  RayKeys keys;
+  // Two stages a batch of scans at a time: one thread casts the next batch's rays while the
+  // other counts the current batch into the tree (in scan order: the batches of a serial run).
+  const std::vector<size_t>& scans = part.octree_scans;
+  const size_t batch = size_t(config.octree_batch_scans);
+  std::vector<RayKeys> cur(batch), next(batch);
+  auto cast = [&](size_t b0, std::vector<RayKeys>& keys) {
+    std::vector<Eigen::Vector3d> world;
+    for (size_t i = b0; i < std::min(scans.size(), b0 + batch); ++i) {
+      const Eigen::Isometry3d& T = traj[scans[i]].T;
+      world.clear();
+      for (const Eigen::Vector3f& p : samples.points[scans[i]]) world.push_back(T * p.cast<double>());
+      tree.ray_keys(world, T.translation(), keys[i - b0]);
+    }
+  };
   auto t0 = std::chrono::steady_clock::now();
   double ray_s = 0, add_s = 0;
-  for (size_t s : part.octree_scans) {
-    const Eigen::Isometry3d& T = traj[s].T;
-    world.clear();
-    for (const Eigen::Vector3f& p : samples.points[s]) world.push_back(T * p.cast<double>());
-    tree.ray_keys(world, T.translation(), keys);
-    ray_s += seconds_since(t0);
-    tree.add(keys);
-    add_s += seconds_since(t0);
+  cast(0, cur);
+  ray_s += seconds_since(t0);
+  for (size_t b0 = 0; b0 < scans.size(); b0 += batch) {
+    double cast_s = 0, count_s = 0;
+#pragma omp parallel sections num_threads(2)
+    {
+#pragma omp section
+      {
+        auto t = std::chrono::steady_clock::now();
+        if (b0 + batch < scans.size()) cast(b0 + batch, next);
+        cast_s = seconds_since(t);
+      }
+#pragma omp section
+      {
+        auto t = std::chrono::steady_clock::now();
+        for (size_t i = b0; i < std::min(scans.size(), b0 + batch); ++i) tree.add(cur[i - b0]);
+        count_s = seconds_since(t);
+      }
+    }
+    ray_s += cast_s, add_s += count_s;
+    std::swap(cur, next);
   }
+  cur.clear(), next.clear();
+  t0 = std::chrono::steady_clock::now();
   OctreeStats st = tree.finish_and_write(file);
   st.ray_s = ray_s;
   st.add_s = add_s;
   st.finish_s = seconds_since(t0);
   log::info(strf("%s: OctoMap of %zu scans: ray casting %.2f s, counts+tree %.2f s (tree %.2f s), finish+write %.2f s; "
-                 "%zu nodes at most",
-                 part.name.c_str(), part.octree_scans.size(), ray_s, add_s, st.tree_update_s, st.finish_s, st.max_nodes));
+                 "%zu nodes at most, peak RSS %.0f MiB",
+                 part.name.c_str(), part.octree_scans.size(), ray_s, add_s, st.tree_update_s, st.finish_s, st.max_nodes,
+                 peak_rss_mib()));
   return st;
 }
 

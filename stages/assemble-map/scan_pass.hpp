@@ -17,8 +17,9 @@
 // The OctoMaps: every octree_scan_stride-th scan of a part (as a run of the
 // part alone picks them) keeps its stride-sampled points in the sensor frame
 // (~octree_points_per_scan × 12 bytes); the trees are built from them after
-// the pass, two at a time, so the voxel tables and the trees never share the
-// memory.
+// the pass, one at a time, so the voxel tables and the trees never share the
+// memory and the trees not with each other; a tree takes two threads, one
+// casting the next batch's rays while the other counts the current batch in.
 #pragma once
 
 #include <Eigen/Geometry>

@@ -10,28 +10,29 @@
 namespace gs::assemble_map {
 
 // An open-addressing hash table keyed by uint64 (linear probing, power-of-two
-// capacity, at most half full; the key ~0 is reserved): no allocation per
-// entry, memory ~ 2 sizeof(key, value) bytes an entry, one cache line a lookup.
+// capacity, at most max_load_pct % full, half by default; the key ~0 is
+// reserved): no allocation per entry, memory ~ 100 / max_load_pct sizeof(key,
+// value) bytes an entry at the fullest, one cache line a lookup.
 template <class V>
 class FlatTable {
  public:
   static constexpr uint64_t kEmpty = ~uint64_t(0);
-  explicit FlatTable(size_t expected = 0) { reserve(expected); }
+  explicit FlatTable(size_t expected = 0, int max_load_pct = 50) : max_load_pct_(max_load_pct) { reserve(expected); }
   void reserve(size_t n) {
     size_t cap = 16;
-    while (cap < 2 * n) cap <<= 1;
+    while (full(n, cap)) cap <<= 1;
     if (cap > slots_.size()) rehash(cap);
   }
   // The value of `key`, value-initialized when new.
   V& operator[](uint64_t key) {
-    if (2 * (size_ + 1) > slots_.size()) rehash(std::max<size_t>(16, 2 * slots_.size()));
+    if (full(size_ + 1, slots_.size())) rehash(std::max<size_t>(16, 2 * slots_.size()));
     Slot& e = slots_[slot(key)];
     if (e.key == kEmpty) e.key = key, e.val = V(), ++size_;
     return e.val;
   }
   // Inserts key; true when it was new.
   bool insert(uint64_t key) {
-    if (2 * (size_ + 1) > slots_.size()) rehash(std::max<size_t>(16, 2 * slots_.size()));
+    if (full(size_ + 1, slots_.size())) rehash(std::max<size_t>(16, 2 * slots_.size()));
     Slot& e = slots_[slot(key)];
     if (e.key != kEmpty) return false;
     e.key = key, e.val = V(), ++size_;
@@ -64,6 +65,8 @@ class FlatTable {
     uint64_t key = kEmpty;
     V val{};
   };
+  bool full(size_t n, size_t cap) const { return 100 * n > size_t(max_load_pct_) * cap; }
+  int max_load_pct_;
   size_t slot(uint64_t key) const {
     const size_t mask = slots_.size() - 1;
     uint64_t h = key;  // murmur3's finalizer: every key bit reaches the slot bits
@@ -100,10 +103,11 @@ void merge_sums(std::vector<VoxelSum>& sums);
 // The centroids of sums sorted by key.
 std::vector<Eigen::Vector3d> centroids(const std::vector<VoxelSum>& sorted, double voxel_m);
 
-// Voxel-hash of centroids (flat: ~64 bytes a voxel, no allocation per point).
+// Voxel-hash of centroids (flat: 32-64 bytes a voxel, no allocation per point).
 class VoxelCentroids {
  public:
-  explicit VoxelCentroids(double voxel_m, size_t expected_voxels = 0) : inv_(1.0 / voxel_m), cells_(expected_voxels) {}
+  explicit VoxelCentroids(double voxel_m, size_t expected_voxels = 0)
+      : inv_(1.0 / voxel_m), cells_(expected_voxels, kMaxLoadPct) {}
   void add(const Eigen::Vector3d& p);
   // Sorted by voxel (x, then y, then z index): the same order for the same points.
   std::vector<Eigen::Vector3d> centroids() const;
@@ -116,6 +120,9 @@ class VoxelCentroids {
     float sum[3] = {0, 0, 0};  // relative to the voxel's corner: float keeps ~1e-8 m
     uint32_t n = 0;
   };
+  // The map's table is most of the stage's memory: 3/4 full at most (linear
+  // probing's expected probes a lookup ~2.5 hit, ~8.5 miss, against 1.5 and 2.5 half full).
+  static constexpr int kMaxLoadPct = 75;
   double inv_;
   FlatTable<Cell> cells_;
 };
@@ -173,6 +180,7 @@ class MapVoxels {
   Tag tag(const Eigen::Vector3d& p_world, const Eigen::Vector3d& origin_world) const;
   void add(const Eigen::Vector3d& p_world, const Tag& tag);
   void add(const Eigen::Vector3d& p_world, const Eigen::Vector3d& origin_world) { add(p_world, tag(p_world, origin_world)); }
+  size_t size() const { return other_.size() + ground_.size(); }  // voxels (an upper bound on sums())
   // Sorted by voxel as VoxelCentroids::centroids; `stats` filled when given.
   std::vector<Eigen::Vector3d> centroids(FusionStats* stats = nullptr) const;
   // Unsorted, appended to `out` (a ground voxel: its kept returns); `stats` added to.
