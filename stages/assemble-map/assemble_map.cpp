@@ -359,20 +359,11 @@ Result run(const AssembleMapConfig& config, StageContext& ctx, const std::vector
   // The site's map.
   size_t site_voxels = 0;
   if (site) {
-    std::vector<VoxelSum> sums;
-    auto in_site = [&](const MapPart& p) { return p.name == "site" ? p.has_voxels : merged_site; };
-    size_t total = 0;
+    std::vector<const std::vector<VoxelSum>*> lists;
     for (const MapPart& p : parts)
-      if (in_site(p)) total += p.voxels.size();
-    sums.reserve(total);
-    for (MapPart& p : parts)
-      if (in_site(p)) {
-        sums.insert(sums.end(), p.voxels.begin(), p.voxels.end());
-        std::vector<VoxelSum>().swap(p.voxels);
-      }
-    merge_sums(sums);
-    std::vector<Eigen::Vector3d> pts = centroids(sums, config.voxel_m);
-    std::vector<VoxelSum>().swap(sums);
+      if (p.name == "site" ? p.has_voxels : merged_site) lists.push_back(&p.voxels);
+    std::vector<Eigen::Vector3d> pts = merged_centroids(lists, config.voxel_m);
+    for (MapPart& p : parts) std::vector<VoxelSum>().swap(p.voxels);
     site_voxels = pts.size();
     t_qa += lap();
     write_cloud(ctx.out / "map.pcd", pts);

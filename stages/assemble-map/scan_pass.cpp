@@ -1,5 +1,7 @@
 #include "stages/assemble-map/scan_pass.hpp"
 
+#include <omp.h>
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -191,7 +193,7 @@ OctreeStats build_octree(const AssembleMapConfig& config, const MapPart& part, c
   ray_s += seconds_since(t0);
   for (size_t b0 = 0; b0 < scans.size(); b0 += batch) {
     double cast_s = 0, count_s = 0;
-#pragma omp parallel sections num_threads(2)
+#pragma omp parallel sections num_threads(std::min(2, omp_get_max_threads()))
     {
 #pragma omp section
       {

@@ -37,6 +37,29 @@ std::vector<Eigen::Vector3d> centroids(const std::vector<VoxelSum>& sorted, doub
   return out;
 }
 
+std::vector<Eigen::Vector3d> merged_centroids(const std::vector<const std::vector<VoxelSum>*>& lists, double voxel_m) {
+  size_t total = 0;
+  for (const auto* l : lists) total += l->size();
+  std::vector<Eigen::Vector3d> out;
+  out.reserve(total);
+  std::vector<size_t> at(lists.size(), 0);
+  while (true) {
+    uint64_t key = ~uint64_t(0);
+    for (size_t i = 0; i < lists.size(); ++i)
+      if (at[i] < lists[i]->size()) key = std::min(key, (*lists[i])[at[i]].key);
+    if (key == ~uint64_t(0)) break;  // every list read (~0 is no voxel_key)
+    VoxelSum v{key, {0, 0, 0}, 0};
+    for (size_t i = 0; i < lists.size(); ++i) {
+      if (at[i] >= lists[i]->size() || (*lists[i])[at[i]].key != key) continue;
+      const VoxelSum& s = (*lists[i])[at[i]++];
+      for (int j = 0; j < 3; ++j) v.sum[j] += s.sum[j];
+      v.n += s.n;
+    }
+    out.push_back(centroid(v, voxel_m));
+  }
+  return out;
+}
+
 void VoxelCentroids::add(const Eigen::Vector3d& p) {
   const Eigen::Vector3d q = p * inv_;
   const Eigen::Vector3d f = q.array().floor();

@@ -102,6 +102,9 @@ inline Eigen::Vector3d centroid(const VoxelSum& v, double voxel_m) {
 void merge_sums(std::vector<VoxelSum>& sums);
 // The centroids of sums sorted by key.
 std::vector<Eigen::Vector3d> centroids(const std::vector<VoxelSum>& sorted, double voxel_m);
+// The centroids of several sorted lists of sums (one entry a voxel each) merged: sorted by
+// key, a voxel in several lists summed in the lists' order.
+std::vector<Eigen::Vector3d> merged_centroids(const std::vector<const std::vector<VoxelSum>*>& lists, double voxel_m);
 
 // Voxel-hash of centroids (flat: 32-64 bytes a voxel, no allocation per point).
 class VoxelCentroids {
