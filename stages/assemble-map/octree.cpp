@@ -48,7 +48,7 @@ struct Octree::Impl {
   double max_ray_m;
   int batch_scans;
   int in_batch = 0;
-  FlatTable<Counts> batch;
+  std::vector<RayKeys> batch;  // the batch's scans, their cells in Morton order
   size_t rays = 0;
   size_t size_at_prune = 0;
   OctreeStats stats;
@@ -92,40 +92,67 @@ void Octree::ray_keys(const std::vector<Eigen::Vector3d>& points_world, const Ei
   out.free.reserve(frees.size());
   frees.for_each([&](uint64_t key, uint8_t) {
     const uint8_t* occ = ends.find(key);
-    if (!occ || *occ == 0) out.free.push_back(key);
+    if (!occ || *occ == 0) out.free.push_back(morton(key));
   });
+  for (uint64_t& key : out.occupied) key = morton(key);
+  // Sorted here (the thread casting rays), so the batch merges them in tree order.
+  std::sort(out.free.begin(), out.free.end());
+  std::sort(out.occupied.begin(), out.occupied.end());
 }
 
 void Octree::add(const RayKeys& keys) {
   Impl& m = *impl_;
-  for (uint64_t k : keys.free) {
-    Counts& c = m.batch[k];
-    if (c.misses < 65535) ++c.misses;
-  }
-  for (uint64_t k : keys.occupied) {
-    Counts& c = m.batch[k];
-    if (c.hits < 65535) ++c.hits;
-  }
+  if (m.batch.size() <= size_t(m.in_batch)) m.batch.emplace_back();
+  RayKeys& b = m.batch[size_t(m.in_batch)];
+  b.free.assign(keys.free.begin(), keys.free.end());
+  b.occupied.assign(keys.occupied.begin(), keys.occupied.end());
   m.rays += keys.rays;
   if (++m.in_batch >= m.batch_scans) flush();
 }
+
+namespace {
+// The cells of a batch's scans with their counts, in Morton order: its sorted lists merged
+// (a cell's misses: the scans whose rays cross it, its hits: those ending in it).
+std::vector<std::pair<uint64_t, Counts>> merge_counts(const std::vector<RayKeys>& scans, size_t n) {
+  std::vector<const std::vector<uint64_t>*> lists;
+  size_t total = 0;
+  for (size_t i = 0; i < n; ++i) {
+    lists.push_back(&scans[i].free), lists.push_back(&scans[i].occupied);
+    total += scans[i].free.size() + scans[i].occupied.size();
+  }
+  std::vector<size_t> at(lists.size(), 0);
+  std::vector<std::pair<uint64_t, Counts>> cells;
+  cells.reserve(total / std::max<size_t>(1, n));
+  while (true) {
+    uint64_t code = ~uint64_t(0);  // no Morton code of 48 bits
+    for (size_t i = 0; i < lists.size(); ++i)
+      if (at[i] < lists[i]->size()) code = std::min(code, (*lists[i])[at[i]]);
+    if (code == ~uint64_t(0)) break;
+    Counts c;
+    for (size_t i = 0; i < lists.size(); ++i)
+      if (at[i] < lists[i]->size() && (*lists[i])[at[i]] == code) {
+        ++at[i];
+        ++(i % 2 ? c.hits : c.misses);
+      }
+    cells.emplace_back(code, c);
+  }
+  return cells;
+}
+}  // namespace
 
 void Octree::flush() {
   Impl& m = *impl_;
   if (m.in_batch == 0) return;
   const auto t0 = std::chrono::steady_clock::now();
-  m.stats.max_batch_cells = std::max(m.stats.max_batch_cells, m.batch.size());
+  // In Morton order, so consecutive descents share their path (cache-friendly).
+  const std::vector<std::pair<uint64_t, Counts>> cells = merge_counts(m.batch, size_t(m.in_batch));
+  m.stats.max_batch_cells = std::max(m.stats.max_batch_cells, cells.size());
   const float hit = m.tree.getProbHitLog(), miss = m.tree.getProbMissLog();
   const float lo_min = m.tree.getClampingThresMinLog(), lo_max = m.tree.getClampingThresMaxLog();
   octomap::OcTree& t = m.tree;
   const unsigned depth = t.getTreeDepth();
   // One descent a cell (updateNode would search first, then descend again), lazy: the inner
   // nodes are updated once in finish_and_write.
-  // In Morton order, so consecutive descents share their path (cache-friendly).
-  std::vector<std::pair<uint64_t, Counts>> cells;
-  cells.reserve(m.batch.size());
-  m.batch.for_each([&](uint64_t kv, const Counts& c) { cells.emplace_back(morton(kv), c); });
-  std::sort(cells.begin(), cells.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
   for (const auto& [code, c] : cells) {
     const octomap::OcTreeKey key = unmorton(code);
     const float update = float(c.hits) * hit + float(c.misses) * miss;
@@ -150,7 +177,6 @@ void Octree::flush() {
     const float v = node->getLogOdds() + update;
     node->setLogOdds(std::min(lo_max, std::max(lo_min, v)));
   }
-  m.batch.clear();
   m.in_batch = 0;
   // Memory: collapse the (clamped, equal) free leaves when the tree has doubled since.
   m.stats.max_nodes = std::max(m.stats.max_nodes, m.tree.size());
@@ -169,7 +195,7 @@ void Octree::insert(const std::vector<Eigen::Vector3d>& points_world, const Eige
 
 OctreeStats Octree::finish_and_write(const fs::path& file) {
   flush();
-  impl_->batch.release();
+  std::vector<RayKeys>().swap(impl_->batch);
   impl_->tree.updateInnerOccupancy();
   impl_->tree.prune();
   OctreeStats s = impl_->stats;

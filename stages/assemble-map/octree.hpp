@@ -30,7 +30,7 @@ struct OctreeStats {
   double ray_s = 0, add_s = 0, finish_s = 0;  // ray casting, counts + tree updates, finish + write (build_octree)
 };
 struct RayKeys {
-  std::vector<uint64_t> free, occupied;  // packed octomap keys, unique within the scan
+  std::vector<uint64_t> free, occupied;  // Morton codes of octomap keys, sorted, unique within the scan
   size_t rays = 0;
 };
 class Octree {
