@@ -143,9 +143,21 @@ std::vector<std::pair<uint64_t, Counts>> merge_counts(const std::vector<RayKeys>
 void Octree::flush() {
   Impl& m = *impl_;
   if (m.in_batch == 0) return;
+  update(m.batch, size_t(m.in_batch));
+  m.in_batch = 0;
+}
+
+void Octree::add_batch(const std::vector<RayKeys>& scans, size_t n) {
+  flush();
+  for (size_t i = 0; i < n; ++i) impl_->rays += scans[i].rays;
+  if (n > 0) update(scans, n);
+}
+
+void Octree::update(const std::vector<RayKeys>& scans, size_t n) {
+  Impl& m = *impl_;
   const auto t0 = std::chrono::steady_clock::now();
   // In Morton order, so consecutive descents share their path (cache-friendly).
-  const std::vector<std::pair<uint64_t, Counts>> cells = merge_counts(m.batch, size_t(m.in_batch));
+  const std::vector<std::pair<uint64_t, Counts>> cells = merge_counts(scans, n);
   m.stats.max_batch_cells = std::max(m.stats.max_batch_cells, cells.size());
   const float hit = m.tree.getProbHitLog(), miss = m.tree.getProbMissLog();
   const float lo_min = m.tree.getClampingThresMinLog(), lo_max = m.tree.getClampingThresMaxLog();
@@ -177,7 +189,6 @@ void Octree::flush() {
     const float v = node->getLogOdds() + update;
     node->setLogOdds(std::min(lo_max, std::max(lo_min, v)));
   }
-  m.in_batch = 0;
   // Memory: collapse the (clamped, equal) free leaves when the tree has doubled since.
   m.stats.max_nodes = std::max(m.stats.max_nodes, m.tree.size());
   if (m.tree.size() > 2 * m.size_at_prune + 1000000) {

@@ -42,12 +42,15 @@ class Octree {
   // The cells of one scan's rays (thread-safe).
   void ray_keys(const std::vector<Eigen::Vector3d>& points_world, const Eigen::Vector3d& origin_world, RayKeys& out) const;
   void add(const RayKeys& keys);
+  // A whole batch (n ≤ batch_scans scans) read in place: as add() of each, then the batch's update.
+  void add_batch(const std::vector<RayKeys>& scans, size_t n);
   // ray_keys + add.
   void insert(const std::vector<Eigen::Vector3d>& points_world, const Eigen::Vector3d& origin_world);
   OctreeStats finish_and_write(const std::filesystem::path& file);
 
  private:
   void flush();
+  void update(const std::vector<RayKeys>& scans, size_t n);  // one batch's counts into the tree
   struct Impl;
   Impl* impl_;
 };

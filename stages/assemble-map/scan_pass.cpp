@@ -3,6 +3,7 @@
 #include <omp.h>
 
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cmath>
 #include <exception>
@@ -174,13 +175,16 @@ OctreeStats build_octree(const AssembleMapConfig& config, const MapPart& part, c
                          const io::Trajectory& traj, const std::filesystem::path& file) {
   Octree tree(config.octree_resolution_m, config.max_ray_m, config.octree_batch_scans);
   // Two stages a batch of scans at a time: one thread casts the next batch's rays while the
-  // other counts the current batch into the tree (in scan order: the batches of a serial run).
+  // other counts the current batch into the tree (in scan order: the batches of a serial run),
+  // then helps casting; the next batch's scans are taken one at a time by either.
   const std::vector<size_t>& scans = part.octree_scans;
   const size_t batch = size_t(config.octree_batch_scans);
   std::vector<RayKeys> cur(batch), next(batch);
+  std::atomic<size_t> taken{0};
   auto cast = [&](size_t b0, std::vector<RayKeys>& keys) {
     std::vector<Eigen::Vector3d> world;
-    for (size_t i = b0; i < std::min(scans.size(), b0 + batch); ++i) {
+    const size_t end = std::min(scans.size(), b0 + batch);
+    for (size_t i; (i = b0 + taken.fetch_add(1)) < end;) {
       const Eigen::Isometry3d& T = traj[scans[i]].T;
       world.clear();
       for (const Eigen::Vector3f& p : samples.points[scans[i]]) world.push_back(T * p.cast<double>());
@@ -193,19 +197,21 @@ OctreeStats build_octree(const AssembleMapConfig& config, const MapPart& part, c
   ray_s += seconds_since(t0);
   for (size_t b0 = 0; b0 < scans.size(); b0 += batch) {
     double cast_s = 0, count_s = 0;
+    taken = 0;
 #pragma omp parallel sections num_threads(std::min(2, omp_get_max_threads()))
     {
 #pragma omp section
       {
         auto t = std::chrono::steady_clock::now();
-        if (b0 + batch < scans.size()) cast(b0 + batch, next);
+        cast(b0 + batch, next);
         cast_s = seconds_since(t);
       }
 #pragma omp section
       {
         auto t = std::chrono::steady_clock::now();
-        for (size_t i = b0; i < std::min(scans.size(), b0 + batch); ++i) tree.add(cur[i - b0]);
+        tree.add_batch(cur, std::min(scans.size(), b0 + batch) - b0);
         count_s = seconds_since(t);
+        cast(b0 + batch, next);
       }
     }
     ray_s += cast_s, add_s += count_s;
