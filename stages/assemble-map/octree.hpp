@@ -16,8 +16,10 @@ namespace gs::assemble_map {
 // centre; the cells a scan's rays cross are free once per scan (minus its
 // end cells), its end cells (within max_ray_m) occupied once. The rays of a
 // scan are cast by ray_keys(), const and thread-safe, so scans can be cast in
-// parallel; add() counts them into a batch of `batch_scans` scans, applied to
-// the tree once per cell (log-odds: hits · hit + misses · miss, then clamped;
+// parallel (each scan's cells as sorted Morton codes); add() keeps them for a
+// batch of `batch_scans` scans, whose sorted lists are merged into per-cell
+// counts and applied to the tree once per cell in Morton order (log-odds:
+// hits · hit + misses · miss, then clamped;
 // lazy, the inner nodes updated once in finish_and_write). Batching only
 // differs from one update per scan for cells both hit and missed in the batch
 // near the clamping bounds.
