@@ -5,9 +5,7 @@
 #include <cmath>
 #include <exception>
 #include <fstream>
-#include <limits>
 #include <map>
-#include <unordered_map>
 
 #include "io/json_artifact.hpp"
 #include "io/keyframes.hpp"
@@ -17,7 +15,6 @@
 #include "io/trajectory.hpp"
 #include "pipeline/errors.hpp"
 #include "pipeline/log.hpp"
-#include "pipeline/motion.hpp"
 #include "pipeline/files.hpp"
 #include "pipeline/qa.hpp"
 #include "stages/assemble-map/scan_pass.hpp"
@@ -50,16 +47,6 @@ void AssembleMapConfig::validate() const {
 }
 
 namespace {
-struct Stopwatch {
-  std::chrono::steady_clock::time_point t0 = std::chrono::steady_clock::now();
-  double lap() {
-    const auto t = std::chrono::steady_clock::now();
-    const double s = std::chrono::duration<double>(t - t0).count();
-    t0 = t;
-    return s;
-  }
-};
-
 // The final trajectory: loop-close, else optimize, else odometry.
 fs::path final_trajectory(const fs::path& work, std::string* which) {
   for (const char* s : {"loop-close", "optimize", "odometry"}) {
