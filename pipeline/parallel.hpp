@@ -18,7 +18,8 @@
 namespace gs::parallel {
 
 // The process-wide pool: threads - 1 helper threads (the caller is the
-// other). The stage runtime sets it from --threads; 1 means serial.
+// other). The stage runtime sets it from --threads; 1 means serial. Not
+// while a loop runs on another thread (set it before starting threads).
 void set_threads(int threads);
 int threads();
 

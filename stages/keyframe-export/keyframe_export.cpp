@@ -20,6 +20,7 @@
 #include "io/pcd.hpp"
 #include "io/scan_reader.hpp"
 #include "io/session.hpp"
+#include "pipeline/parallel.hpp"
 #include "pipeline/config.hpp"
 #include "pipeline/errors.hpp"
 #include "pipeline/log.hpp"
@@ -321,11 +322,19 @@ struct ReplayTiming {
   double read_s = 0, prepare_s = 0, write_s = 0;
 };
 
-// OpenMP regions of the calling thread run on one thread while it lives.
-struct SerialOpenMp {
-  const int threads = omp_get_max_threads();
-  SerialOpenMp() { omp_set_num_threads(1); }
-  ~SerialOpenMp() { omp_set_num_threads(threads); }
+// OpenMP regions of the calling thread, and the pool's loops
+// (pipeline/parallel.hpp) of every thread, run serially while it lives:
+// the replay's own threads are the parallelism.
+struct SerialLoops {
+  const int omp_threads = omp_get_max_threads(), pool_threads = parallel::threads();
+  SerialLoops() {
+    omp_set_num_threads(1);
+    parallel::set_threads(1);
+  }
+  ~SerialLoops() {
+    omp_set_num_threads(omp_threads);
+    parallel::set_threads(pool_threads);
+  }
 };
 
 // A scan as maintain() takes it.
@@ -595,7 +604,7 @@ Result run(const KeyframeExportConfig& config, StageContext& ctx) {
     // parallel loops run serially: beside busy workers their barriers stall
     // on a descheduled thread (garage on 2 cores: move + maintain 83 s
     // instead of ~20 s).
-    const SerialOpenMp serial;
+    const SerialLoops serial;
     const int threads = std::max(1, ctx.threads);
     ScanPrefetch prefetch(reader, map_config, settings, threads - 1, size_t(4 * threads));
     LocalMapWriter writer(encoding, config.local_map_covariance == "float32" ? io::LocalMapLayout::float32
