@@ -1,6 +1,7 @@
 #include "stages/assemble-map/assemble_map.hpp"
 
 #include <algorithm>
+#include <climits>
 #include <chrono>
 #include <cmath>
 #include <exception>
@@ -288,7 +289,11 @@ Result run(const AssembleMapConfig& config, StageContext& ctx, const std::vector
   }
   const size_t n_floor_parts = parts.size();
   const bool site = !ctx.floor;
-  const bool merged_site = site && !nearest && n_floor_parts > 0;
+  // The site's voxels (fusion all): the sums of every floor's voxels and of
+  // the scans on no floor, merged in floor order, whichever floors this run
+  // assembles, so the site map is the same bit for bit when the site runs
+  // alone (Slurm, floors up to date) or with its floors (make).
+  const bool merged_site = site && !nearest;
   if (site) {
     MapPart p;
     p.name = "site";
@@ -299,10 +304,20 @@ Result run(const AssembleMapConfig& config, StageContext& ctx, const std::vector
     parts.push_back(std::move(p));
   }
   if (merged_site) {
+    for (const auto& [k, fi] : floors.info) {
+      if (std::binary_search(assembled.begin(), assembled.end(), k)) continue;
+      MapPart p;  // voxels for the site only: no file, no tree
+      p.name = strf("floor %d (the site's voxels)", k);
+      p.site_floor = k;
+      for (size_t s = 0; s < n_scans; ++s)
+        if (floors.scan_floor[s] == k) p.scans.push_back(s);
+      p.octree = false;
+      parts.push_back(std::move(p));
+    }
     MapPart p;
     p.name = "rest";
     for (size_t s = 0; s < n_scans; ++s)
-      if (!std::binary_search(assembled.begin(), assembled.end(), floors.scan_floor[s])) p.scans.push_back(s);
+      if (!floors.info.count(floors.scan_floor[s])) p.scans.push_back(s);
     p.octree = false;
     parts.push_back(std::move(p));
   }
@@ -346,9 +361,14 @@ Result run(const AssembleMapConfig& config, StageContext& ctx, const std::vector
   // The site's map.
   size_t site_voxels = 0;
   if (site) {
-    std::vector<const std::vector<VoxelSum>*> lists;
+    // In floor order, the rest last (the summation order of a shared voxel).
+    std::vector<std::pair<int, const MapPart*>> order;
     for (const MapPart& p : parts)
-      if (p.name == "site" ? p.has_voxels : merged_site) lists.push_back(&p.voxels);
+      if (p.name == "site" ? p.has_voxels : merged_site)
+        order.emplace_back(p.floor ? *p.floor : p.site_floor ? *p.site_floor : INT_MAX, &p);
+    std::stable_sort(order.begin(), order.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
+    std::vector<const std::vector<VoxelSum>*> lists;
+    for (const auto& [key, p] : order) lists.push_back(&p->voxels);
     std::vector<Eigen::Vector3d> pts = merged_centroids(lists, config.voxel_m);
     for (MapPart& p : parts) std::vector<VoxelSum>().swap(p.voxels);
     site_voxels = pts.size();

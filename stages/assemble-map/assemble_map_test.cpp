@@ -290,10 +290,11 @@ std::string bytes_of(const fs::path& f) {
 }
 
 // Streamed site assembly (issue 19): the site run that assembles its floors in
-// the same pass merges the floors' voxel sums and the rest's into the site's;
-// it gives the same voxels as the site run alone (every scan into one map, in
-// memory), centroids within float rounding, and each floor exactly the map and
-// OctoMap of its own run.
+// the same pass merges the floors' voxel sums and the rest's into the site's.
+// It gives the same voxels as every scan summed into one map in memory (a
+// session without floors), centroids within float rounding; the same site
+// map, bit for bit, as the site run alone (as on Slurm); and each floor
+// exactly the map and OctoMap of its own run.
 TEST(AssembleMap, StreamedSiteGivesTheSameVoxelsAsInMemory) {
   gs::testing::TempDir dir;
   const int scans = 8;
@@ -323,8 +324,16 @@ TEST(AssembleMap, StreamedSiteGivesTheSameVoxelsAsInMemory) {
   EXPECT_EQ(r.scans, size_t(scans));
   EXPECT_EQ(r.points, in_memory.points);
   ASSERT_EQ(r.voxels, in_memory.voxels);
+  EXPECT_EQ(bytes_of(streamed / "assemble-map" / "map.pcd"), bytes_of(apart / "assemble-map" / "map.pcd"));
+  // In memory: no floors, every scan in one map.
+  const fs::path whole = box_work(dir / "whole", session, scans);
+  io::write_artifact(whole / "associate" / "floors.json", nlohmann::json{{"floors", nlohmann::json::array()}},
+                     "groundslam.floors", 1);
+  StageContext all = box_context(session, whole, std::nullopt);
+  const Result in_one_map = run(config, all);
+  EXPECT_EQ(r.voxels, in_one_map.voxels);
   const PointCloud a = io::read_pcd(streamed / "assemble-map" / "map.pcd");
-  const PointCloud b = io::read_pcd(apart / "assemble-map" / "map.pcd");
+  const PointCloud b = io::read_pcd(whole / "assemble-map" / "map.pcd");
   ASSERT_EQ(a.size(), b.size());
   ASSERT_GT(a.size(), 1000u);
   double max_diff = 0;

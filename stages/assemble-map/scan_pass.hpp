@@ -8,9 +8,11 @@
 // shards take them in parallel, each in scan order: every voxel sums the same
 // returns in the same order as a serial pass, whatever the threads.
 //
-// The site's voxels: with ground_fusion all, the sums of the floors' voxels
-// and of the rest (the scans on no assembled floor) added up (merge_sums):
-// the same voxels, a centroid differing from a serial sum only in float
+// The site's voxels: with ground_fusion all, the sums of every floor's
+// voxels (a floor the run does not assemble is a part for the site alone)
+// and of the rest (the scans on no floor) added up in floor order
+// (merged_centroids): the same site map bit for bit whichever floors a run
+// assembles, its centroids differing from one serial sum only in float
 // rounding where two parts share a voxel; with nearest (a site column's
 // returns compete across floors) the site is its own part.
 //
@@ -33,11 +35,12 @@
 
 namespace gs::assemble_map {
 
-// A map of the run: a floor's (its scans), the site's (every scan), or the
-// rest (the site's scans on no assembled floor, merged into the site).
+// A map of the run: a floor's (its scans), the site's (every scan), or, for
+// the site's voxels, a floor not assembled or the rest (the scans on no floor).
 struct MapPart {
   std::string name;                      // "floor 3", "site", "rest"
-  std::optional<int> floor;              // the floor's id
+  std::optional<int> floor;              // the floor's id (an assembled floor: its files)
+  std::optional<int> site_floor;         // a floor this run does not assemble: its voxels for the site's
   std::vector<size_t> scans;             // the scans it takes, ascending
   std::vector<FloorPlane> fusion_planes; // ground fusion's planes (none: every return)
   bool has_voxels = true;                // its own voxels (the site's tree alone when the site is merged)
