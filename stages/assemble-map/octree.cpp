@@ -4,9 +4,11 @@
 
 #include <algorithm>
 #include <chrono>
+#include <sstream>
 #include <stdexcept>
 
 #include "pipeline/errors.hpp"
+#include "pipeline/files.hpp"
 #include "stages/assemble-map/voxels.hpp"
 
 namespace gs::assemble_map {
@@ -213,9 +215,12 @@ OctreeStats Octree::finish_and_write(const fs::path& file) {
   s.rays = impl_->rays;
   for (auto it = impl_->tree.begin_leafs(), end = impl_->tree.end_leafs(); it != end; ++it)
     (impl_->tree.isNodeOccupied(*it) ? s.occupied_leaves : s.free_leaves) += 1;
-  const fs::path tmp = file.string() + ".tmp";
-  if (!impl_->tree.writeBinary(tmp.string())) throw std::runtime_error("cannot write " + tmp.string());
-  fs::rename(tmp, file);
+  // Through memory (a .bt is a few MB) and write_file_atomic: a folder or
+  // disk that refuses it is an InputError with the system's reason (exit 3),
+  // and a killed run's temporary is one the rerun removes.
+  std::ostringstream bytes;
+  if (!impl_->tree.writeBinary(bytes)) throw std::runtime_error("OctoMap could not encode " + file.string());
+  write_file_atomic(file, bytes.str());
   return s;
 }
 
