@@ -7,3 +7,7 @@ groundslam_warnings(groundslam_assemble-map)
 
 groundslam_stage(assemble-map SOURCES main.cpp LIBS groundslam_assemble-map)
 groundslam_test(assemble-map_test SOURCES assemble_map_test.cpp LIBS groundslam_assemble-map)
+groundslam_test(assemble-map_octree_test SOURCES octree_test.cpp LIBS groundslam_assemble-map ${OCTOMAP_LIBRARIES})
+if(TARGET assemble-map_octree_test)
+  target_include_directories(assemble-map_octree_test SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS})
+endif()

@@ -16,9 +16,10 @@ namespace gs::assemble_map {
 // centre; the cells a scan's rays cross are free once per scan (minus its
 // end cells), its end cells (within max_ray_m) occupied once. The rays of a
 // scan are cast by ray_keys(), const and thread-safe, so scans can be cast in
-// parallel (each scan's cells as sorted Morton codes); add() keeps them for a
+// parallel (each scan's cells as sorted cell codes: 8×8×8-cell blocks in Morton
+// order, then the cell in its block); add() keeps them for a
 // batch of `batch_scans` scans, whose sorted lists are merged into per-cell
-// counts and applied to the tree once per cell in Morton order (log-odds:
+// counts and applied to the tree once per cell in code order (log-odds:
 // hits · hit + misses · miss, then clamped;
 // lazy, the inner nodes updated once in finish_and_write). Batching only
 // differs from one update per scan for cells both hit and missed in the batch
@@ -32,7 +33,7 @@ struct OctreeStats {
   double ray_s = 0, add_s = 0, finish_s = 0;  // ray casting, counts + tree updates, finish + write (build_octree)
 };
 struct RayKeys {
-  std::vector<uint64_t> free, occupied;  // Morton codes of octomap keys, sorted, unique within the scan
+  std::vector<uint64_t> free, occupied;  // cell codes of octomap keys, sorted, unique within the scan
   size_t rays = 0;
 };
 class Octree {
