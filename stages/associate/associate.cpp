@@ -1,6 +1,7 @@
 #include "stages/associate/associate.hpp"
 
 #include <algorithm>
+#include <climits>
 #include <cmath>
 #include <limits>
 
@@ -128,6 +129,41 @@ void fuse(LandmarkEstimate* est, const Observation& cur, const Eigen::Isometry3d
   est->cp_anchor = est->cov_anchor * est->information_vector;
 }
 
+namespace {
+// The a-posteriori variance factor of the odometry's vertical drift under
+// the poses given: for each landmark, between its first and last observing
+// key-frames a < b (there the ground fixes their relative height), r_v the
+// odometry chain's translation a → b against the poses', along up (frame a),
+// and σ_v² the chain's variance along it (composed edge by edge, as the merge
+// tolerance is); the mean of r_v² / σ_v². Over a landmark's whole span, so a
+// drift that builds up (a bias the per-edge noise does not hold) shows.
+std::pair<double, int> vertical_variance_factor(const io::Keyframes& kfs, const Association& a, const Chain& chain) {
+  const auto& K = kfs.keyframes;
+  double sum = 0;
+  int n = 0;
+  for (const Landmark& L : a.landmarks) {
+    int first = INT_MAX, last = -1;
+    for (const Observation& o : L.observations) first = std::min(first, o.keyframe), last = std::max(last, o.keyframe);
+    if (last <= first) continue;
+    Eigen::Isometry3d T_odom = Eigen::Isometry3d::Identity();
+    bool chained = true;
+    for (int k = first; k < last && chained; ++k)
+      if (const io::KeyframeEdge* e = chain.next[size_t(k)]) T_odom = T_odom * e->T_from_to;
+      else chained = false;
+    if (!chained) continue;
+    const Matrix6d c = chain.cov(first, last);
+    const Eigen::Isometry3d T_solved = K[size_t(first)].T_world_kf.inverse() * K[size_t(last)].T_world_kf;
+    const Eigen::Vector3d u = K[size_t(first)].T_world_kf.linear().transpose() * a.up_world;  // up in frame a
+    const Eigen::Matrix3d R = T_odom.linear();
+    const double var = u.dot(R * c.bottomRightCorner<3, 3>() * R.transpose() * u);
+    if (!(var > 0)) continue;
+    const double r = u.dot(T_solved.translation() - T_odom.translation());
+    sum += r * r / var, ++n;
+  }
+  return {n > 0 ? sum / n : 0.0, n};
+}
+}  // namespace
+
 void place_and_merge(const io::Keyframes& kfs, const AssociateConfig& config, Association* a) {
   Association& out = *a;
   out.floors.clear();
@@ -159,6 +195,9 @@ void place_and_merge(const io::Keyframes& kfs, const AssociateConfig& config, As
   }
 
   // Floors: level landmarks spanning enough key-frames, merged by height and normal.
+  const auto [factor, factor_edges] = vertical_variance_factor(kfs, out, chain);
+  out.vertical_variance_factor = factor, out.vertical_residual_edges = factor_edges;
+  const double drift_scale = std::max(1.0, factor);
   std::vector<int> candidates;
   for (const Landmark& L : out.landmarks)
     if (L.level && int(L.observations.size()) >= config.floor_min_keyframes) candidates.push_back(L.id);
@@ -172,7 +211,7 @@ void place_and_merge(const io::Keyframes& kfs, const AssociateConfig& config, As
       const Eigen::Vector3d u_a = K[size_t(a)].T_world_kf.linear().transpose() * up;  // up in frame a
       // t_a_b + R_a_b v: the translation's covariance in frame a is R_a_b Σ_v R_a_bᵀ.
       const Eigen::Matrix3d R_ab = T_rel(a, b).linear();
-      var += u_a.dot(R_ab * c.bottomRightCorner<3, 3>() * R_ab.transpose() * u_a);  // vertical drift
+      var += drift_scale * u_a.dot(R_ab * c.bottomRightCorner<3, 3>() * R_ab.transpose() * u_a);  // vertical drift
     }
     return std::clamp(config.floor_merge_sigma * std::sqrt(var), config.floor_merge_min_m, config.floor_merge_max_m);
   };
@@ -547,6 +586,8 @@ Association run(const AssociateConfig& config, StageContext& ctx) {
   q["level_landmarks"] = level;
   q["splits_consecutive"] = splits_consecutive;
   q["splits_running"] = splits_running;
+  q["vertical_variance_factor"] = a.vertical_variance_factor;
+  q["vertical_residual_edges"] = a.vertical_residual_edges;
   q["floor_heights_m"] = json::array();
   for (const Floor& f : a.floors) q["floor_heights_m"].push_back(f.height_m);
   if (obs.empty()) ctx.qa.warn("no ground observations in " + planes_file.string() + ": no landmarks, no floors");

@@ -22,7 +22,11 @@
 // world height under the key-frames solved with the landmarks' ground
 // factors (level_with_ground; else under the odometry), within floor_merge_sigma of the
 // drift-grown uncertainty (clamped to [floor_merge_min_m, floor_merge_max_m]),
-// and by normal angle.
+// and by normal angle. Under poses the ground has levelled, the odometry
+// edges' vertical residuals where a landmark observes both key-frames give
+// an a-posteriori variance factor of the odometry's vertical drift (vᵀPv/n,
+// as in least-squares adjustment); a chain whose covariance claims less
+// drift than the ground shows has its vertical variance scaled up by it.
 #pragma once
 
 #include <Eigen/Core>
@@ -179,6 +183,13 @@ struct Association {
   std::vector<Landmark> landmarks;
   std::vector<Floor> floors;
   std::vector<Decision> decisions;
+  // The merge's a-posteriori variance factor of the odometry's vertical drift
+  // (place_and_merge): the mean of r²/σ² of the edges' vertical residuals
+  // under the poses placed with, over the edges both of whose key-frames see
+  // the same landmark; the chain's vertical variance is scaled by it when
+  // above 1. 0 with no such edge (under the odometry itself: residuals 0).
+  double vertical_variance_factor = 0.0;
+  int vertical_residual_edges = 0;
 };
 
 // The whole association over the key-frames' observations (in key-frame

@@ -273,6 +273,46 @@ TEST(Associate, MergesALevelRevisitedAcrossAHillUnderTheGround) {
   EXPECT_EQ(on_floors, 3);
 }
 
+// The odometry climbs 6 mm an edge along its own z while its edges claim a
+// σ of 1 cm (a bias, not noise): a flat level seen for 25 m, then 100 m
+// without ground, then 25 m again. Over the gap the chain's 3 σ (0.3 m) is
+// short of the 0.6 m the odometry climbed, so the two visits were two
+// floors; under the ground-solved key-frames, each visit's own span shows the
+// chain climbing several σ more than the ground lets it (the a-posteriori
+// variance factor), the tolerance grows by its root, and the visits merge.
+TEST(Associate, DriftTheGroundShowsWidensTheMerge) {
+  Profile flat{[](double) { return 0.0; }, [](double) { return 0.0; }};
+  Chain c = make_chain(flat, 0, 150, 1.0, 5);
+  std::vector<Observation> seen;
+  for (const Observation& o : c.obs)
+    if (o.keyframe <= 25 || o.keyframe >= 125) seen.push_back(o);
+  for (io::KeyframeEdge& e : c.kfs.edges) {
+    e.T_from_to.translation().z() += 0.006;
+    e.cov.bottomRightCorner<3, 3>().diagonal().setConstant(0.01 * 0.01);
+  }
+  for (size_t k = 1; k < c.kfs.keyframes.size(); ++k)
+    c.kfs.keyframes[k].T_world_kf = c.kfs.keyframes[k - 1].T_world_kf * c.kfs.edges[k - 1].T_from_to;
+
+  Association a = associate(c.kfs, seen, kUp, AssociateConfig{});
+  const auto solved = ground_keyframes(c.kfs, {}, a, AssociateConfig{}.tilt_rate_bias_sigma_deg_per_m);
+  ASSERT_TRUE(solved.has_value());
+  Association unscaled = a;
+  place_and_merge(*solved, AssociateConfig{}, &a);
+  EXPECT_GT(a.vertical_variance_factor, 4.0);
+  EXPECT_GE(a.vertical_residual_edges, 2);
+  ASSERT_EQ(a.floors.size(), 1u);
+  ASSERT_EQ(a.floors[0].landmarks.size(), 2u);
+  // The gap's climb stays under the solve: the visits' heights differ by more
+  // than the unscaled tolerance (3 σ of 100 edges of 1 cm: 0.3 m).
+  const Landmark& L0 = a.landmarks[size_t(a.floors[0].landmarks[0])];
+  const Landmark& L1 = a.landmarks[size_t(a.floors[0].landmarks[1])];
+  EXPECT_GT(std::abs(L1.height_m - L0.height_m), 0.45);
+  // Under the odometry itself the poses are the chain's: no residual, no factor.
+  place_and_merge(c.kfs, AssociateConfig{}, &unscaled);
+  EXPECT_LT(unscaled.vertical_variance_factor, 1e-6);
+  EXPECT_EQ(unscaled.floors.size(), 2u);
+}
+
 TEST(Associate, StageWritesValidArtifacts) {
   gs::testing::TempDir dir;
   const auto work = dir.path() / "work";
