@@ -193,7 +193,7 @@ keyframe-export:
   max_edge_mismatch_deg: 0.05  # ... in rotation [deg]
   decouple_scan_covariance: true  # drop each scan edge's rotation-translation cross-covariance before composing the key-frame edges (the odometry's drift is systematic and does not follow Censi's cross terms); beyond the paper
   pcd_encoding: "binary"  # local map PCD encoding (compression does not pay on float covariances: ~3 % larger)
-  local_map_covariance: "compact"  # local-map covariances: compact (log-scale sigma and correlations in 16 bits, 24 bytes a point, within 2.2e-4 relative; the noise model is known to 1-2 digits) or float32 (36 bytes a point)
+  local_map_covariance: "compact"  # local-map covariances: compact (log-scale sigma in 16 bits, within 2.2e-4 relative, correlations in 8 bits, within 0.004; 21 bytes a point; the noise model is known to 1-2 digits) or float32 (36 bytes a point)
 
 ground-fit:
   lateral_half_width_m: 1.5  # ground within this of the path, sideways [m]

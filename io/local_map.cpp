@@ -17,7 +17,8 @@ const double kLogSigmaStep = std::log(kSigmaMax_m / kSigmaMin_m) / 65535.0;
 const char* const kFloatNames[6] = {"cxx", "cxy", "cxz", "cyy", "cyz", "czz"};
 const int kRow[6] = {0, 0, 0, 1, 1, 2}, kCol[6] = {0, 1, 2, 1, 2, 2};
 const char* const kSigmaNames[3] = {"sx", "sy", "sz"};
-const char* const kRhoNames[3] = {"rxy", "rxz", "ryz"};
+const char* const kRhoNames[3] = {"qxy", "qxz", "qyz"};      // 8-bit, ρ = q / 127
+const char* const kRho16Names[3] = {"rxy", "rxz", "ryz"};    // the earlier 16-bit, ρ = r / 32767
 const int kRhoRow[3] = {0, 0, 1}, kRhoCol[3] = {1, 2, 2};
 
 void write_float32(const fs::path& path, const std::vector<Eigen::Vector3d>& points,
@@ -39,8 +40,21 @@ void write_float32(const fs::path& path, const std::vector<Eigen::Vector3d>& poi
 struct CompactColumns {
   std::vector<float> xyz[3];
   std::vector<uint16_t> sigma[3];
-  std::vector<int16_t> rho[3];
+  std::vector<int8_t> rho[3];
 };
+
+// Σ from σ and ρ: its leading minors (Sylvester: all > 0 is positive
+// definite) and its determinant.
+struct Minors {
+  double m1, m2, det;
+};
+Minors minors(const double sigma[3], const double rho[3]) {
+  const double sxx = sigma[0] * sigma[0], syy = sigma[1] * sigma[1], szz = sigma[2] * sigma[2];
+  const double sxy = rho[0] * sigma[0] * sigma[1], sxz = rho[1] * sigma[0] * sigma[2], syz = rho[2] * sigma[1] * sigma[2];
+  const double m2 = sxx * syy - sxy * sxy;
+  const double det = sxx * (syy * szz - syz * syz) - sxy * (sxy * szz - syz * sxz) + sxz * (sxy * syz - syy * sxz);
+  return {sxx, m2, det};
+}
 
 CompactColumns compact_columns(const std::vector<Eigen::Vector3d>& points, const std::vector<Eigen::Matrix3d>& covs) {
   const size_t n = points.size();
@@ -54,10 +68,26 @@ CompactColumns compact_columns(const std::vector<Eigen::Vector3d>& points, const
       sigma[a] = std::sqrt(std::max(S(a, a), 0.0));
       c.sigma[a][i] = sigma_code(sigma[a]);
     }
+    double rho[3], decoded[3], sigma_decoded[3];
+    for (int a = 0; a < 3; ++a) sigma_decoded[a] = sigma_from_code(c.sigma[a][i]);
     for (int q = 0; q < 3; ++q) {
       const double d = sigma[kRhoRow[q]] * sigma[kRhoCol[q]];
-      c.rho[q][i] = correlation_code(d > 0 ? S(kRhoRow[q], kRhoCol[q]) / d : 0.0);
+      rho[q] = d > 0 ? S(kRhoRow[q], kRhoCol[q]) / d : 0.0;
     }
+    // Rounded; where that would leave Σ indefinite or squash its thin
+    // direction (a determinant below half the unrounded one: the rounding
+    // moves the smallest eigenvalue most, the one a plane fit weighs by), the
+    // correlations are shrunk by 1 % steps: Σ(t) = diag(σ²) + t (Σ − diag(σ²))
+    // is positive definite for t in [0, 1] when Σ is, and its determinant
+    // grows towards diag(σ²)'s. Sliding maps' covariances need none (garage:
+    // the smallest eigenvalue within 1.3 % at the 99th percentile).
+    const double det = minors(sigma_decoded, rho).det;
+    for (double t = 1.0;; t = std::max(0.0, t - 0.01)) {
+      for (int q = 0; q < 3; ++q) decoded[q] = correlation_from_code(correlation_code(t * rho[q]));
+      const Minors m = minors(sigma_decoded, decoded);
+      if (t == 0.0 || (m.m1 > 0 && m.m2 > 0 && m.det > 0 && m.det >= 0.5 * det)) break;
+    }
+    for (int q = 0; q < 3; ++q) c.rho[q][i] = correlation_code(decoded[q]);
   }
   return c;
 }
@@ -68,8 +98,8 @@ void write_compact(const fs::path& path, const std::vector<Eigen::Vector3d>& poi
   const size_t n = points.size();
   const CompactColumns c = compact_columns(points, covs);
   std::string out =
-      "# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS x y z sx sy sz rxy rxz ryz\n"
-      "SIZE 4 4 4 2 2 2 2 2 2\nTYPE F F F U U U I I I\nCOUNT 1 1 1 1 1 1 1 1 1\nWIDTH " +
+      "# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS x y z sx sy sz qxy qxz qyz\n"
+      "SIZE 4 4 4 2 2 2 1 1 1\nTYPE F F F U U U I I I\nCOUNT 1 1 1 1 1 1 1 1 1\nWIDTH " +
       std::to_string(n) + "\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS " + std::to_string(n) + "\nDATA " +
       (encoding == PcdEncoding::binary ? "binary\n" : "binary_compressed\n");
   struct Column {
@@ -78,8 +108,8 @@ void write_compact(const fs::path& path, const std::vector<Eigen::Vector3d>& poi
   };
   const Column cols[9] = {{c.xyz[0].data(), 4},   {c.xyz[1].data(), 4},   {c.xyz[2].data(), 4},
                           {c.sigma[0].data(), 2}, {c.sigma[1].data(), 2}, {c.sigma[2].data(), 2},
-                          {c.rho[0].data(), 2},   {c.rho[1].data(), 2},   {c.rho[2].data(), 2}};
-  constexpr size_t kRecord = 24;
+                          {c.rho[0].data(), 1},   {c.rho[1].data(), 1},   {c.rho[2].data(), 1}};
+  constexpr size_t kRecord = 21;
   if (encoding == PcdEncoding::binary) {
     const size_t start = out.size();
     out.resize(start + n * kRecord);
@@ -128,13 +158,13 @@ uint16_t sigma_code(double sigma_m) {
 
 double sigma_from_code(double code) { return kSigmaMin_m * std::exp(code * kLogSigmaStep); }
 
-int16_t correlation_code(double rho) {
-  if (!(rho > -1.0)) return -32767;  // NaN too: a correlation cannot be one
-  if (rho >= 1.0) return 32767;
-  return int16_t(std::lround(rho * 32767.0));
+int8_t correlation_code(double rho) {
+  if (!(rho > -1.0)) return -127;  // NaN too: a correlation cannot be one
+  if (rho >= 1.0) return 127;
+  return int8_t(std::lround(rho * 127.0));
 }
 
-double correlation_from_code(double code) { return code / 32767.0; }
+double correlation_from_code(double code) { return code / 127.0; }
 
 void write_local_map(const fs::path& path, const std::vector<Eigen::Vector3d>& points,
                      const std::vector<Eigen::Matrix3d>& covariances, LocalMapLayout layout, PcdEncoding encoding) {
@@ -149,10 +179,12 @@ LocalMap read_local_map(const fs::path& path) {
   const PointCloud cloud = read_pcd(path);
   const auto full = columns(cloud, kFloatNames);
   const auto sigma = full.empty() ? columns(cloud, kSigmaNames) : decltype(full){};
-  const auto rho = full.empty() ? columns(cloud, kRhoNames) : decltype(full){};
+  auto rho = full.empty() ? columns(cloud, kRhoNames) : decltype(full){};
+  double rho_max = 127;  // the code of ρ = 1
+  if (full.empty() && rho.empty()) rho = columns(cloud, kRho16Names), rho_max = 32767;
   if (full.empty() && (sigma.empty() || rho.empty()))
     throw InputError(path, "not a local map: needs the covariance fields cxx cxy cxz cyy cyz czz "
-                           "(float32 layout) or sx sy sz rxy rxz ryz (compact layout)");
+                           "(float32 layout) or sx sy sz qxy qxz qyz (compact layout; rxy rxz ryz: its 16-bit form)");
   LocalMap map;
   const size_t n = cloud.size();
   map.points.reserve(n);
@@ -171,9 +203,9 @@ LocalMap read_local_map(const fs::path& path) {
       }
       for (int q = 0; q < 3; ++q) {
         const double code = (*rho[size_t(q)])[i];
-        if (!(code >= -32767 && code <= 32767))
+        if (!(code >= -rho_max && code <= rho_max))
           throw InputError(path, "point " + std::to_string(i) + ": correlation code out of range");
-        c(kRhoRow[q], kRhoCol[q]) = c(kRhoCol[q], kRhoRow[q]) = correlation_from_code(code) * s[kRhoRow[q]] * s[kRhoCol[q]];
+        c(kRhoRow[q], kRhoCol[q]) = c(kRhoCol[q], kRhoRow[q]) = code / rho_max * s[kRhoRow[q]] * s[kRhoCol[q]];
       }
     }
     if (!c.allFinite() || c.trace() <= 0)

@@ -5,15 +5,19 @@
 // reads them. Two layouts, told apart by their field names:
 //
 //   float32  x y z cxx cxy cxz cyy cyz czz, all F4: 36 bytes a point.
-//   compact  x y z (F4), sx sy sz (U2), rxy rxz ryz (I2): 24 bytes a point.
+//   compact  x y z (F4), sx sy sz (U2), qxy qxz qyz (I1): 21 bytes a point.
 //            The standard deviations σ_i = sqrt(Σ_ii) on a log scale,
 //              σ_i = kSigmaMin_m · exp(s_i · kLogSigmaStep),  s_i ∈ [0, 65535]
 //            (1e-5 m … 10 m, a step of 2.1e-4: σ within 1.1e-4 and Σ_ii
 //            within 2.2e-4 of their value, relative), and the correlations
-//              ρ_ij = Σ_ij / (σ_i σ_j) = r_ij / 32767   (within 1.6e-5).
+//              ρ_ij = Σ_ij / (σ_i σ_j) = q_ij / 127   (within 0.004),
+//            shrunk towards 0 where the rounding would leave Σ not
+//            positive definite (a convex step towards diag(σ²), which is).
 //            Σ_ij = ρ_ij σ_i σ_j. The points are the same floats as in
 //            float32: only the covariances are rounded, well below what the
 //            noise model behind them knows (its σ are given to 1–2 digits).
+//            Read too: the earlier compact layout, rxy rxz ryz (I2, ρ =
+//            r / 32767, 24 bytes a point).
 //
 // Either layout in binary or binary_compressed PCD encoding.
 #pragma once
@@ -51,7 +55,7 @@ constexpr double kSigmaMin_m = 1e-5;
 constexpr double kSigmaMax_m = 10.0;
 uint16_t sigma_code(double sigma_m);
 double sigma_from_code(double code);
-int16_t correlation_code(double rho);
+int8_t correlation_code(double rho);
 double correlation_from_code(double code);
 
 }  // namespace gs::io

@@ -5,6 +5,7 @@
 
 #include <gtest/gtest.h>
 
+#include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 #include <Eigen/Geometry>
 #include <cmath>
@@ -43,30 +44,46 @@ TEST(LocalMap, CompactReadsBackToTheSamePointsAndCovariances) {
   for (const PcdEncoding encoding : {PcdEncoding::binary, PcdEncoding::binary_compressed}) {
     const fs::path file = dir.path() / "kf_000000.pcd";
     write_local_map(file, points, covs, LocalMapLayout::compact, encoding);
-    // 24 bytes a point and the header (LZF adds at most 1/32 on data it cannot compress).
-    EXPECT_LT(fs::file_size(file), (encoding == PcdEncoding::binary ? 24 : 25) * points.size() + 400);
+    // 21 bytes a point and the header (LZF adds at most 1/32 on data it cannot compress).
+    EXPECT_LT(fs::file_size(file), (encoding == PcdEncoding::binary ? 21 : 22) * points.size() + 400);
     const LocalMap back = read_local_map(file);
     ASSERT_EQ(back.points.size(), points.size());
     ASSERT_EQ(back.covariances.size(), points.size());
-    double worst_diag = 0, worst_off = 0;
+    double worst_diag = 0;
+    int shrunk = 0;
     for (size_t i = 0; i < points.size(); ++i) {
       // The points are the float32 values, exactly.
       ASSERT_EQ(back.points[i], points[i].cast<float>().cast<double>()) << "point " << i;
       const Eigen::Matrix3d& c = covs[i];
       const Eigen::Matrix3d& b = back.covariances[i];
       ASSERT_EQ(b, b.transpose()) << "point " << i;
+      ASSERT_GT(Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(b).eigenvalues().minCoeff(), 0.0) << "point " << i;
+      // The thin direction kept: λ_min at least about half of what it was.
+      const double l_c = Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(c).eigenvalues().minCoeff();
+      const double l_b = Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(b).eigenvalues().minCoeff();
+      EXPECT_GT(l_b, 0.45 * l_c) << "point " << i;
+      // ρ within half a code step (1/254), or shrunk towards 0 (a thin covariance).
+      bool rounded = true;
       for (int r = 0; r < 3; ++r) {
         worst_diag = std::max(worst_diag, std::abs(b(r, r) - c(r, r)) / c(r, r));
-        for (int s = r + 1; s < 3; ++s)
-          worst_off = std::max(worst_off, std::abs(b(r, s) - c(r, s)) / std::sqrt(c(r, r) * c(s, s)));
+        for (int s = r + 1; s < 3; ++s) {
+          const double d = std::sqrt(c(r, r) * c(s, s));
+          rounded = rounded && std::abs(b(r, s) - c(r, s)) / d <= 1.0 / 254 + 2.3e-4;
+          EXPECT_LE(std::abs(b(r, s)) / d, std::abs(c(r, s)) / d + 1.0 / 254 + 2.3e-4) << "point " << i;
+        }
       }
-      ASSERT_GT(Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(b).eigenvalues().minCoeff(), 0.0) << "point " << i;
+      // As thin as a sliding map's covariances get (garage: σ ratio 8.6 at
+      // most): plain rounding.
+      const double l_max = Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(c).eigenvalues().maxCoeff();
+      if (l_max < 100 * l_c) {
+        EXPECT_TRUE(rounded) << "point " << i;
+      }
+      shrunk += !rounded;
     }
-    // The header's bounds: Σ_ii within 2.2e-4 relative, Σ_ij within
-    // 2.2e-4 + 1.6e-5 of σ_i σ_j.
+    // The header's bounds: Σ_ii within 2.2e-4 relative; only thin covariances shrunk.
     EXPECT_LT(worst_diag, 2.2e-4);
-    EXPECT_LT(worst_off, 2.4e-4);
     EXPECT_GT(worst_diag, 0.0);  // rounded, not stored as is
+    EXPECT_LT(shrunk, int(points.size() / 2));
     // Loop-close reads the points with read_pcd: the same floats.
     const PointCloud cloud = read_pcd(file);
     ASSERT_EQ(cloud.size(), points.size());
@@ -90,6 +107,26 @@ TEST(LocalMap, Float32ReadsBackToTheFloatValues) {
   }
 }
 
+// Local maps written before the 8-bit correlations (rxy rxz ryz, ρ = r / 32767) read as they were.
+TEST(LocalMap, TheEarlierSixteenBitCorrelationsRead) {
+  testing::TempDir dir;
+  PointCloud cloud;
+  cloud.xyz = {Eigen::Vector3f(1, 2, 3)};
+  const double sx = 0.01, sy = 0.02, sz = 0.005;
+  const char* const names[6] = {"sx", "sy", "sz", "rxy", "rxz", "ryz"};
+  const float codes[6] = {float(sigma_code(sx)), float(sigma_code(sy)), float(sigma_code(sz)), 16384.f, -3277.f, 0.f};
+  for (int k = 0; k < 6; ++k) cloud.extra.emplace_back(names[k], std::vector<float>{codes[k]});
+  const fs::path file = dir.path() / "kf_000003.pcd";
+  write_pcd(file, cloud);
+  const LocalMap back = read_local_map(file);
+  ASSERT_EQ(back.covariances.size(), 1u);
+  const Eigen::Matrix3d& c = back.covariances[0];
+  EXPECT_NEAR(c(0, 0), sx * sx, 2.2e-4 * sx * sx);
+  EXPECT_NEAR(c(0, 1), 16384.0 / 32767 * sx * sy, 3e-4 * sx * sy);
+  EXPECT_NEAR(c(0, 2), -3277.0 / 32767 * sx * sz, 3e-4 * sx * sz);
+  EXPECT_EQ(c(1, 2), 0.0);
+}
+
 TEST(LocalMap, CodesCoverTheScaleAndClampOutsideIt) {
   EXPECT_EQ(sigma_code(kSigmaMin_m), 0);
   EXPECT_EQ(sigma_code(0.0), 0);
@@ -98,10 +135,10 @@ TEST(LocalMap, CodesCoverTheScaleAndClampOutsideIt) {
   EXPECT_EQ(sigma_code(1e3), 65535);
   EXPECT_NEAR(sigma_from_code(65535), kSigmaMax_m, 1e-9);
   for (double s : {2e-5, 1e-3, 0.02, 0.2, 5.0}) EXPECT_NEAR(sigma_from_code(sigma_code(s)) / s, 1.0, 1.1e-4) << s;
-  EXPECT_EQ(correlation_code(1.0), 32767);
-  EXPECT_EQ(correlation_code(-1.5), -32767);
+  EXPECT_EQ(correlation_code(1.0), 127);
+  EXPECT_EQ(correlation_code(-1.5), -127);
   EXPECT_EQ(correlation_code(0.0), 0);
-  EXPECT_NEAR(correlation_from_code(correlation_code(-0.3)), -0.3, 1.6e-5);
+  EXPECT_NEAR(correlation_from_code(correlation_code(-0.3)), -0.3, 1.0 / 254);
 }
 
 TEST(LocalMap, ACloudWithoutCovariancesIsBadInput) {

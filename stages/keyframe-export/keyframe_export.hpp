@@ -108,11 +108,11 @@ struct KeyframeExportConfig {
   // float coordinates and covariances: on garage-small the compressed local
   // maps were 2.6 % larger than binary.
   std::string pcd_encoding = "binary";
-  // Local-map covariances (io/local_map.hpp): compact (default; σ on a log
-  // scale and correlations in 16 bits, 24 bytes a point, Σ within 2.2e-4
-  // relative — the noise model behind it is given to 1–2 digits) | float32
-  // (the 6 upper-triangle values, 36 bytes a point). The points are float32
-  // in both.
+  // Local-map covariances (io/local_map.hpp): compact (default; σ on a
+  // 16-bit log scale, Σ_ii within 2.2e-4 relative, correlations in 8 bits,
+  // within 0.004; 21 bytes a point — the noise model behind it is given to
+  // 1–2 digits) | float32 (the 6 upper-triangle values, 36 bytes a point).
+  // The points are float32 in both.
   std::string local_map_covariance = "compact";
   template <class V>
   void visit(V& v) {
@@ -136,8 +136,8 @@ struct KeyframeExportConfig {
     v.choice("pcd_encoding", pcd_encoding, {"binary", "binary_compressed"},
              "local map PCD encoding (compression does not pay on float covariances: ~3 % larger)");
     v.choice("local_map_covariance", local_map_covariance, {"compact", "float32"},
-             "local-map covariances: compact (log-scale sigma and correlations in 16 bits, 24 bytes a point, "
-             "within 2.2e-4 relative; the noise model is known to 1-2 digits) or float32 (36 bytes a point)");
+             "local-map covariances: compact (log-scale sigma in 16 bits, within 2.2e-4 relative, correlations in 8 bits, "
+             "within 0.004; 21 bytes a point; the noise model is known to 1-2 digits) or float32 (36 bytes a point)");
   }
   void validate() const;  // ConfigError when a value is out of range
 };

@@ -244,7 +244,7 @@ TEST_F(BoxRoom, LocalMapsAreTheSlidingMapOnTheRoomsSurfaces) {
   ASSERT_EQ(local.points.size(), map.size());
   ASSERT_EQ(int(map.size()), result.map_sizes.back());
   ASSERT_GT(map.size(), 1000u);
-  EXPECT_EQ(field_names(io::read_pcd(io::local_map_path(ctx.out, kfs.back().id))), "x y z sx sy sz rxy rxz ryz");
+  EXPECT_EQ(field_names(io::read_pcd(io::local_map_path(ctx.out, kfs.back().id))), "x y z sx sy sz qxy qxz qyz");
 
   // Room frame: T_room_world is the first scan's pose in the room (0, 0, 1.8).
   Eigen::Isometry3d T_room_world = Eigen::Isometry3d::Identity();
@@ -256,9 +256,11 @@ TEST_F(BoxRoom, LocalMapsAreTheSlidingMapOnTheRoomsSurfaces) {
     ASSERT_EQ(p, map.points()[i].cast<float>().cast<double>()) << "point " << i;
     const Eigen::Matrix3d& c = local.covariances[i];
     const Eigen::Matrix3d& m = map.covariances()[i];
+    // Σ_ii within 2.2e-4, Σ_ij within 1/254 + 2.2e-4 of σ_i σ_j (8-bit correlations).
     for (int r = 0; r < 3; ++r)
       for (int q = 0; q < 3; ++q)
-        ASSERT_LE(std::abs(c(r, q) - m(r, q)), 2.4e-4 * std::sqrt(m(r, r) * m(q, q))) << "point " << i;
+        ASSERT_LE(std::abs(c(r, q) - m(r, q)), (r == q ? 2.4e-4 : 1.0 / 254 + 2.4e-4) * std::sqrt(m(r, r) * m(q, q)))
+            << "point " << i;
     ASSERT_GT(Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(c).eigenvalues().minCoeff(), 0.0) << "point " << i;
     if (distance_to_room_surface(T_room_kf * p) > 0.02) ++far;
   }
@@ -282,11 +284,11 @@ TEST_F(BoxRoom, Float32LocalMapsHoldTheSameMaps) {
   for (const io::Keyframe& kf : full.keyframes.keyframes) {
     const fs::path f = io::local_map_path(float_ctx.out, kf.id), c = io::local_map_path(compact_ctx.out, kf.id);
     EXPECT_EQ(field_names(io::read_pcd(f)), "x y z cxx cxy cxz cyy cyz czz");
-    EXPECT_LT(fs::file_size(c), fs::file_size(f) * 2 / 3 + 400);  // 24 of 36 bytes a point
+    EXPECT_LT(fs::file_size(c), fs::file_size(f) * 21 / 36 + 400);  // 21 of 36 bytes a point
     const io::LocalMap a = io::read_local_map(f), b = io::read_local_map(c);
     ASSERT_EQ(a.points, b.points);
     for (size_t i = 0; i < a.points.size(); ++i)
-      ASSERT_LT((a.covariances[i] - b.covariances[i]).norm(), 2.4e-4 * a.covariances[i].norm()) << "point " << i;
+      ASSERT_LT((a.covariances[i] - b.covariances[i]).norm(), 0.01 * a.covariances[i].norm()) << "point " << i;
   }
 }
 
