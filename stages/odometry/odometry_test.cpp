@@ -125,7 +125,9 @@ TEST(Odometry, ConstantVelocityCompensationRecordsTheMotionItUsed) {
       const gs::Vector6d previous = gs::se3_log(est[k - 2].T.inverse() * est[k - 1].T) / dt;
       EXPECT_LT((twists[k] - previous).norm(), 1e-5) << "scan " << k;
     }
-    if (!again) EXPECT_EQ(twists[1].norm(), 0.0);
+    if (!again) {
+      EXPECT_EQ(twists[1].norm(), 0.0);
+    }
   }
 }
 
