@@ -38,6 +38,8 @@ help:
 	@echo "  make ablation    the paper's four variants on SESSION into WORK (WORK/ablation.md)"
 	@echo "  make matrix      the scenario matrix: simulated cases through the chain and evaluate (bench/matrix.md, .json)"
 	@echo "  make map ... SET=calibrate.enabled=true   with the LiDAR calibrated from the floors (groundslam-calibrate, before assemble-map)"
+	@echo "  make fuzz        the readers under libFuzzer + ASan + UBSan (clang, build-san/): FUZZ_SECONDS=N each, FUZZ_TARGETS=\"pcd ros2\""
+	@echo "  make sanitize    tests under ASan + UBSan (build-san/): a CI-sized subset; SANITIZE_TESTS=all every test binary"
 	@echo "  make clean       remove BUILD"
 	@echo "  make help        this list"
 	@echo "Variables:"
@@ -162,8 +164,10 @@ clean:
 # The readers under libFuzzer with ASan + UBSan (clang; scripts/install-deps
 # --fuzz): every target FUZZ_SECONDS, the corpus and crashes in
 # $(SAN_BUILD)/fuzz-corpus and fuzz-crashes. FUZZ_TARGETS: a subset.
-# `make sanitize`: the readers', writers' and solver's tests under ASan + UBSan.
+# `make sanitize`: the readers', writers' and solver's tests under ASan + UBSan;
+# SANITIZE_TESTS=all every test binary (tests/fuzz/README.md).
 SAN_BUILD ?= build-san
+SANITIZE_TESTS ?=
 FUZZ_SECONDS ?= 120
 FUZZ_TARGETS ?=
 .PHONY: fuzz sanitize
@@ -172,4 +176,4 @@ fuzz:
 	@JOBS=$(JOBS) scripts/sanitizers fuzz $(SAN_BUILD) $(FUZZ_SECONDS) $(FUZZ_TARGETS)
 sanitize:
 	@scripts/install-deps --fuzz
-	@JOBS=$(JOBS) scripts/sanitizers test $(SAN_BUILD)
+	@JOBS=$(JOBS) SANITIZE_TESTS="$(SANITIZE_TESTS)" scripts/sanitizers test $(SAN_BUILD)

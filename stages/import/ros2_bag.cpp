@@ -185,18 +185,22 @@ class SqliteFile : public StorageFile {
   // Runs `sql`, calling `row` for each row until it returns false.
   template <class Row>
   void query(const std::string& sql, Row row) {
-    sqlite3_stmt* s = nullptr;
-    if (sqlite3_prepare_v2(db_, sql.c_str(), -1, &s, nullptr) != SQLITE_OK)
+    sqlite3_stmt* raw = nullptr;
+    if (sqlite3_prepare_v2(db_, sql.c_str(), -1, &raw, nullptr) != SQLITE_OK) {
+      sqlite3_finalize(raw);
       throw InputError(file_, std::string("not a rosbag2 sqlite3 file (or damaged): ") + sqlite3_errmsg(db_));
+    }
+    // Finalized also when `row` throws (a bad message): an unfinalized
+    // statement keeps sqlite3_close from freeing the connection.
+    const std::unique_ptr<sqlite3_stmt, int (*)(sqlite3_stmt*)> s(raw, sqlite3_finalize);
     int rc;
-    while ((rc = sqlite3_step(s)) == SQLITE_ROW) {
+    while ((rc = sqlite3_step(s.get())) == SQLITE_ROW) {
       bool go = true;
-      if constexpr (std::is_same_v<decltype(row(s)), bool>) go = row(s);
-      else row(s);
+      if constexpr (std::is_same_v<decltype(row(s.get())), bool>) go = row(s.get());
+      else row(s.get());
       if (!go) break;
     }
     const std::string error = sqlite3_errmsg(db_);
-    sqlite3_finalize(s);
     if (rc != SQLITE_ROW && rc != SQLITE_DONE) throw InputError(file_, "damaged sqlite3 file (truncated?): " + error);
   }
   fs::path file_;

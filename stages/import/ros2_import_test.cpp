@@ -312,6 +312,25 @@ TEST(BadRos2Bag, CdrShorterThanItsType) {
   }
 }
 
+// fuzz_ros2: an error thrown while a sqlite3 query steps (a bad message)
+// left the statement unfinalized, so sqlite3_close could not free the
+// connection (LeakSanitizer in the fuzzer; here under make sanitize).
+TEST(BadRos2Bag, Db3MessageErrorInProcess) {
+  TempDir tmp;
+  testing::Ros2WriteOptions o;
+  o.storage = "sqlite3";
+  o.short_cloud_bytes = 100;
+  const auto files = write_bag(make_recording(tmp.path()), tmp / "short", o);
+  try {
+    import_bag(files[0], tmp / "out", {}, {}, ImportConfig{});
+    FAIL() << "no InputError";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find(files[0].string() + ": /velodyne_points message 0 (messages row id"),
+              std::string::npos) << e.what();
+  }
+  EXPECT_FALSE(fs::exists(tmp / "out"));
+}
+
 // Dashing and Eloquent wrote relative_file_paths with the folder's name in front.
 TEST(Ros2Import, OldMetadataPathsWithTheFolderName) {
   TempDir tmp;

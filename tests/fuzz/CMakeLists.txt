@@ -19,11 +19,13 @@ groundslam_fuzzer(sensor_csv LIBS groundslam_io)
 groundslam_fuzzer(poses LIBS groundslam_io)
 groundslam_fuzzer(json LIBS groundslam_optimize groundslam_associate groundslam_keyframe_export)
 groundslam_fuzzer(bag LIBS groundslam_import)
+groundslam_fuzzer(ros2 LIBS groundslam_import)
 
 # The seed corpus: valid files as the writers make them.
-add_executable(fuzz_seeds fuzz_seeds.cpp ${PROJECT_SOURCE_DIR}/stages/import/bag_fixture.cpp)
+add_executable(fuzz_seeds fuzz_seeds.cpp ${PROJECT_SOURCE_DIR}/stages/import/bag_fixture.cpp
+                          ${PROJECT_SOURCE_DIR}/stages/import/ros2_fixture.cpp)
 target_include_directories(fuzz_seeds PRIVATE ${PROJECT_SOURCE_DIR})
-target_link_libraries(fuzz_seeds PRIVATE groundslam_import groundslam_ros1)
+target_link_libraries(fuzz_seeds PRIVATE groundslam_import groundslam_ros1 groundslam_ros2_deps)
 set_target_properties(fuzz_seeds PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/fuzz)
 
 add_custom_target(fuzzers DEPENDS ${GROUNDSLAM_FUZZERS} fuzz_seeds)

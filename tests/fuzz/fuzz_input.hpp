@@ -7,6 +7,7 @@
 
 #include <cstdint>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <string>
 
@@ -36,12 +37,16 @@ inline std::filesystem::path write_input(const uint8_t* data, size_t size, const
   return file;
 }
 
+// FUZZ_PRINT_ERRORS=1 prints each InputError (to check that seeds are valid).
 template <class F>
 int run(F&& read) {
+  static const bool print = std::getenv("FUZZ_PRINT_ERRORS") != nullptr;
   try {
     read();
-  } catch (const InputError&) {
-  } catch (const ConfigError&) {
+  } catch (const InputError& e) {
+    if (print) std::fprintf(stderr, "InputError: %s\n", e.what());
+  } catch (const ConfigError& e) {
+    if (print) std::fprintf(stderr, "ConfigError: %s\n", e.what());
   }
   return 0;
 }

@@ -1,14 +1,20 @@
 // Writes a small seed corpus for every fuzz target: OUT/<target>/seed_*,
 // valid files as the project's writers produce them (a few KB each), so
 // the fuzzers start inside the formats. Usage: fuzz_seeds OUT
+#include <cstring>
 #include <fstream>
+#include <functional>
 #include <iostream>
+#include <map>
+#include <set>
 
 #include "io/keyframes.hpp"
 #include "io/pcd.hpp"
 #include "io/session.hpp"
 #include "io/trajectory.hpp"
 #include "stages/import/bag_fixture.hpp"
+#include "stages/import/mcap.hpp"
+#include "stages/import/ros2_fixture.hpp"
 
 namespace fs = std::filesystem;
 using namespace gs;
@@ -36,6 +42,64 @@ PointCloud small_cloud(int n, bool columns) {
     }
   }
   return c;
+}
+
+// ROS 2 bags (fuzz_ros2.cpp's modes): each variant of the fixture as a single
+// .mcap or .db3 file (mode 0, 1) and as metadata.yaml with its storage file
+// (mode 2); one CDR message of each type, both byte orders (mode 3).
+void write_ros2_seeds(const io::Session& session, const std::vector<io::ImuSample>& imu,
+                      const std::vector<io::WheelSample>& wheel, const fs::path& tmp, const fs::path& out) {
+  struct Variant {
+    const char* name;
+    import::testing::Ros2WriteOptions o;
+  };
+  std::vector<Variant> variants;
+  const auto add = [&](const char* name, const std::function<void(import::testing::Ros2WriteOptions&)>& set) {
+    import::testing::Ros2WriteOptions o;
+    o.messages_per_chunk = 4;
+    set(o);
+    variants.push_back({name, o});
+  };
+  add("mcap", [](auto&) {});
+  add("mcap_zstd", [](auto& o) { o.compression = "zstd"; });
+  add("mcap_lz4", [](auto& o) { o.compression = "lz4"; });
+  add("mcap_nosummary", [](auto& o) { o.summary = false; });
+  add("mcap_unchunked", [](auto& o) { o.chunked = false; o.summary = false; });
+  add("mcap_be_ouster_tf", [](auto& o) { o.big_endian = true; o.convention = "ouster"; o.tf_static = true; });
+  add("mcap_twist", [](auto& o) { o.wheel_as_twist = true; });
+  add("mcap_message_zstd", [](auto& o) { o.message_compression = true; });
+  add("mcap_file_zstd", [](auto& o) { o.file_compression = true; });
+  add("db3", [](auto& o) { o.storage = "sqlite3"; });
+  add("db3_be_tf", [](auto& o) { o.storage = "sqlite3"; o.big_endian = true; o.tf_static = true; });
+  add("db3_message_zstd", [](auto& o) { o.storage = "sqlite3"; o.message_compression = true; });
+  const fs::path dir = tmp / "bag";  // fuzz_ros2 writes the storage file as bag_0.*
+  for (const auto& v : variants) {
+    fs::remove_all(dir);
+    const auto files = import::testing::write_ros2_bag(session, imu, wheel, dir, v.o);
+    const std::string storage = read(files.at(0)), yaml = read(dir / "metadata.yaml");
+    if (!v.o.file_compression && !v.o.message_compression)  // the compression is named only in metadata.yaml
+      put(out, std::string("seed_") + v.name, std::string(1, v.o.storage == "mcap" ? 0 : 1) + storage);
+    const uint32_t n = uint32_t(yaml.size());
+    std::string folder(1, char(2));
+    folder.append(reinterpret_cast<const char*>(&n), 4);
+    put(out, std::string("seed_folder_") + v.name, folder + yaml + storage);
+    if (v.o.storage != "mcap" || v.o.compression != "none" || !v.o.summary || v.o.message_compression ||
+        v.o.file_compression)
+      continue;
+    // One message of each type: mode 3, the type byte as fuzz_ros2.cpp numbers them.
+    const std::map<std::string, char> type = {{"sensor_msgs/msg/PointCloud2", 0}, {"sensor_msgs/msg/Imu", 1},
+                                              {"nav_msgs/msg/Odometry", 2}, {"geometry_msgs/msg/TwistStamped", 3},
+                                              {"tf2_msgs/msg/TFMessage", 4}};
+    std::set<char> done;
+    import::detail::McapReader reader(files.at(0));
+    reader.read([&](const import::detail::McapMessage& m) {
+      const auto t = type.find(reader.channels().at(m.channel).schema_name);
+      if (t != type.end() && done.insert(t->second).second)
+        put(out, std::string("seed_cdr_") + v.name + "_" + std::to_string(int(t->second)),
+            std::string(1, char(3)) + std::string(1, t->second) + std::string(reinterpret_cast<const char*>(m.data), m.size));
+      return true;
+    });
+  }
 }
 
 }  // namespace
@@ -147,6 +211,7 @@ int main(int argc, char** argv) {
     import::testing::write_bag(session, imu, wheel, tmp / "seed.bag", o);
     put(out / "bag", std::string("seed_") + compression, read(tmp / "seed.bag"));
   }
+  write_ros2_seeds(session, imu, wheel, tmp, out / "ros2");
   fs::remove_all(tmp);
   std::cout << "fuzz_seeds: corpus written to " << out << "\n";
   return 0;
