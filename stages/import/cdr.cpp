@@ -152,8 +152,10 @@ std::vector<TransformMsg> decode_tf(const uint8_t* data, size_t size, const std:
   CdrReader r(data, size, where);
   const uint32_t n = r.u32();
   if (n > size) throw InputError(where, strf("CDR names %u transforms in a message of %zu bytes", n, size));
-  std::vector<TransformMsg> out(n);
-  for (auto& t : out) {
+  // Grown as transforms are read (each takes at least 72 bytes), not to n.
+  std::vector<TransformMsg> out;
+  for (uint32_t k = 0; k < n; ++k) {
+    TransformMsg& t = out.emplace_back();
     header(r, &t.parent);
     t.child = r.str();
     const Eigen::Vector3d p = vector3(r);

@@ -25,6 +25,14 @@ enum Opcode : uint8_t {
 };
 constexpr uint64_t kFooterRecord = 1 + 8 + 20;      // opcode, length, summary_start, summary_offset_start, summary_crc
 constexpr uint64_t kMaxRecord = uint64_t(1) << 32;  // 4 GiB: a larger length is damage, not data
+// A chunk's records are the writer's buffer (rosbag2 writes 768 KiB, the mcap
+// CLI 4 MiB, one oversized message a chunk of its own): 1 GiB decompressed is
+// far above any, and keeps a damaged length from asking for memory.
+constexpr uint64_t kMaxChunk = uint64_t(1) << 30;
+// The most a codec makes of one compressed byte (the formats' limits): zstd
+// regenerates at most one 128 KiB block from a 4-byte RLE block; an lz4
+// sequence's length bytes add 255 each.
+constexpr uint64_t kZstdMaxRatio = 131072 / 4, kLz4MaxRatio = 255;
 
 // Fields of one record's content; reading past its end is an InputError.
 struct Fields {
@@ -58,16 +66,26 @@ struct Fields {
 
 std::vector<uint8_t> decompress(const std::string& compression, const uint8_t* src, size_t size, uint64_t out_size,
                                 const std::string& where) {
-  if (out_size > kMaxRecord) throw InputError(where, strf("chunk claims %llu uncompressed bytes", (unsigned long long)out_size));
+  // Checked before the output is allocated: within the chunk bound and what
+  // the codec can make of the chunk's bytes.
+  if (!compression.empty() && compression != "zstd" && compression != "lz4")
+    throw InputError(where, "unknown chunk compression '" + compression + "' (MCAP chunks are uncompressed, zstd or lz4)");
+  if (compression.empty() && size != out_size)
+    throw InputError(where, strf("uncompressed chunk holds %zu bytes, says %llu", size, (unsigned long long)out_size));
+  const uint64_t ratio = compression.empty() ? 1 : compression == "zstd" ? kZstdMaxRatio : kLz4MaxRatio;
+  const uint64_t most = std::min(kMaxChunk, uint64_t(size) * ratio + (compression.empty() ? 0 : 64));
+  if (out_size > most)
+    throw InputError(where, strf("chunk claims %llu uncompressed bytes from %zu bytes of %s (at most %llu)",
+                                 (unsigned long long)out_size, size, compression.empty() ? "records" : compression.c_str(),
+                                 (unsigned long long)most));
   std::vector<uint8_t> out(out_size);
   if (compression.empty()) {
-    if (size != out_size) throw InputError(where, strf("uncompressed chunk holds %zu bytes, says %llu", size, (unsigned long long)out_size));
     std::memcpy(out.data(), src, size);
   } else if (compression == "zstd") {
     const size_t n = ZSTD_decompress(out.data(), out.size(), src, size);
     if (ZSTD_isError(n)) throw InputError(where, std::string("zstd chunk does not decompress: ") + ZSTD_getErrorName(n));
     if (n != out_size) throw InputError(where, strf("zstd chunk holds %zu bytes, says %llu", n, (unsigned long long)out_size));
-  } else if (compression == "lz4") {
+  } else {  // lz4
     LZ4F_dctx* ctx = nullptr;
     if (LZ4F_isError(LZ4F_createDecompressionContext(&ctx, LZ4F_VERSION))) throw std::bad_alloc();
     size_t in_pos = 0, out_pos = 0, ret = 1;
@@ -85,8 +103,6 @@ std::vector<uint8_t> decompress(const std::string& compression, const uint8_t* s
     LZ4F_freeDecompressionContext(ctx);
     if (ret != 0 || out_pos != out_size)
       throw InputError(where, strf("lz4 chunk holds %zu bytes, says %llu", out_pos, (unsigned long long)out_size));
-  } else {
-    throw InputError(where, "unknown chunk compression '" + compression + "' (MCAP chunks are uncompressed, zstd or lz4)");
   }
   return out;
 }

@@ -22,6 +22,10 @@ namespace fs = std::filesystem;
 using nlohmann::json;
 
 std::vector<uint8_t> zstd_decompress(const uint8_t* data, size_t size, const std::string& where) {
+  // A message regenerates at most 32768 bytes a compressed byte (zstd's
+  // 4-byte RLE block of 128 KiB) and 1 GiB in all (no sensor message is
+  // near that): beyond either the data is damaged, and stops growing memory.
+  const uint64_t max_out = std::min<uint64_t>(uint64_t(1) << 30, uint64_t(size) * (131072 / 4));
   ZSTD_DStream* z = ZSTD_createDStream();
   std::vector<uint8_t> out;
   std::vector<uint8_t> buf(ZSTD_DStreamOutSize());
@@ -34,6 +38,10 @@ std::vector<uint8_t> zstd_decompress(const uint8_t* data, size_t size, const std
     if (ZSTD_isError(ret)) {
       ZSTD_freeDStream(z);
       throw InputError(where, std::string("zstd data does not decompress: ") + ZSTD_getErrorName(ret));
+    }
+    if (out.size() + o.pos > max_out) {
+      ZSTD_freeDStream(z);
+      throw InputError(where, strf("zstd data of %zu bytes decompresses to more than %llu", size, (unsigned long long)max_out));
     }
     out.insert(out.end(), buf.data(), buf.data() + o.pos);
     full = o.pos == o.size;

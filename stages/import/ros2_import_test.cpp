@@ -3,6 +3,7 @@
 // messages, big-endian CDR, tf_static; every kind of bad ROS 2 bag.
 #include <gtest/gtest.h>
 
+#include <cstring>
 #include <fstream>
 
 #include "io/session.hpp"
@@ -329,6 +330,47 @@ TEST(BadRos2Bag, Db3MessageErrorInProcess) {
               std::string::npos) << e.what();
   }
   EXPECT_FALSE(fs::exists(tmp / "out"));
+}
+
+// A chunk whose uncompressed_size asks for 3 GiB: refused before anything
+// is allocated (the codec cannot make that of the chunk's bytes).
+TEST(BadRos2Bag, ChunkClaimsMoreThanItsCodecCanMake) {
+  for (const std::string compression : {"zstd", "lz4"}) {
+    TempDir tmp;
+    testing::Ros2WriteOptions o;
+    o.compression = compression;
+    const auto files = write_bag(make_recording(tmp.path()), tmp / "big", o);
+    std::string bytes;
+    {
+      std::ifstream in(files[0], std::ios::binary);
+      bytes.assign(std::istreambuf_iterator<char>(in), {});
+    }
+    // The records from byte 8: <opcode u8><length u64><content>, up to the first chunk.
+    size_t pos = 8;
+    uint64_t len = 0;
+    while (pos + 9 < bytes.size() && uint8_t(bytes[pos]) != 0x06) {
+      std::memcpy(&len, bytes.data() + pos + 1, 8);
+      pos += 9 + len;
+    }
+    ASSERT_LT(pos + 9 + 24, bytes.size());
+    const uint64_t claim = uint64_t(3) << 30;
+    std::memcpy(bytes.data() + pos + 9 + 16, &claim, 8);  // after message_start_time, message_end_time
+    std::ofstream(files[0], std::ios::binary | std::ios::trunc) << bytes;
+    const auto r = run_import("--bag " + (tmp / "big").string(), tmp / "out");
+    expect_bad_bag(r, files[0], strf("chunk at byte %zu: chunk claims 3221225472 uncompressed bytes", pos));
+  }
+}
+
+TEST(BadRos2Bag, TfCountBeyondItsBytes) {
+  // A TFMessage of 4 + 4 bytes naming 8 transforms (each needs 72 bytes or more).
+  const std::vector<uint8_t> cdr = {0, 1, 0, 0, 8, 0, 0, 0};
+  EXPECT_THROW(detail::decode_tf(cdr.data(), cdr.size(), "tf"), InputError);
+  try {
+    detail::decode_tf(cdr.data(), cdr.size(), "x.mcap: /tf_static message 0");
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("x.mcap: /tf_static message 0: CDR ends at byte 8"), std::string::npos)
+        << e.what();
+  }
 }
 
 // Dashing and Eloquent wrote relative_file_paths with the folder's name in front.
