@@ -363,13 +363,18 @@ class Ros2Bag : public BagSource {
       }
       const YAML::Node paths = info["relative_file_paths"];
       if (!paths || !paths.IsSequence() || paths.size() == 0) throw InputError(yaml, "lists no relative_file_paths");
+      // A name the system refuses (too long, a loop) is a missing file, not an internal error.
+      const auto is_file = [](const fs::path& f) {
+        std::error_code ec;
+        return fs::is_regular_file(f, ec);
+      };
       for (const auto& p : paths) {
         // Relative to the folder; bags of metadata version 3 and older
         // (Dashing, Eloquent) wrote them with the folder's name in front.
         fs::path file = folder / p.as<std::string>();
-        if (!fs::is_regular_file(file) && fs::is_regular_file(folder / fs::path(p.as<std::string>()).filename()))
+        if (!is_file(file) && is_file(folder / fs::path(p.as<std::string>()).filename()))
           file = folder / fs::path(p.as<std::string>()).filename();
-        if (!fs::is_regular_file(file))
+        if (!is_file(file))
           throw InputError(yaml, "names the storage file " + p.as<std::string>() + " (relative_file_paths), which is missing: " + file.string());
         files_.push_back({file, storage});
       }

@@ -400,6 +400,13 @@ TEST(BadRos2Bag, MetadataNamesAMissingFile) {
   const auto r = run_import("--bag " + (tmp / "split").string(), tmp / "out");
   expect_bad_bag(r, tmp / "split" / "metadata.yaml", "split_1.mcap");
   EXPECT_NE(r.run.out.find("missing"), std::string::npos) << r.run.out;
+  // A name the system refuses (ENAMETOOLONG) is missing too, not an internal error.
+  const std::string long_name(300, 'a');
+  std::ofstream(tmp / "split" / "metadata.yaml", std::ios::trunc)
+      << "rosbag2_bagfile_information:\n  version: 5\n  storage_identifier: mcap\n  relative_file_paths:\n    - "
+      << long_name << ".mcap\n";
+  expect_bad_bag(run_import("--bag " + (tmp / "split").string(), tmp / "out"), tmp / "split" / "metadata.yaml",
+                 "names the storage file " + long_name + ".mcap (relative_file_paths), which is missing");
   fs::remove(tmp / "split" / "metadata.yaml");
   expect_bad_bag(run_import("--bag " + (tmp / "split").string(), tmp / "out"), tmp / "split", "no metadata.yaml");
 }
