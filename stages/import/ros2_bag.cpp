@@ -22,6 +22,10 @@ namespace fs = std::filesystem;
 using nlohmann::json;
 
 std::vector<uint8_t> zstd_decompress(const uint8_t* data, size_t size, const std::string& where) {
+  // A message regenerates at most 32768 bytes a compressed byte (zstd's
+  // 4-byte RLE block of 128 KiB) and 1 GiB in all (no sensor message is
+  // near that): beyond either the data is damaged, and stops growing memory.
+  const uint64_t max_out = std::min<uint64_t>(uint64_t(1) << 30, uint64_t(size) * (131072 / 4));
   ZSTD_DStream* z = ZSTD_createDStream();
   std::vector<uint8_t> out;
   std::vector<uint8_t> buf(ZSTD_DStreamOutSize());
@@ -34,6 +38,10 @@ std::vector<uint8_t> zstd_decompress(const uint8_t* data, size_t size, const std
     if (ZSTD_isError(ret)) {
       ZSTD_freeDStream(z);
       throw InputError(where, std::string("zstd data does not decompress: ") + ZSTD_getErrorName(ret));
+    }
+    if (out.size() + o.pos > max_out) {
+      ZSTD_freeDStream(z);
+      throw InputError(where, strf("zstd data of %zu bytes decompresses to more than %llu", size, (unsigned long long)max_out));
     }
     out.insert(out.end(), buf.data(), buf.data() + o.pos);
     full = o.pos == o.size;
@@ -185,18 +193,22 @@ class SqliteFile : public StorageFile {
   // Runs `sql`, calling `row` for each row until it returns false.
   template <class Row>
   void query(const std::string& sql, Row row) {
-    sqlite3_stmt* s = nullptr;
-    if (sqlite3_prepare_v2(db_, sql.c_str(), -1, &s, nullptr) != SQLITE_OK)
+    sqlite3_stmt* raw = nullptr;
+    if (sqlite3_prepare_v2(db_, sql.c_str(), -1, &raw, nullptr) != SQLITE_OK) {
+      sqlite3_finalize(raw);
       throw InputError(file_, std::string("not a rosbag2 sqlite3 file (or damaged): ") + sqlite3_errmsg(db_));
+    }
+    // Finalized also when `row` throws (a bad message): an unfinalized
+    // statement keeps sqlite3_close from freeing the connection.
+    const std::unique_ptr<sqlite3_stmt, int (*)(sqlite3_stmt*)> s(raw, sqlite3_finalize);
     int rc;
-    while ((rc = sqlite3_step(s)) == SQLITE_ROW) {
+    while ((rc = sqlite3_step(s.get())) == SQLITE_ROW) {
       bool go = true;
-      if constexpr (std::is_same_v<decltype(row(s)), bool>) go = row(s);
-      else row(s);
+      if constexpr (std::is_same_v<decltype(row(s.get())), bool>) go = row(s.get());
+      else row(s.get());
       if (!go) break;
     }
     const std::string error = sqlite3_errmsg(db_);
-    sqlite3_finalize(s);
     if (rc != SQLITE_ROW && rc != SQLITE_DONE) throw InputError(file_, "damaged sqlite3 file (truncated?): " + error);
   }
   fs::path file_;
@@ -351,13 +363,18 @@ class Ros2Bag : public BagSource {
       }
       const YAML::Node paths = info["relative_file_paths"];
       if (!paths || !paths.IsSequence() || paths.size() == 0) throw InputError(yaml, "lists no relative_file_paths");
+      // A name the system refuses (too long, a loop) is a missing file, not an internal error.
+      const auto is_file = [](const fs::path& f) {
+        std::error_code ec;
+        return fs::is_regular_file(f, ec);
+      };
       for (const auto& p : paths) {
         // Relative to the folder; bags of metadata version 3 and older
         // (Dashing, Eloquent) wrote them with the folder's name in front.
         fs::path file = folder / p.as<std::string>();
-        if (!fs::is_regular_file(file) && fs::is_regular_file(folder / fs::path(p.as<std::string>()).filename()))
+        if (!is_file(file) && is_file(folder / fs::path(p.as<std::string>()).filename()))
           file = folder / fs::path(p.as<std::string>()).filename();
-        if (!fs::is_regular_file(file))
+        if (!is_file(file))
           throw InputError(yaml, "names the storage file " + p.as<std::string>() + " (relative_file_paths), which is missing: " + file.string());
         files_.push_back({file, storage});
       }
