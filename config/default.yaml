@@ -103,6 +103,7 @@ deskew:
   init_gyro_bias_sigma_rad_s: 0.01  # 1σ of the initial gyro bias when the start is not still [rad/s]
   init_accel_bias_sigma_m_s2: 0.1  # 1σ of the initial accelerometer bias [m/s²]
   gyro_axis_error_sigma: 0.01  # 1σ of the gyro's scale-factor/misalignment column along the turn axis (MEMS datasheets: ±1 % scale, ±1 % cross-axis)
+  gyro_axis_error_max: 0.03  # bound of each component of that column's estimate (3 sigma of the datasheets' 1 %): beyond it the state absorbs errors the model lacks, so it is held at the bound and counted (0: unbounded)
   wheel_speed_sigma_m_s: 0.05  # 1σ of a wheel speed measurement [m/s]
   nhc_sigma_m_s: 0.05  # 1σ of the non-holonomic constraint (lateral, vertical base velocity ≈ 0) [m/s]
   gate_chi2: 16.27  # reject a velocity update whose NIS exceeds this (χ²₃ 99.9 %; 0: no gate)
@@ -125,6 +126,7 @@ odometry:
   prediction_tilt_sigma_deg: 0.0  # > 0: each registration is fused with deskew's roll and pitch increment over the scan, of this 1 sigma (the EKF's is ~0.004 deg per scan on garage against the ICP's 0.01-0.016); 0: off [deg]
   prediction_gate_chi2: 27.86  # with deskew's prediction: an ICP estimate whose squared Mahalanobis distance from it (the prediction's and the ICP's covariance) is beyond this is a failed scan, flagged off_prediction (chi-square, 6 dof: 27.86 is p = 1e-4; 0: no gate)
   prediction_gate_history: true  # the gate asks a third opinion, the ICP's own last increment at constant velocity: when it sides with the ICP against deskew's prediction, the prediction loses (prediction_overruled)
+  prediction_gate_window: 50  # the gate's prediction checked against the ICP: over the last this many registrations the 90 % quantile of their squared distance from the prediction, against chi-square 6 dof's (10.645); above 1, the ratio scales the prediction's covariance in the gate and on a failed scan's edge (qa.json: prediction_gate; 0: the gate as configured)
   min_overlap: 0.3  # share of registered points matched to the map below this: flagged low_overlap
   recompensate_cv: true  # constant-velocity compensation (no deskew motion): once a scan is registered it is compensated again with its own increment's twist and registered once more; with only the previous increment's twist the errors oscillate undamped from scan to scan
   min_inliers: 200  # fewer ICP inliers: flagged few_inliers

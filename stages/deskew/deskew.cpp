@@ -185,6 +185,7 @@ void DeskewConfig::validate() const {
   positive("init_accel_bias_sigma_m_s2", init_accel_bias_sigma_m_s2);
   positive("wheel_speed_sigma_m_s", wheel_speed_sigma_m_s);
   positive("gyro_axis_error_sigma", gyro_axis_error_sigma);
+  if (!(gyro_axis_error_max >= 0)) throw ConfigError("deskew.gyro_axis_error_max must be >= 0");
   if (!(output_tilt_blend_s >= 0.0))
     throw ConfigError(strf("deskew.output_tilt_blend_s must be >= 0, got %g", output_tilt_blend_s));
   if (!(noise_adapt_s >= 0.0)) throw ConfigError(strf("deskew.noise_adapt_s must be >= 0, got %g", noise_adapt_s));
@@ -389,6 +390,7 @@ MotionResult estimate_motion(const std::vector<io::ImuSample>& imu,
   EkfNoise noise{config.gyro_noise_rad_s_sqrt_hz, config.accel_noise_m_s2_sqrt_hz,
                  config.gyro_bias_walk_rad_s2_sqrt_hz, config.accel_bias_walk_m_s3_sqrt_hz};
   Ekf ekf(x0, P0, noise);
+  ekf.set_axis_error_bound(config.gyro_axis_error_max);
 
   const Eigen::Isometry3d T_imu_lidar = T_base_imu.inverse() * T_base_lidar;
   const Eigen::Vector3d wheel_sigma(config.wheel_speed_sigma_m_s, config.nhc_sigma_m_s,
@@ -486,6 +488,12 @@ MotionResult estimate_motion(const std::vector<io::ImuSample>& imu,
   rep.noise_scale_final = noise_scale;
   rep.noise_scale_mean = scale_n ? scale_sum / double(scale_n) : 1.0;
   rep.final_state = ekf.state();
+  rep.axis_error_clamped = ekf.axis_error_clamped();
+  if (rep.axis_error_clamped)
+    rep.warnings.push_back(strf("the gyro's axis error ran beyond deskew.gyro_axis_error_max (%.3f) after %zu velocity "
+                                "updates and was held there: the filter's model lacks an error of this IMU or rig "
+                                "(vibration, a lever arm, a clock offset)",
+                                config.gyro_axis_error_max, rep.axis_error_clamped));
   rep.final_sigma = ekf.covariance().diagonal().cwiseSqrt();
   if (rep.imu_gaps)
     rep.warnings.push_back(strf("%zu IMU interval(s) longer than %.3f s (longest %.3f s)",
@@ -682,6 +690,7 @@ nlohmann::json run(const DeskewConfig& config, StageContext& ctx) {
             {"accel_bias_sigma_m_s2", vec(rep.final_sigma.segment<3>(kBa))},
             {"gyro_axis_error", vec(xf.gyro_axis_error)},
             {"gyro_axis_error_sigma", vec(rep.final_sigma.segment<3>(kKg))},
+            {"gyro_axis_error_clamped_updates", rep.axis_error_clamped},
             {"position_sigma_m", vec(rep.final_sigma.segment<3>(kPos))},
             {"attitude_sigma_deg", vec(rep.final_sigma.segment<3>(kTheta) * kDeg)},
             {"position_m", vec(xf.p_odom_imu)}}}};

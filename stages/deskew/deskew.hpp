@@ -37,6 +37,7 @@ struct DeskewConfig {
   double init_gyro_bias_sigma_rad_s = 0.01;  // 1σ of the initial gyro bias when the start is not still [rad/s]
   double init_accel_bias_sigma_m_s2 = 0.1;   // 1σ of the initial accelerometer bias [m/s²]
   double gyro_axis_error_sigma = 0.01;       // 1σ of the gyro's scale-factor/misalignment column along the turn axis (MEMS datasheets: ±1 % scale, ±1 % cross-axis)
+  double gyro_axis_error_max = 0.03;         // bound of that column's estimate, 3σ of the datasheets' ±1 %: beyond it the state absorbs what the model lacks (handheld walk: 0.21), so it is held there (0: unbounded)
   double wheel_speed_sigma_m_s = 0.05;       // 1σ of a wheel speed measurement [m/s]
   double nhc_sigma_m_s = 0.05;               // 1σ of the non-holonomic constraint (lateral, vertical base velocity ≈ 0) [m/s]
   double gate_chi2 = 16.27;                  // reject a velocity update whose NIS exceeds this (χ²₃ 99.9 %; 0: no gate)
@@ -65,6 +66,9 @@ struct DeskewConfig {
     v("init_accel_bias_sigma_m_s2", init_accel_bias_sigma_m_s2, "1σ of the initial accelerometer bias [m/s²]");
     v("gyro_axis_error_sigma", gyro_axis_error_sigma,
       "1σ of the gyro's scale-factor/misalignment column along the turn axis (MEMS datasheets: ±1 % scale, ±1 % cross-axis)");
+    v("gyro_axis_error_max", gyro_axis_error_max,
+      "bound of each component of that column's estimate (3 sigma of the datasheets' 1 %): beyond it the "
+      "state absorbs errors the model lacks, so it is held at the bound and counted (0: unbounded)");
     v("wheel_speed_sigma_m_s", wheel_speed_sigma_m_s, "1σ of a wheel speed measurement [m/s]");
     v("nhc_sigma_m_s", nhc_sigma_m_s,
       "1σ of the non-holonomic constraint (lateral, vertical base velocity ≈ 0) [m/s]");
@@ -119,6 +123,7 @@ struct FilterReport {
   double max_speed_m_s = 0.0;            // largest estimated speed
   double max_output_offset_m = 0.0;      // largest distance of the output motion from the filter's pose [m]
   double max_output_offset_deg = 0.0;    // largest angle of the output motion from the filter's pose [deg]
+  size_t axis_error_clamped = 0;         // velocity updates after which the gyro axis error was held at gyro_axis_error_max
   double noise_scale_max = 1.0;          // the adaptation's largest noise scale (1: the configured noise fits)
   double noise_scale_mean = 1.0;         // ... its mean over the run
   double noise_scale_final = 1.0;        // ... at the last IMU stamp

@@ -319,6 +319,35 @@ TEST(DeskewEkf, BaseVelocityJacobianMatchesNumeric) {
   }
 }
 
+// The gyro axis error is held within its physical bound (deskew's
+// gyro_axis_error_max): an update that would push it past (here a lateral
+// velocity innovation the lever arm explains through k, with a loose prior)
+// leaves it at the bound and counts it; unbounded, the same update does not.
+TEST(DeskewEkf, AxisErrorHeldWithinItsBound) {
+  const Rig rig;
+  ErrVector sigma0 = ErrVector::Constant(1e-3);
+  sigma0.segment<3>(kKg).setConstant(1.0);
+  const ErrMatrix P0 = sigma0.cwiseAbs2().asDiagonal();
+  const Eigen::Vector3d gyro(0.0, 0.0, 1.5);  // turning at 1.5 rad/s about the IMU's z
+  const Eigen::Vector3d z_base(2.0, 0.4, 0.0), sigma(0.05, 0.05, 0.05);
+  auto k_after = [&](double bound, size_t* clamped) {
+    gs::deskew::Ekf ekf(NominalState{}, P0, gs::deskew::EkfNoise{});
+    ekf.set_axis_error_bound(bound);
+    gs::deskew::InnovationStats stats;
+    EXPECT_TRUE(ekf.update_base_velocity(gyro, rig.T_base_imu, z_base, sigma, 0, 3, 0.0, stats));
+    *clamped = ekf.axis_error_clamped();
+    return ekf.state().gyro_axis_error;
+  };
+  size_t clamped = 0;
+  const Eigen::Vector3d free_k = k_after(0.0, &clamped);
+  ASSERT_GT(free_k.cwiseAbs().maxCoeff(), 0.03);  // the update does push k past the bound
+  EXPECT_EQ(clamped, 0u);
+  const Eigen::Vector3d held_k = k_after(0.03, &clamped);
+  EXPECT_LE(held_k.cwiseAbs().maxCoeff(), 0.03 + 1e-12);
+  EXPECT_NEAR(held_k.cwiseAbs().maxCoeff(), 0.03, 1e-12);
+  EXPECT_EQ(clamped, 1u);
+}
+
 TEST(DeskewEkf, BoxplusBoxminusRoundTrip) {
   std::mt19937 rng(11);
   const NominalState x = random_state(rng);

@@ -154,6 +154,10 @@ bool Ekf::update_base_velocity(const Eigen::Vector3d& gyro_rad_s, const Eigen::I
   const Eigen::MatrixXd K = P_ * H.transpose() * S_ldlt.solve(Eigen::MatrixXd::Identity(rows, rows));
   const ErrVector dx = K * y;
   x_ = boxplus(x_, dx);
+  if (axis_error_bound_ > 0 && x_.gyro_axis_error.cwiseAbs().maxCoeff() > axis_error_bound_) {
+    x_.gyro_axis_error = x_.gyro_axis_error.cwiseMax(-axis_error_bound_).cwiseMin(axis_error_bound_);
+    ++axis_error_clamped_;
+  }
   // Joseph form keeps P symmetric and positive. (The reset Jacobian of the
   // right perturbation, I − ½[δθ]×, is ≈ I for the small corrections here.)
   const ErrMatrix IKH = ErrMatrix::Identity() - K * H;

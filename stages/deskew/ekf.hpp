@@ -127,6 +127,11 @@ class Ekf {
                             const Eigen::Vector3d& z, const Eigen::Vector3d& sigma, int first_row,
                             int rows, double gate_chi2, InnovationStats& stats, double* nis_out = nullptr);
 
+  // Holds each component of the gyro axis error within ±bound after every
+  // update (a projection onto the physically possible states; 0: none).
+  void set_axis_error_bound(double bound) { axis_error_bound_ = bound; }
+  size_t axis_error_clamped() const { return axis_error_clamped_; }
+
   const NominalState& state() const { return x_; }
   const ErrMatrix& covariance() const { return P_; }
 
@@ -135,6 +140,8 @@ class Ekf {
   ErrMatrix P_;
   EkfNoise noise_;
   double noise_scale_ = 1.0;
+  double axis_error_bound_ = 0.0;
+  size_t axis_error_clamped_ = 0;
 };
 
 }  // namespace gs::deskew

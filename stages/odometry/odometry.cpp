@@ -188,6 +188,7 @@ void OdometryConfig::validate() const {
   positive(failure_sigma_deskew_translation_m, "failure_sigma_deskew_translation_m");
   positive(failure_sigma_deskew_rotation_deg, "failure_sigma_deskew_rotation_deg");
   if (!(prediction_gate_chi2 >= 0)) throw ConfigError("odometry.prediction_gate_chi2 must be >= 0");
+  if (prediction_gate_window < 0) throw ConfigError("odometry.prediction_gate_window must be >= 0");
   positive(icp.max_correspondence_distance_m, "icp.max_correspondence_distance_m");
   positive(icp.normal_radius_m, "icp.normal_radius_m");
   if (!(icp.settled_factor >= 1)) throw ConfigError("odometry.icp.settled_factor must be >= 1");
@@ -230,6 +231,7 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
   Eigen::Isometry3d T_world_prev = Eigen::Isometry3d::Identity();
   Vector6d twist_prev = Vector6d::Zero();  // Log(T_{k-2,k-1}) / dt, [ω, v] [rad/s, m/s]
   Eigen::Vector3d velocity_prev = Eigen::Vector3d::Zero();  // world frame [m/s]
+  PredictionScale prediction_scale(config.prediction_gate_window);
   Progress progress("odometry", n);
   out.trajectory.reserve(n);
   out.twists.reserve(n);
@@ -384,9 +386,18 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     // map on a good prediction leaves the next scans a map of a few scans,
     // against which they drift (measured on campus, README).
     bool off_prediction = false;
+    // The prediction's σ² as the accepted ICPs so far have found it
+    // (PredictionScale): wider when its recent distances from them exceed
+    // what its σ allows. (The ICP's own history, the third opinion, is kept
+    // at the nominal σ: under vibration it is as far off as a poor IMU, and
+    // widened it agrees with both.)
+    st.gate_scale = deskew.present() ? prediction_scale.scale() : 1.0;
     if (icp.converged && deskew.present() && config.prediction_gate_chi2 > 0) {
-      const Matrix6d gate_cov = failure_covariance(config, true, gap) + cov;
+      const Matrix6d prediction_cov = failure_covariance(config, true, gap);
+      prediction_scale.add(prediction_distance2(T_prev_curr_guess, T_prev_curr, prediction_cov + cov));
+      const Matrix6d gate_cov = st.gate_scale * prediction_cov + cov;
       const double d2 = prediction_distance2(T_prev_curr_guess, T_prev_curr, gate_cov);
+      st.gate_d2 = d2;
       GateVerdict verdict = d2 > config.prediction_gate_chi2 ? GateVerdict::icp_off : GateVerdict::agree;
       if (verdict != GateVerdict::agree && config.prediction_gate_history && k >= 2) {
         // The ICP's own history: its last increment at constant velocity.
@@ -403,7 +414,7 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     } else if (!icp.converged || off_prediction) {
       // Keep going with the prediction; the edge carries that prediction's covariance.
       T_prev_curr = T_prev_curr_guess;
-      cov = failure_covariance(config, deskew.present(), gap);
+      cov = st.gate_scale * failure_covariance(config, deskew.present(), gap);
       st.converged = false;
       add_flag(st.flag, off_prediction ? "off_prediction" : "not_converged");
     } else if (deskew.present() && config.prediction_tilt_sigma_deg > 0) {
@@ -450,6 +461,25 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
   }
   progress.done();
   return out;
+}
+
+void PredictionScale::add(double d2) {
+  if (window_ <= 0 || !std::isfinite(d2)) return;
+  if (recent_.size() < size_t(window_)) {
+    recent_.push_back(d2);
+  } else {
+    recent_[next_] = d2;
+    next_ = (next_ + 1) % recent_.size();
+  }
+}
+
+double PredictionScale::scale() const {
+  if (recent_.size() < 10) return 1.0;
+  std::vector<double> v = recent_;
+  const size_t q = size_t(0.9 * double(v.size() - 1) + 0.5);
+  std::nth_element(v.begin(), v.begin() + long(q), v.end());
+  constexpr double kChi2Q90Dof6 = 10.645;  // 90 % quantile of chi-square with 6 dof
+  return std::max(1.0, v[q] / kChi2Q90Dof6);
 }
 
 GateVerdict judge_prediction(double d2_icp_prediction, double d2_icp_history, double d2_prediction_history,

@@ -133,6 +133,11 @@ struct OdometryConfig {
   // independent campus the EKF's prediction was off by 0.1 m / 0.3° on 17
   // scans, and gating them held the whole heading drift of the run (issue 15).
   bool prediction_gate_history = true;         // a gated scan keeps its ICP when the ICP's constant-velocity history sides with it (flag prediction_overruled)
+  // The prediction's σ is itself checked against the ICP (issue 15): on a
+  // handheld walk with a consumer IMU the EKF's increments were off by more
+  // than their σ on most scans, the gate failed 19 % of them (ATE 11.9 m),
+  // and the ICP alone, ungated, was at 0.031 m.
+  int prediction_gate_window = 50;             // scans (5 s at 10 Hz) over which the gate's 90 % quantile of d² is measured against χ²₆'s, 10.645: a ratio above 1 widens the gate and a kept prediction's σ² by it (0: fixed gate)
   double min_overlap = 0.3;                    // fewer source points matched to the map: flagged low_overlap
   // Without deskew's prediction the fallback of a failed ICP is the constant
   // velocity (0.5 m / 2° σ) and a wiped map; an ICP that ran out of
@@ -180,6 +185,11 @@ struct OdometryConfig {
     v("prediction_gate_history", prediction_gate_history,
       "the gate asks a third opinion, the ICP's own last increment at constant velocity: when it "
       "sides with the ICP against deskew's prediction, the prediction loses (prediction_overruled)");
+    v("prediction_gate_window", prediction_gate_window,
+      "the gate's prediction checked against the ICP: over the last this many registrations the "
+      "90 % quantile of their squared distance from the prediction, against chi-square 6 dof's "
+      "(10.645); above 1, the ratio scales the prediction's covariance in the gate and on a failed "
+      "scan's edge (qa.json: prediction_gate; 0: the gate as configured)");
     v("min_overlap", min_overlap,
       "share of registered points matched to the map below this: flagged low_overlap");
     v("recompensate_cv", recompensate_cv,
@@ -241,6 +251,8 @@ struct ScanStats {
   std::string flag;        // "" or flags joined by '+'
   std::string point_time = "recorded";  // how its per-point time came: recorded | azimuth | none (io::read_scan)
   double azimuth_coverage = 1.0;        // azimuth time: share of 1° azimuth bins with points
+  double gate_d2 = -1.0;    // squared Mahalanobis distance of the ICP from deskew's prediction (-1: not tested)
+  double gate_scale = 1.0;  // the prediction-consistency scale the gate applied (PredictionScale)
 };
 
 struct Edge {
@@ -267,6 +279,26 @@ enum class GateVerdict { agree, icp_off, prediction_off };
 // predictions from each other.
 GateVerdict judge_prediction(double d2_icp_prediction, double d2_icp_history, double d2_prediction_history,
                              double threshold);
+
+// The prediction's consistency with the ICP: the 90 % quantile of the last
+// `window` squared distances d² of converged registrations from the
+// prediction (under its nominal σ + the ICP's covariance) against that of
+// χ² with 6 dof, 10.645. A consistent prediction gives scale 1; one whose
+// σ is s times too small in variance gives about s. A quantile, not the
+// mean: the few scans the gate is for (an ICP sliding in a tunnel) must not
+// widen it; the 90 %, not the median: a prediction off in every turn (a
+// gyro scale error) is off on a tenth of the scans, not half. Fewer than 10
+// distances: 1.
+class PredictionScale {
+ public:
+  explicit PredictionScale(int window) : window_(window) {}
+  void add(double d2);
+  double scale() const;
+ private:
+  int window_;
+  std::vector<double> recent_;  // ring of the last window_ distances
+  size_t next_ = 0;
+};
 
 // Scan-to-map odometry over a whole session. `work` holds deskew/motion.tum
 // when deskew ran in imu mode. Throws InputError on a bad scan.

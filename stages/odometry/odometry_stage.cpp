@@ -124,6 +124,29 @@ size_t failed_scans(const OdometryResult& r) {
 }
 
 // The odometry with deskew's prediction, and, when that failed on more than
+// The prediction gate's consistency check (PredictionScale) over the run.
+nlohmann::json gate_json(const std::vector<ScanStats>& scans, int window) {
+  std::vector<double> d2, scale;
+  int widened = 0;
+  for (const ScanStats& s : scans) {
+    if (s.gate_d2 < 0) continue;
+    d2.push_back(s.gate_d2);
+    scale.push_back(s.gate_scale);
+    if (s.gate_scale > 1.0) ++widened;
+  }
+  const auto median = [](std::vector<double> v) {
+    if (v.empty()) return 0.0;
+    std::nth_element(v.begin(), v.begin() + long(v.size() / 2), v.end());
+    return v[v.size() / 2];
+  };
+  return {{"window", window}, {"tested_scans", d2.size()}, {"d2_median", median(d2)},
+          {"scale_median", scale.empty() ? 1.0 : median(scale)},
+          {"scale_max", scale.empty() ? 1.0 : *std::max_element(scale.begin(), scale.end())},
+          {"widened_scans", widened},
+          {"note", "the prediction's covariance in the gate, scaled by the 90 % quantile of the squared "
+                   "distances of the last `window` registrations from it over chi-square 6 dof's, when above 1"}};
+}
+
 // max_failed_share of the scans, again without it (lidar_only_fallback): the
 // run with fewer failed scans is kept, and qa.json says which and why.
 OdometryResult run_with_fallback(const io::Session& session, const OdometryConfig& config, StageContext& ctx) {
@@ -245,6 +268,7 @@ void run(const OdometryConfig& config, StageContext& ctx) {
   q["icp"] = {{"iterations_mean", summarize(iterations).mean},
               {"residual_m_mean", summarize(residuals).mean},
               {"not_converged", not_converged}};
+  q["prediction_gate"] = gate_json(r.scans, config.prediction_gate_window);
   q["flags"] = flag_counts;
   q["flagged"] = flagged_list;
   q["covariance_calibration"] = {{"scale", config.covariance.scale},
@@ -282,6 +306,12 @@ void run(const OdometryConfig& config, StageContext& ctx) {
                      "(kept the ICP, flagged prediction_overruled): the IMU's noise model may not fit "
                      "it; see deskew's NIS",
                      flag_counts["prediction_overruled"]));
+  if (q["prediction_gate"]["scale_max"].get<double>() > 2.0)
+    ctx.qa.warn(strf("deskew's prediction was farther from the ICP than its sigma says (90 %% quantile of the "
+                     "squared distance up to %.1fx chi-square's over %d scans): the gate and the failed scans' "
+                     "edges widened by that on %d scans; deskew's noise model does not fit this IMU",
+                     q["prediction_gate"]["scale_max"].get<double>(), config.prediction_gate_window,
+                     q["prediction_gate"]["widened_scans"].get<int>()));
   if (partial_sweeps)
     ctx.qa.warn(strf("%zu scans without per-point time cover less than 90 %% of the azimuths (a sector "
                      "sensor or a cropped scan): their azimuth time spans only part of the sweep",

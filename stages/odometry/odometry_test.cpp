@@ -4,6 +4,7 @@
 
 #include <cmath>
 #include <fstream>
+#include <random>
 #include <sstream>
 
 #include "io/json_artifact.hpp"
@@ -428,6 +429,67 @@ TEST(Odometry, TheGateJudgesByTheRecentHistory) {
   EXPECT_EQ(judge_prediction(100, 95, 2, t), GateVerdict::icp_off);         // the ICP jumped (a tunnel)
   EXPECT_EQ(judge_prediction(100, 60, 60, t), GateVerdict::icp_off);        // nobody agrees
   EXPECT_EQ(judge_prediction(100, 3, 3, t), GateVerdict::icp_off);          // history too loose to tell
+}
+
+// The prediction's consistency: χ²₆ draws under a consistent σ keep the
+// scale at 1, and a few outliers (the tunnel scans the gate is for) do not
+// widen it; draws whose variance is 4× the nominal give about 4; fewer than
+// ten distances, 1; window 0, always 1.
+TEST(Odometry, PredictionScaleFollowsTheRecentDistances) {
+  std::mt19937 rng(7);
+  std::chi_squared_distribution<double> chi2(6.0);
+  gs::odometry::PredictionScale consistent(50), wide(50), few(50), off(0);
+  for (int i = 0; i < 400; ++i) {
+    const double d2 = chi2(rng);
+    consistent.add(i % 25 == 0 ? 400.0 : d2);  // one scan in 25 far off
+    wide.add(4.0 * d2);
+    off.add(4.0 * d2);
+    if (i < 9) few.add(100.0);
+  }
+  EXPECT_LT(consistent.scale(), 1.3);
+  EXPECT_NEAR(wide.scale(), 4.0, 1.2);
+  EXPECT_EQ(few.scale(), 1.0);
+  EXPECT_EQ(off.scale(), 1.0);
+}
+
+// A prediction off by more than its σ on every scan (each increment's yaw
+// 0.6°, six times deskew's 0.1°: a gyro scale error in a long turn), while
+// the ICP follows the truth. With a fixed gate (window 0) nearly every scan
+// fails and keeps the prediction; with the gate checked against the ICP,
+// only the first ones, before ten distances are in, and the run ends nearer
+// the truth. A prediction that is the truth widens nothing.
+TEST(Odometry, APredictionOffByMoreThanItsSigmaWidensTheGate) {
+  TempDir dir;
+  const fs::path session = gs::testing::write_box_session(dir.path(), 30);
+  const gs::io::Trajectory truth = gs::io::read_tum(session / "ground_truth.tum");
+  auto work_with = [&](const std::string& name, double yaw_deg_per_scan) {
+    gs::io::Trajectory motion;
+    for (size_t k = 0; k < truth.size(); ++k)
+      motion.push_back({truth[k].stamp, truth[k].T * Eigen::AngleAxisd(yaw_deg_per_scan * kDeg * double(k),
+                                                                       Eigen::Vector3d::UnitZ())});
+    const fs::path work = dir / name;
+    fs::create_directories(work / "deskew");
+    gs::io::write_tum(work / "deskew" / "motion.tum", motion);
+    std::ofstream(work / "deskew" / "deskew.json") << R"({"mode": "imu"})";
+    return work;
+  };
+  const std::string allow = "--set allow_unreliable=true --set lidar_only_fallback=false --set prediction_gate_history=false ";
+  const fs::path fixed = work_with("fixed", 0.6), checked = work_with("checked", 0.6), exact = work_with("exact", 0.0);
+  ASSERT_EQ(gs::testing::run(odometry_cmd(session, fixed, allow + "--set prediction_gate_window=0")).exit_code, 0);
+  const auto res = gs::testing::run(odometry_cmd(session, checked, allow));
+  ASSERT_EQ(res.exit_code, 0) << res.out;
+  ASSERT_EQ(gs::testing::run(odometry_cmd(session, exact, allow)).exit_code, 0);
+
+  const auto qa = [](const fs::path& work) { return read_json(work / "odometry" / "qa.json"); };
+  EXPECT_GE(qa(fixed)["counts"]["off_prediction_scans"].get<int>(), 25);
+  EXPECT_LE(qa(checked)["counts"]["off_prediction_scans"].get<int>(), 11);
+  EXPECT_GT(qa(checked)["quality"]["prediction_gate"]["scale_max"].get<double>(), 2.0);
+  EXPECT_NE(res.out.find("farther from the ICP than its sigma says"), std::string::npos) << res.out;
+  EXPECT_EQ(qa(exact)["quality"]["prediction_gate"]["widened_scans"].get<int>(), 0);
+  const auto error_of = [&](const fs::path& work) {
+    return max_absolute_error(gs::io::read_tum(work / "odometry" / "trajectory.tum"), truth).second;
+  };
+  EXPECT_LT(error_of(checked), 0.5 * error_of(fixed));
 }
 
 // A run whose registrations mostly fail (one ICP iteration, no settling) is
