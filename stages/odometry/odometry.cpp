@@ -394,7 +394,8 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     st.gate_scale = deskew.present() ? prediction_scale.scale() : 1.0;
     if (icp.converged && deskew.present() && config.prediction_gate_chi2 > 0) {
       const Matrix6d prediction_cov = failure_covariance(config, true, gap);
-      prediction_scale.add(prediction_distance2(T_prev_curr_guess, T_prev_curr, prediction_cov + cov));
+      st.gate_d2_nominal = prediction_distance2(T_prev_curr_guess, T_prev_curr, prediction_cov + cov);
+      prediction_scale.add(st.gate_d2_nominal);
       const Matrix6d gate_cov = st.gate_scale * prediction_cov + cov;
       const double d2 = prediction_distance2(T_prev_curr_guess, T_prev_curr, gate_cov);
       st.gate_d2 = d2;

@@ -152,7 +152,7 @@ struct OdometryConfig {
   // A diverged EKF (industrial IMU on a vibrating van: 53 % of the scans off
   // its prediction, which ran metres from the truth) must not take the
   // odometry with it: the LiDAR alone tracks such a drive (issue 15).
-  bool lidar_only_fallback = true;             // deskew's prediction failed > max_failed_share of the scans: rerun without it (constant velocity)
+  bool lidar_only_fallback = true;             // > max_failed_share of the scans off deskew's prediction at its nominal σ: rerun without it (constant velocity), keep the run with fewer doubtful scans
   IcpConfig icp = default_icp();               // scan-to-map registration
   SlidingMapConfig sliding_map = default_sliding_map();  // the sensor-centric sliding map
   CovarianceCalibration covariance = default_calibration();  // Censi's covariance scaled and floored
@@ -205,9 +205,9 @@ struct OdometryConfig {
       "share of failed scans (not converged, off the prediction) above this: the odometry is "
       "unreliable, exit 4, the chain stops (see allow_unreliable)");
     v("lidar_only_fallback", lidar_only_fallback,
-      "when more than max_failed_share of the scans failed against deskew's prediction, the "
-      "odometry runs again without deskew's motion (constant velocity, LiDAR only) and keeps that "
-      "run if fewer of its scans failed; qa.json says so");
+      "when more than max_failed_share of the scans are off deskew's prediction at its nominal sigma, "
+      "the odometry runs again without deskew's motion (constant velocity, LiDAR only) and keeps the "
+      "run with fewer doubtful scans (failed, unconverged, motion_limit, low_overlap); qa.json says so");
     v("allow_unreliable", allow_unreliable,
       "true: an unreliable odometry finishes anyway, with an ODOMETRY UNRELIABLE warning in qa.json");
     v.section("icp", icp, "scan-to-map point-to-plane ICP");
@@ -252,6 +252,7 @@ struct ScanStats {
   std::string point_time = "recorded";  // how its per-point time came: recorded | azimuth | none (io::read_scan)
   double azimuth_coverage = 1.0;        // azimuth time: share of 1° azimuth bins with points
   double gate_d2 = -1.0;    // squared Mahalanobis distance of the ICP from deskew's prediction (-1: not tested)
+  double gate_d2_nominal = -1.0;  // ... under the prediction's nominal σ (unscaled)
   double gate_scale = 1.0;  // the prediction-consistency scale the gate applied (PredictionScale)
 };
 

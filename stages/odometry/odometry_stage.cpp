@@ -123,6 +123,22 @@ size_t failed_scans(const OdometryResult& r) {
   return size_t(std::count_if(r.scans.begin(), r.scans.end(), [](const ScanStats& s) { return !s.converged; }));
 }
 
+// Scans that would have failed against the prediction at its nominal σ.
+size_t off_nominal_scans(const OdometryResult& r, double chi2) {
+  return size_t(std::count_if(r.scans.begin(), r.scans.end(), [&](const ScanStats& s) {
+    return !s.converged || s.gate_d2_nominal > chi2;
+  }));
+}
+
+// Scans the odometry itself doubts: failed, kept unconverged, beyond the
+// platform's limits, or matched on little of the map.
+size_t doubtful_scans(const OdometryResult& r) {
+  return size_t(std::count_if(r.scans.begin(), r.scans.end(), [](const ScanStats& s) {
+    return !s.converged || s.flag.find("unconverged") != std::string::npos ||
+           s.flag.find("motion_limit") != std::string::npos || s.flag.find("low_overlap") != std::string::npos;
+  }));
+}
+
 // The odometry with deskew's prediction, and, when that failed on more than
 // The prediction gate's consistency check (PredictionScale) over the run.
 nlohmann::json gate_json(const std::vector<ScanStats>& scans, int window) {
@@ -147,24 +163,34 @@ nlohmann::json gate_json(const std::vector<ScanStats>& scans, int window) {
                    "distances of the last `window` registrations from it over chi-square 6 dof's, when above 1"}};
 }
 
-// max_failed_share of the scans, again without it (lidar_only_fallback): the
-// run with fewer failed scans is kept, and qa.json says which and why.
+// max_failed_share of the scans at the prediction's nominal σ (the gate,
+// widened, may have let them through), again without it
+// (lidar_only_fallback): the run with fewer doubtful scans is kept (failed,
+// unconverged, beyond the platform's limits, low overlap: a diverged EKF
+// gives scans that slide once the gate no longer holds them, a CV model on
+// a shaky rig scans that overshoot), and qa.json says which and why.
 OdometryResult run_with_fallback(const io::Session& session, const OdometryConfig& config, StageContext& ctx) {
   OdometryResult r = run_odometry(session, ctx.work, config);
-  const size_t n = r.scans.size(), failed = failed_scans(r);
+  const size_t n = r.scans.size(), off = off_nominal_scans(r, config.prediction_gate_chi2);
   if (r.compensation != "deskew/motion.tum" || !config.lidar_only_fallback || n < 2 ||
-      double(failed) <= config.max_failed_share * double(n - 1))
+      double(off) <= config.max_failed_share * double(n - 1))
     return r;
-  log::warn(strf("%zu of %zu scans failed against deskew's prediction: running again LiDAR-only", failed, n - 1));
+  log::warn(strf("%zu of %zu scans off deskew's prediction at its sigma: running again LiDAR-only", off, n - 1));
   OdometryResult lidar_only = run_odometry(session, ctx.work, config, true);
-  const size_t failed_lidar_only = failed_scans(lidar_only);
-  const bool keep = failed_lidar_only < failed;
+  const size_t failed = failed_scans(r), failed_lidar_only = failed_scans(lidar_only);
+  const size_t doubtful = doubtful_scans(r), doubtful_lidar_only = doubtful_scans(lidar_only);
+  const bool keep = doubtful_lidar_only < doubtful;
   ctx.qa.quality()["deskew_prediction_rejected"] = {
-      {"failed_scans_with_deskew", failed}, {"failed_scans_lidar_only", failed_lidar_only}, {"kept", keep ? "lidar_only" : "deskew"}};
-  ctx.qa.warn(strf("DESKEW PREDICTION REJECTED: %zu of %zu scans failed against deskew's IMU + wheel prediction "
-                   "(its filter diverged or its noise model does not fit this IMU: see deskew's qa.json); "
-                   "LiDAR-only at constant velocity %zu failed: %s",
-                   failed, n - 1, failed_lidar_only,
+      {"off_nominal_scans_with_deskew", off},
+      {"failed_scans_with_deskew", failed}, {"failed_scans_lidar_only", failed_lidar_only},
+      {"doubtful_scans_with_deskew", doubtful}, {"doubtful_scans_lidar_only", doubtful_lidar_only},
+      {"kept", keep ? "lidar_only" : "deskew"}};
+  ctx.qa.warn(strf("%s: %zu of %zu scans were off deskew's IMU + wheel prediction at its sigma (its filter "
+                   "diverged or its noise model does not fit this IMU: see deskew's qa.json); doubtful scans "
+                   "(failed, unconverged, beyond the limits, low overlap) %zu with it, %zu LiDAR-only at "
+                   "constant velocity: %s",
+                   keep ? "DESKEW PREDICTION REJECTED" : "deskew's prediction kept", off, n - 1, doubtful,
+                   doubtful_lidar_only,
                    keep ? "kept the LiDAR-only run (its scan motion is odometry/scan_motion.csv)"
                         : "kept the run with deskew"));
   return keep ? lidar_only : r;
