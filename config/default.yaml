@@ -132,7 +132,7 @@ odometry:
   min_inliers: 200  # fewer ICP inliers: flagged few_inliers
   keep_supported_unconverged: true  # without deskew's prediction: an ICP that ran out of iterations keeps its estimate when at least min_overlap of its points matched the map (flag unconverged), instead of the constant-velocity guess and a wiped map
   max_failed_share: 0.05  # share of failed scans (not converged, off the prediction) above this: the odometry is unreliable, exit 4, the chain stops (see allow_unreliable)
-  lidar_only_fallback: true  # when more than max_failed_share of the scans are off deskew's prediction at its nominal sigma, the odometry runs again without deskew's motion (constant velocity, LiDAR only) and keeps the run with fewer doubtful scans (failed, unconverged, motion_limit, held_translation, low_overlap); qa.json says so
+  lidar_only_fallback: true  # when more than max_failed_share of the scans are off deskew's prediction at its nominal sigma, the odometry runs again without deskew's motion (constant velocity, LiDAR only) and keeps the run with fewer doubtful scans (failed, unconverged, motion_limit, low_overlap); qa.json says so
   allow_unreliable: false  # true: an unreliable odometry finishes anyway, with an ODOMETRY UNRELIABLE warning in qa.json
   icp:  # scan-to-map point-to-plane ICP
     max_iterations: 30  # Gauss-Newton iterations at most

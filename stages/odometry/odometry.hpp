@@ -218,7 +218,7 @@ struct OdometryConfig {
     v("lidar_only_fallback", lidar_only_fallback,
       "when more than max_failed_share of the scans are off deskew's prediction at its nominal sigma, "
       "the odometry runs again without deskew's motion (constant velocity, LiDAR only) and keeps the "
-      "run with fewer doubtful scans (failed, unconverged, motion_limit, held_translation, low_overlap); qa.json says so");
+      "run with fewer doubtful scans (failed, unconverged, motion_limit, low_overlap); qa.json says so");
     v("allow_unreliable", allow_unreliable,
       "true: an unreliable odometry finishes anyway, with an ODOMETRY UNRELIABLE warning in qa.json");
     v.section("icp", icp, "scan-to-map point-to-plane ICP");

@@ -131,12 +131,11 @@ size_t off_nominal_scans(const OdometryResult& r, double chi2) {
 }
 
 // Scans the odometry itself doubts: failed, kept unconverged, beyond the
-// platform's limits (or held to them), or matched on little of the map.
+// platform's limits, or matched on little of the map.
 size_t doubtful_scans(const OdometryResult& r) {
   return size_t(std::count_if(r.scans.begin(), r.scans.end(), [](const ScanStats& s) {
     return !s.converged || s.flag.find("unconverged") != std::string::npos ||
-           s.flag.find("motion_limit") != std::string::npos || s.flag.find("held_translation") != std::string::npos ||
-           s.flag.find("low_overlap") != std::string::npos;
+           s.flag.find("motion_limit") != std::string::npos || s.flag.find("low_overlap") != std::string::npos;
   }));
 }
 
@@ -188,7 +187,7 @@ OdometryResult run_with_fallback(const io::Session& session, const OdometryConfi
       {"kept", keep ? "lidar_only" : "deskew"}};
   ctx.qa.warn(strf("%s: %zu of %zu scans were off deskew's IMU + wheel prediction at its sigma (its filter "
                    "diverged or its noise model does not fit this IMU: see deskew's qa.json); doubtful scans "
-                   "(failed, unconverged, beyond or held to the limits, low overlap) %zu with it, %zu LiDAR-only at "
+                   "(failed, unconverged, beyond the limits, low overlap) %zu with it, %zu LiDAR-only at "
                    "constant velocity: %s",
                    keep ? "DESKEW PREDICTION REJECTED" : "deskew's prediction kept", off, n - 1, doubtful,
                    doubtful_lidar_only,
