@@ -167,7 +167,6 @@ odometry:
     max_speed_m_s: 30.0  # faster: the scan is flagged motion_limit [m/s]
     max_accel_m_s2: 15.0  # larger change of velocity between consecutive scans: flagged motion_limit [m/s^2]
     max_turn_rate_deg_s: 120.0  # faster rotation: flagged motion_limit [deg/s]
-    hold_translation: true  # without deskew's prediction: a registered translation whose change of velocity is beyond max_accel_m_s2 takes the constant-velocity prediction's, with sigma 1/2 a dt^2 (flag held_translation; the rotation stays the ICP's)
 
 keyframe-export:
   keyframes:  # key-frame selection thresholds

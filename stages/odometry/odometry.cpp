@@ -421,23 +421,7 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     } else if (deskew.present() && config.prediction_tilt_sigma_deg > 0) {
       fuse_prediction_tilt(T_prev_curr_guess, config.prediction_tilt_sigma_deg * kDeg, &T_prev_curr, &cov);
     }
-    // Without deskew, the platform's acceleration limit holds the translation (MotionLimits).
-    auto hold_translation = [&] {
-      if (deskew.present() || !config.limits.hold_translation || k < 2 || !(dt > 0) || !st.converged) return;
-      const Eigen::Vector3d v_world = T_world_prev.linear() * T_prev_curr.translation() / dt;
-      if ((v_world - velocity_prev).norm() / dt <= config.limits.max_accel_m_s2) return;
-      T_prev_curr.translation() = se3_exp(twist_prev * dt).translation();
-      const double sigma_m = 0.5 * config.limits.max_accel_m_s2 * dt * dt;  // CV's error under the bound
-      cov.bottomRows<3>().setZero();
-      cov.rightCols<3>().setZero();
-      cov.bottomRightCorner<3, 3>() = Eigen::Matrix3d::Identity() * sigma_m * sigma_m;
-      if (st.flag.find("held_translation") == std::string::npos) add_flag(st.flag, "held_translation");
-    };
-    hold_translation();
-    if (recompensate) {
-      recompensate_and_register(k, dt, scan, st, T_prev_curr, cov);
-      hold_translation();
-    }
+    if (recompensate) recompensate_and_register(k, dt, scan, st, T_prev_curr, cov);
     st.ms_read = scan.ms;
     out.twists.push_back(scan.twist);
     if (icp.settled) add_flag(st.flag, "settled");

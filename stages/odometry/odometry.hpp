@@ -46,28 +46,17 @@
 namespace gs::odometry {
 
 // Physical limits of the platform: a motion beyond them flags the scan
-// ("motion_limit"). With deskew's prediction that is all; without it (the
-// ICP alone measures the motion) a translation whose change of velocity is
-// beyond max_accel_m_s2 is replaced by the constant-velocity prediction's
-// (hold_translation): in a featureless corridor the ICP's only axial
-// information is the sensor's own systematic error (the floor's range-bias
-// bowl moves with the sensor), and it stopped a 4.5 m/s drive within a scan
-// (helix32-noimu: 19 m lost).
+// ("motion_limit"), it does not change the estimate.
 struct MotionLimits {
   double max_speed_m_s = 30.0;         // faster: flagged [m/s]
-  double max_accel_m_s2 = 15.0;        // larger change of velocity between scans: flagged [m/s²] (1.5 g, beyond any ground vehicle's braking)
+  double max_accel_m_s2 = 15.0;        // larger change of velocity between scans: flagged [m/s²]
   double max_turn_rate_deg_s = 120.0;  // faster rotation: flagged [deg/s]
-  bool hold_translation = true;        // without deskew: a translation beyond max_accel_m_s2 takes the constant-velocity prediction's (flag held_translation)
   template <class V>
   void visit(V& v) {
     v("max_speed_m_s", max_speed_m_s, "faster: the scan is flagged motion_limit [m/s]");
     v("max_accel_m_s2", max_accel_m_s2,
       "larger change of velocity between consecutive scans: flagged motion_limit [m/s^2]");
     v("max_turn_rate_deg_s", max_turn_rate_deg_s, "faster rotation: flagged motion_limit [deg/s]");
-    v("hold_translation", hold_translation,
-      "without deskew's prediction: a registered translation whose change of velocity is beyond "
-      "max_accel_m_s2 takes the constant-velocity prediction's, with sigma 1/2 a dt^2 (flag "
-      "held_translation; the rotation stays the ICP's)");
   }
 };
 
