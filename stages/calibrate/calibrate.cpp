@@ -28,7 +28,9 @@ void CalibrateConfig::validate() const {
   };
   need(max_scans >= 1 && points_per_scan >= 1, "max_scans and points_per_scan must be >= 1");
   need(min_range_m >= 0 && max_range_m > min_range_m, "need 0 <= min_range_m < max_range_m");
-  need(band_m > 0 && loss_scale_m > 0, "band_m and loss_scale_m must be > 0");
+  need(band_m > 0 && loss_sigmas > 0 && range_noise_m > 0 && residual_floor_m > 0,
+       "band_m, loss_sigmas, range_noise_m and residual_floor_m must be > 0");
+  need(max_slope_deg > 0 && max_slope_deg < 90 && max_beam_sigma_deg > 0, "need 0 < max_slope_deg < 90, max_beam_sigma_deg > 0");
   need(iterations >= 1 && min_beam_points >= 1 && min_points >= 1, "iterations, min_beam_points, min_points must be >= 1");
   need(far_range_m > 0 && min_far_share >= 0 && min_far_share <= 1, "far_range_m > 0, 0 <= min_far_share <= 1");
   need(min_incidence_span_deg >= 0 && max_elevation_sigma_deg > 0 && max_bias_sigma_m > 0,
@@ -46,6 +48,56 @@ void sample_scan(const PointCloud& raw, const PointCloud& scan, const std::vecto
     n_s.push_back(T_world_lidar.linear().transpose() * f.normal_world);
     d_s.push_back(f.offset_m - f.normal_world.dot(T_world_lidar.translation()));
   }
+  // The range image: each beam's points in azimuth order, the beams bottom up (mean elevation).
+  int n_beams = 0;
+  for (int b : beam_of) n_beams = std::max(n_beams, b + 1);
+  std::vector<std::vector<size_t>> rows(static_cast<size_t>(n_beams));
+  std::vector<std::vector<double>> azimuths(static_cast<size_t>(n_beams));
+  std::vector<double> elevation_sum(size_t(n_beams), 0.0);
+  auto azimuth = [&](size_t i) { return std::atan2(double(raw.xyz[i].y()), double(raw.xyz[i].x())); };
+  for (size_t i = 0; i < raw.size(); ++i)
+    if (beam_of[i] >= 0) {
+      rows[size_t(beam_of[i])].push_back(i);
+      const Eigen::Vector3d q = raw.xyz[i].cast<double>();
+      elevation_sum[size_t(beam_of[i])] += std::atan2(q.z(), std::hypot(q.x(), q.y()));
+    }
+  std::vector<int> order, rank(size_t(n_beams), -1);
+  for (int b = 0; b < n_beams; ++b)
+    if (!rows[size_t(b)].empty()) {
+      order.push_back(b);
+      std::sort(rows[size_t(b)].begin(), rows[size_t(b)].end(), [&](size_t i, size_t j) { return azimuth(i) < azimuth(j); });
+      for (size_t i : rows[size_t(b)]) azimuths[size_t(b)].push_back(azimuth(i));
+    }
+  std::sort(order.begin(), order.end(), [&](int a, int b) {
+    return elevation_sum[size_t(a)] / double(rows[size_t(a)].size()) < elevation_sum[size_t(b)] / double(rows[size_t(b)].size());
+  });
+  for (size_t o = 0; o < order.size(); ++o) rank[size_t(order[o])] = int(o);
+  auto nearest = [&](int b, double a) -> size_t {  // the point of beam b nearest in azimuth to a
+    const std::vector<double>& v = azimuths[size_t(b)];
+    size_t k = size_t(std::lower_bound(v.begin(), v.end(), a) - v.begin());
+    if (k == v.size()) k = 0;
+    const size_t prev = (k + v.size() - 1) % v.size();
+    auto gap = [&](size_t j) { return std::abs(std::remainder(v[j] - a, 2 * M_PI)); };
+    return rows[size_t(b)][gap(prev) < gap(k) ? prev : k];
+  };
+  // A floor point's neighbours on the beams above and below (nearest in azimuth) lie on a level
+  // surface with it: the segment to each climbs less than max_slope_deg over its length along the
+  // floor, up to twice the range noise. The foot of a wall, a car or a pillar fails (the beam
+  // above hits the same vertical face higher up), and so does a point beside one.
+  const double slope = std::tan(config.max_slope_deg * kDeg);
+  auto on_level_surface = [&](size_t i, const Eigen::Vector3d& n) {
+    if (order.size() < 2) return true;
+    const int o = rank[size_t(beam_of[i])];
+    const Eigen::Vector3d p = scan.xyz[i].cast<double>();
+    for (int step : {-1, 1}) {
+      const int on = o + step;
+      if (on < 0 || on >= int(order.size())) continue;
+      const Eigen::Vector3d d = scan.xyz[nearest(order[size_t(on)], azimuth(i))].cast<double>() - p;
+      const double up = n.dot(d), along = (d - up * n).norm();
+      if (std::abs(up) > slope * along + 2.0 * config.range_noise_m) return false;
+    }
+    return true;
+  };
   std::vector<GroundSample> found;
   for (size_t i = 0; i < raw.size(); ++i) {
     const Eigen::Vector3d q = raw.xyz[i].cast<double>();
@@ -61,7 +113,8 @@ void sample_scan(const PointCloud& raw, const PointCloud& scan, const std::vecto
       const double rk = n_s[k].dot(p) - d_s[k];
       if (std::abs(rk) < std::abs(r)) r = rk, best = k;
     }
-    if (!(std::abs(r) <= config.band_m)) continue;
+    if (!(std::abs(r) <= config.band_m) || floors[best].floor < 0) continue;
+    if (!on_level_surface(i, n_s[best])) continue;
     const Eigen::Vector3d u = q / rho;
     const double horizontal = std::hypot(u.x(), u.y());
     if (horizontal < 1e-6) continue;
@@ -155,9 +208,8 @@ struct Solution {
 // a pose's tilt error must not leak into the beams), eliminated in closed form (Schur):
 //   H = Σ w J Jᵀ − Σ_g B_g A_g⁻¹ B_gᵀ,  g = Σ w J r − Σ_g B_g A_g⁻¹ (Σ_g w z r),
 //   A_g = Σ_g w z zᵀ, B_g = Σ_g w J zᵀ.
-// Re-weighted by a Cauchy loss that narrows from half the band to its scale (far residuals start
-// at decimetres). Beam b's elevation is parameter delta_param[b]; c1, c2 follow when free_bias,
-// else they are fixed. σ: the larger of σ̂² H⁻¹ and the sandwich H⁻¹ (Σ_scans s sᵀ) H⁻¹, s = Σ w J r̃.
+// Weighted by 1/σᵢ² and re-weighted by Tukey's biweight (see the loop). Beam b's elevation is
+// parameter delta_param[b]; c1, c2 follow when free_bias, // else they are fixed. σ: the larger of σ̂² H⁻¹ and the sandwich H⁻¹ (Σ_scans s sᵀ) H⁻¹, s = Σ w J r̃.
 Solution solve(const std::vector<GroundSample>& used, const std::vector<int>& delta_param, int n_delta,
                bool free_bias, double c1_fixed, double c2_fixed, double delta_prior_rad, int G, int n_scans,
                int n_beams, const CalibrateConfig& config) {
@@ -231,12 +283,23 @@ Solution solve(const std::vector<GroundSample>& used, const std::vector<int>& de
   };
   Solution out;
   for (int it = 0; it < config.iterations + 2; ++it) {
-    const double scale = std::max(config.loss_scale_m, 0.5 * config.band_m * std::pow(0.5, it));
-    if (it > 0)
-      for (size_t i = 0; i < used.size(); ++i) {
-        const double r = (residual(used[i]) - z(used[i]).dot(offset[size_t(used[i].group)])) / scale;
-        w[i] = 1.0 / (1.0 + r * r);
+    // Weights: 1/σᵢ² (σᵢ: the range noise's share across the floor, |n·u| σ_ρ, and the floor of
+    // what pose and plane errors leave), re-weighted by Tukey's biweight with a cut at
+    // loss_sigmas σᵢ, which anneals from half the band (far residuals start at decimetres): the
+    // feet of walls and cars, ramp ends and slab edges that pass the selection weigh nothing.
+    const double band_cut = 0.5 * config.band_m * std::pow(0.5, it);
+    for (size_t i = 0; i < used.size(); ++i) {
+      const GroundSample& s = used[i];
+      const double d = x[delta_param[size_t(s.beam)]];
+      const double along = s.n_dot_u * std::cos(d) + s.n_dot_up * std::sin(d);
+      const double sigma = std::hypot(config.range_noise_m * along, config.residual_floor_m);
+      if (it == 0) {
+        w[i] = 1.0 / (sigma * sigma);
+        continue;
       }
+      const double u = (residual(s) - z(s).dot(offset[size_t(s.group)])) / std::max(config.loss_sigmas * sigma, band_cut);
+      w[i] = std::abs(u) < 1.0 ? std::pow(1.0 - u * u, 2) / (sigma * sigma) : 0.0;
+    }
     Eigen::VectorXd grad;
     accumulate(&grad);
     for (int g = 0; g < G; ++g) {
@@ -327,40 +390,73 @@ Estimate estimate(const std::vector<GroundSample>& samples, int n_beams, const C
   e.reason = coverage(used, config, e);
   if (!e.reason.empty()) return e;
 
-  // A level sensor over a level floor sees each beam at one range and incidence: its elevation
-  // offset and the bias there shift the beam's floor alike. What tells them apart is the shape
-  // across beams (δ lifts the floor by ρ cos e δ, the bias by β(α) sin|e|), so: first the common
-  // offset and the law with every beam tied to the common offset, then each beam's own offset
-  // with the law fixed (its remainder).
+  // A level sensor over a level floor sees each beam at one range and incidence: there its
+  // elevation offset and the bias shift the beam's floor alike, and only a tilted sensor (ramps,
+  // the floor below seen from a ramp) sees one beam at several incidences and tells them apart.
+  // So all are estimated together: (1) every beam tied to one offset, with c1, c2 (the start,
+  // and the answer with one beam); (2) one offset per beam with c1, c2 free. Fixing the law from
+  // (1) and fitting the beams after it (as before) leaks the beams' own spread into the law and
+  // the law's error into the steep beams (a 1 cm error at 60° moves a beam at 3 m by 0.1°).
   const std::vector<int> tied(size_t(n_beams), 0);
   const Solution common = solve(used, tied, 1, true, 0.0, 0.0, 0.0, e.groups, e.scans, n_beams, config);
-  const Solution beams = solve(used, param, nb, false, common.x[1], common.x[2], common.x[0], e.groups, e.scans,
-                               n_beams, config);
+  const Solution joint = nb > 1 ? solve(used, param, nb, true, 0.0, 0.0, common.x[0], e.groups, e.scans, n_beams, config)
+                                : common;
   e.rms_before_m = common.rms_before_m;
-  e.rms_after_m = beams.rms_after_m;
-  e.common_deg = common.x[0] / kDeg;
-  e.common_sigma_deg = std::sqrt(std::max(0.0, common.V(0, 0))) / kDeg;
-  // The beams' remainders ε_b = δ_b − common are defined up to the gauge ε_b ∝ tan|e_b| (a
-  // change of the sensor's height over the floor, which the free plane offsets absorb) and a
-  // constant (the common offset's): reported orthogonal to both.
-  Eigen::VectorXd eps = beams.x.array() - common.x[0];
-  Eigen::MatrixXd gauge(nb, 2);
-  std::vector<double> elevation_sum(size_t(n_beams), 0.0);
-  for (const GroundSample& s : used) elevation_sum[size_t(s.beam)] += s.elevation_rad;
-  for (int b = 0; b < n_beams; ++b)
-    if (param[size_t(b)] >= 0)
-      gauge.row(param[size_t(b)]) << 1.0, std::tan(std::abs(elevation_sum[size_t(b)] / e.beam_points[size_t(b)]));
-  eps -= gauge * (gauge.transpose() * gauge).ldlt().solve(gauge.transpose() * eps);
+  e.rms_after_m = joint.rms_after_m;
+  // The gauge: δ_b + k tan|e_b| lifts every beam's floor by the same k h (a change of the sensor's
+  // height h over the floor, which the free plane offsets absorb; exactly so from a level sensor
+  // at any height), so the floors fix the offsets only up to k. Reported in the least-spread
+  // gauge: k minimising the offsets' spread over the well observed beams (those with σ within
+  // max_beam_sigma_deg); their mean is the common offset. With no spread this is the truth; with
+  // a spread s over N beams its mean is uncertain by ~s/√N beyond σ (README).
+  Eigen::VectorXd tan_e = Eigen::VectorXd::Zero(nb);
+  {
+    std::vector<double> elevation_sum(size_t(n_beams), 0.0);
+    for (const GroundSample& s : used) elevation_sum[size_t(s.beam)] += s.elevation_rad;
+    for (int b = 0; b < n_beams; ++b)
+      if (param[size_t(b)] >= 0) tan_e[param[size_t(b)]] = std::tan(std::abs(elevation_sum[size_t(b)] / e.beam_points[size_t(b)]));
+  }
+  auto least_spread = [&](const std::vector<bool>& good) {  // δ ↦ δ + k(δ) tan|e|, k over the good beams
+    double n = 0, mean_t = 0;
+    for (int k = 0; k < nb; ++k)
+      if (good[size_t(k)]) n += 1, mean_t += tan_e[k];
+    mean_t /= std::max(1.0, n);
+    Eigen::VectorXd tc = Eigen::VectorXd::Zero(nb);
+    for (int k = 0; k < nb; ++k)
+      if (good[size_t(k)]) tc[k] = tan_e[k] - mean_t;
+    Eigen::MatrixXd M = Eigen::MatrixXd::Identity(nb, nb);
+    if (n >= 3 && tc.squaredNorm() > 1e-12) M -= tan_e * tc.transpose() / tc.squaredNorm();
+    return M;
+  };
+  std::vector<bool> good(size_t(nb), true);
+  Eigen::VectorXd delta = joint.x.head(nb);
+  Eigen::MatrixXd V = joint.V.topLeftCorner(nb, nb);
+  if (nb > 1)
+    for (int pass = 0; pass < 2; ++pass) {
+      const Eigen::MatrixXd M = least_spread(good);
+      delta = M * joint.x.head(nb);
+      V = M * joint.V.topLeftCorner(nb, nb) * M.transpose();
+      for (int k = 0; k < nb; ++k) good[size_t(k)] = std::sqrt(std::max(0.0, V(k, k))) <= config.max_beam_sigma_deg * kDeg;
+      if (std::count(good.begin(), good.end(), true) < 3) good.assign(size_t(nb), true);
+    }
+  Eigen::VectorXd mean_of = Eigen::VectorXd::Zero(nb);
+  for (int k = 0; k < nb; ++k)
+    if (good[size_t(k)]) mean_of[k] = 1.0;
+  mean_of /= mean_of.sum();
+  e.common_deg = mean_of.dot(delta) / kDeg;
+  e.common_sigma_deg = std::sqrt(std::max(0.0, mean_of.dot(V * mean_of))) / kDeg;
   e.offset_deg.assign(size_t(n_beams), e.common_deg);
   e.offset_sigma_deg.assign(size_t(n_beams), e.common_sigma_deg);
-  for (int b = 0; b < n_beams; ++b)
-    if (param[size_t(b)] >= 0) {
-      const int k = param[size_t(b)];
-      e.offset_deg[size_t(b)] = (common.x[0] + eps[k]) / kDeg;
-      e.offset_sigma_deg[size_t(b)] = std::sqrt(std::max(0.0, beams.V(k, k) + common.V(0, 0))) / kDeg;
-    }
-  e.c1_m = common.x[1], e.c2_m = common.x[2];
-  e.bias_cov = common.V.block<2, 2>(1, 1);
+  for (int b = 0; b < n_beams; ++b) {
+    const int k = param[size_t(b)];
+    if (k < 0) continue;
+    e.beam_observed[size_t(b)] = good[size_t(k)];
+    if (!good[size_t(k)]) continue;  // too weakly observed: the common offset
+    e.offset_deg[size_t(b)] = delta[k] / kDeg;
+    e.offset_sigma_deg[size_t(b)] = std::sqrt(std::max(0.0, V(k, k))) / kDeg;
+  }
+  e.c1_m = joint.x[nb], e.c2_m = joint.x[nb + 1];
+  e.bias_cov = joint.V.block<2, 2>(nb, nb);
   if (!(e.common_sigma_deg <= config.max_elevation_sigma_deg))
     e.reason = strf("the common elevation offset's sigma %.4f deg exceeds %.4f deg", e.common_sigma_deg,
                     config.max_elevation_sigma_deg);
@@ -386,9 +482,10 @@ std::vector<FloorPlane> read_floors(const fs::path& file) {
   std::vector<FloorPlane> floors;
   try {
     for (const json& l : doc.at("landmarks")) {
-      if (l.at("floor").is_null()) continue;
       FloorPlane f;
-      f.floor = json_int(l, "floor", file, "landmark");
+      // Ground landmarks off every floor (ramps) are kept as floor −1: a point nearer one of them
+      // is not a floor point.
+      f.floor = l.at("floor").is_null() ? -1 : json_int(l, "floor", file, "landmark");
       f.normal_world = io::matrix_from_json<3, 1>(l.at("normal_world"), file, "landmark normal").normalized();
       f.offset_m = l.at("offset_m").get<double>();
       floors.push_back(f);

@@ -47,9 +47,13 @@ struct CalibrateConfig {
   double min_range_m = 1.0;              // points nearer are dropped (the vehicle), as assemble-map [m]
   double max_range_m = 60.0;             // points farther are dropped: grazing beyond, the floor's returns drop out [m]
   double band_m = 0.3;                   // ground points: within this of a floor plane (a 0.3° error at 60 m) [m]
-  double loss_scale_m = 0.05;            // Cauchy scale: 2.5 σ of a 2 cm range noise [m]
+  double loss_sigmas = 3.0;              // Tukey's cut: a residual beyond this many σ of its own weighs nothing
+  double residual_floor_m = 0.005;       // σ floor of a residual: pose, deskew and plane errors the free offset and tilt leave (the range noise's share at grazing is ~1 mm) [m]
+  double range_noise_m = 0.02;           // 1σ range noise (a spinning LiDAR's datasheet) [m]
+  double max_slope_deg = 15.0;           // a floor point's neighbours on the beams above and below climb less than this (a ramp's 7°, not a wall) [deg]
   int iterations = 6;                    // re-weighted solves
   int min_beam_points = 200;             // a beam with fewer ground points keeps the common offset
+  double max_beam_sigma_deg = 0.03;      // a beam whose offset's σ exceeds this (the per-beam target) keeps the common offset [deg]
   int min_points = 5000;                 // ground points needed at all
   double far_range_m = 10.0;             // a 0.1° elevation error lifts the floor 1.7 cm here, the range noise [m]
   double min_far_share = 0.05;           // share of the ground points beyond far_range_m at least
@@ -64,9 +68,13 @@ struct CalibrateConfig {
     v("min_range_m", min_range_m, "points nearer are dropped (the vehicle) [m]");
     v("max_range_m", max_range_m, "points farther are dropped (grazing returns drop out) [m]");
     v("band_m", band_m, "ground points: within this of a floor plane (a 0.3 deg error at 60 m) [m]");
-    v("loss_scale_m", loss_scale_m, "Cauchy loss scale: 2.5 sigma of a 2 cm range noise [m]");
+    v("loss_sigmas", loss_sigmas, "Tukey biweight cut: a residual beyond this many of its own sigma weighs nothing");
+    v("residual_floor_m", residual_floor_m, "sigma floor of a residual: pose, deskew and plane errors left by the free offset and tilt [m]");
+    v("range_noise_m", range_noise_m, "1 sigma range noise (a spinning LiDAR's datasheet) [m]");
+    v("max_slope_deg", max_slope_deg, "a floor point's neighbours on the beams above and below climb less than this (a ramp, not a wall) [deg]");
     v("iterations", iterations, "re-weighted least-squares solves");
     v("min_beam_points", min_beam_points, "a beam with fewer ground points keeps the common offset");
+    v("max_beam_sigma_deg", max_beam_sigma_deg, "a beam whose offset's sigma exceeds this keeps the common offset (the issue's per-beam target) [deg]");
     v("min_points", min_points, "ground points needed at all (else refused)");
     v("far_range_m", far_range_m, "a 0.1 deg elevation error lifts the floor 1.7 cm here, the range noise [m]");
     v("min_far_share", min_far_share, "share of ground points beyond far_range_m at least (else refused)");

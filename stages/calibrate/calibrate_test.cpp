@@ -4,9 +4,11 @@
 
 #include "io/lidar_calibration.hpp"
 #include "pipeline/files.hpp"
+#include "pipeline/log.hpp"
 #include "tests/testing.hpp"
 
 #include <cmath>
+#include <cstdio>
 #include <random>
 
 namespace gs::calibrate {
@@ -208,6 +210,71 @@ TEST(Calibrate, CalibrationJsonRoundTripsAndMatchesItsSchema) {
   EXPECT_DOUBLE_EQ(back.range_bias_m(M_PI / 2), 0.2);
   gs::write_file_atomic(dir / "bad.json", R"({"schema": "groundslam.lidar_calibration", "version": 1})");
   EXPECT_THROW(io::read_lidar_calibration(dir / "bad.json"), InputError);
+}
+
+
+// Poses as the garage-demo drive: most scans level 1.8 m over their floor, the rest on ramps
+// pitched up to ±7° at 1.8-4.8 m over the floor below (the matrix sessions' ground truth).
+std::vector<GroundSample> garage_samples(const Sensor& s, double level_share, const CalibrateConfig& config, int seed) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  std::vector<GroundSample> out;
+  const std::vector<FloorPlane> floors = {FloorPlane{0, Eigen::Vector3d::UnitZ(), 0.0}};
+  for (int k = 0; k < 120; ++k) {
+    const bool level = u(rng) < level_share;
+    const double pitch = level ? 0.0 : (2 * u(rng) - 1) * 7.0, h = level ? 1.8 : 1.8 + 3.0 * u(rng);
+    const double yaw = 360.0 * u(rng);
+    Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+    T.linear() = (Eigen::AngleAxisd(yaw * kDeg, Eigen::Vector3d::UnitZ()) *
+                  Eigen::AngleAxisd(pitch * kDeg, Eigen::Vector3d::UnitY())).toRotationMatrix();
+    T.translation() = Eigen::Vector3d(3.0 * k, 0, h);
+    const PointCloud c = floor_scan(s, T, 60.0, rng);
+    std::vector<int> beam(c.ring.begin(), c.ring.end());
+    sample_scan(c, c, beam, T, floors, k, config, out);
+  }
+  return out;
+}
+
+void report(const char* what, const Sensor& s, const Estimate& e) {
+  double mean = 0, rms = 0;
+  int n = 0;
+  for (size_t b = 0; b < s.offset_deg.size(); ++b)
+    if (e.beam_observed[b]) mean += s.offset_deg[b], ++n;
+  mean /= std::max(1, n);
+  for (size_t b = 0; b < s.offset_deg.size(); ++b)
+    if (e.beam_observed[b]) rms += std::pow(e.offset_deg[b] - s.offset_deg[b], 2);
+  rms = std::sqrt(rms / std::max(1, n));
+  // The truth in the least-spread gauge (δ_b + k tan|e_b|, k minimising the spread).
+  std::vector<double> t, d;
+  for (size_t b = 0; b < s.offset_deg.size(); ++b)
+    if (e.beam_observed[b]) t.push_back(std::tan(std::abs(s.nominal_deg[b] * kDeg))), d.push_back(s.offset_deg[b]);
+  double mt = 0, md = 0;
+  for (size_t i = 0; i < t.size(); ++i) mt += t[i] / t.size(), md += d[i] / t.size();
+  double num = 0, den = 0;
+  for (size_t i = 0; i < t.size(); ++i) num += (d[i] - md) * (t[i] - mt), den += (t[i] - mt) * (t[i] - mt);
+  const double k = -num / den;
+  double gmean = 0, grms = 0;
+  for (size_t i = 0; i < t.size(); ++i) gmean += (d[i] + k * t[i]) / t.size();
+  for (size_t i = 0, j = 0; i < s.offset_deg.size(); ++i)
+    if (e.beam_observed[i]) grms += std::pow(e.offset_deg[i] - d[j] - k * t[j], 2) / t.size(), ++j;
+  std::printf("   truth in the least-spread gauge: mean %.4f, per-beam rms against it %.4f\n", gmean, std::sqrt(grms));
+  auto law = [&](double a) { const double x = a / 90.0; return s.c1 * x + s.c2 * x * x; };
+  std::printf("%s: %s common %.4f +- %.4f truth %.4f; per-beam rms %.4f (%d beams); bias45 %.4f/%.4f bias80 %.4f/%.4f\n",
+              what, e.refused ? e.reason.c_str() : "ok", e.common_deg, e.common_sigma_deg, mean, rms, n,
+              e.bias_at_m(45), law(45), e.bias_at_m(80), law(80));
+}
+
+TEST(CalibrateExperiment, DISABLED_Garage) {
+  CalibrateConfig config = test_config();
+  config.points_per_scan = 3000;
+  config.max_elevation_sigma_deg = 1e9, config.max_bias_sigma_m = 1e9;
+  for (double spread : {0.0, 0.05})
+    for (double level : {1.0, 0.57, 0.0}) {
+      Sensor s = make_sensor();
+      for (double& o : s.offset_deg) o = -0.2 + (o + 0.2) * spread / 0.05;
+      const Estimate e = estimate(garage_samples(s, level, config, 3), 32, config);
+      report(strf("spread %.2f level share %.2f", spread, level).c_str(), s, e);
+    }
 }
 
 TEST(Calibrate, TooFewPointsAreRefused) {
