@@ -5,6 +5,7 @@
 #include <cmath>
 #include <exception>
 #include <map>
+#include <set>
 #include <unordered_map>
 
 #include "io/json_artifact.hpp"
@@ -31,7 +32,8 @@ void CalibrateConfig::validate() const {
   need(band_m > 0 && loss_sigmas > 0 && range_noise_m > 0 && residual_floor_m > 0,
        "band_m, loss_sigmas, range_noise_m and residual_floor_m must be > 0");
   need(max_slope_deg > 0 && max_slope_deg < 90 && max_beam_sigma_deg > 0, "need 0 < max_slope_deg < 90, max_beam_sigma_deg > 0");
-  need(iterations >= 1 && min_beam_points >= 1 && min_points >= 1, "iterations, min_beam_points, min_points must be >= 1");
+  need(iterations >= 1 && min_beam_points >= 1 && min_beam_scans >= 1 && min_points >= 1,
+       "iterations, min_beam_points, min_beam_scans, min_points must be >= 1");
   need(far_range_m > 0 && min_far_share >= 0 && min_far_share <= 1, "far_range_m > 0, 0 <= min_far_share <= 1");
   need(min_incidence_span_deg >= 0 && max_elevation_sigma_deg > 0 && max_bias_sigma_m > 0,
        "min_incidence_span_deg >= 0, max_elevation_sigma_deg and max_bias_sigma_m > 0");
@@ -72,6 +74,7 @@ void sample_scan(const PointCloud& raw, const PointCloud& scan, const std::vecto
     return elevation_sum[size_t(a)] / double(rows[size_t(a)].size()) < elevation_sum[size_t(b)] / double(rows[size_t(b)].size());
   });
   for (size_t o = 0; o < order.size(); ++o) rank[size_t(order[o])] = int(o);
+  auto mean_elevation = [&](int o) { const int b = order[size_t(o)]; return elevation_sum[size_t(b)] / double(rows[size_t(b)].size()); };
   auto nearest = [&](int b, double a) -> size_t {  // the point of beam b nearest in azimuth to a
     const std::vector<double>& v = azimuths[size_t(b)];
     size_t k = size_t(std::lower_bound(v.begin(), v.end(), a) - v.begin());
@@ -85,12 +88,16 @@ void sample_scan(const PointCloud& raw, const PointCloud& scan, const std::vecto
   // floor, up to twice the range noise. The foot of a wall, a car or a pillar fails (the beam
   // above hits the same vertical face higher up), and so does a point beside one.
   const double slope = std::tan(config.max_slope_deg * kDeg);
+  constexpr double kNeighbourGapDeg = 1.0;  // a vertical face climbs ≥ 5 cm between such beams at 3 m: above twice the range noise
   auto on_level_surface = [&](size_t i, const Eigen::Vector3d& n) {
     if (order.size() < 2) return true;
     const int o = rank[size_t(beam_of[i])];
     const Eigen::Vector3d p = scan.xyz[i].cast<double>();
     for (int step : {-1, 1}) {
-      const int on = o + step;
+      // The nearest beam at least kNeighbourGapDeg away: on a dense sensor (64 beams, 0.3°) the
+      // next beam's point on a wall climbs less than the range noise.
+      int on = o + step;
+      while (on >= 0 && on < int(order.size()) && std::abs(mean_elevation(on) - mean_elevation(o)) < kNeighbourGapDeg * kDeg) on += step;
       if (on < 0 || on >= int(order.size())) continue;
       const Eigen::Vector3d d = scan.xyz[nearest(order[size_t(on)], azimuth(i))].cast<double>() - p;
       const double up = n.dot(d), along = (d - up * n).norm();
@@ -238,6 +245,33 @@ Solution solve(const std::vector<GroundSample>& used, const std::vector<int>& de
     val[0] = range * (-s.n_dot_u * std::sin(d) + s.n_dot_up * std::cos(d));  // the point moves by ρ δ ê
     if (free_bias) idx[1] = n_delta, idx[2] = n_delta + 1, val[1] = -xi * along, val[2] = -xi * xi * along;  // by −β u
   };
+  // Per-beam offsets have a gauge: δ_b ∝ tan|e_b| lifts every beam's floor alike, as a plane
+  // offset does (exactly so from a level sensor at any height). A pin along that direction
+  // alone, towards delta_prior_rad, fixes it (estimate() then reports the offsets in the
+  // least-spread gauge, whatever the pin chose); a pull of a millionth of each parameter's own
+  // information keeps H definite where the floors leave other directions unobserved (refused
+  // then by σ). A pull of a thousandth of each, as before, biased the law by 40 % on demo64.
+  Eigen::VectorXd gauge = Eigen::VectorXd::Zero(n_delta);
+  if (n_delta > 1) {
+    std::vector<double> elevation_sum(size_t(n_delta), 0.0), count(size_t(n_delta), 0.0);
+    for (const GroundSample& s : used) {
+      elevation_sum[size_t(delta_param[size_t(s.beam)])] += s.elevation_rad;
+      count[size_t(delta_param[size_t(s.beam)])] += 1.0;
+    }
+    for (int k = 0; k < n_delta; ++k) gauge[k] = std::tan(std::abs(elevation_sum[size_t(k)] / std::max(1.0, count[size_t(k)])));
+    gauge.normalize();
+  }
+  auto pin_gauge = [&](Eigen::MatrixXd& Hm, Eigen::VectorXd* grad) {
+    if (n_delta < 2) return;
+    const double lambda = Hm.topLeftCorner(n_delta, n_delta).trace() / n_delta;
+    Hm.topLeftCorner(n_delta, n_delta) += lambda * gauge * gauge.transpose();
+    if (grad) grad->head(n_delta) += lambda * gauge * gauge.dot((x.head(n_delta).array() - delta_prior_rad).matrix());
+    for (int k = 0; k < n_delta; ++k) {
+      const double pull = 1e-6 * Hm(k, k);
+      Hm(k, k) += pull;
+      if (grad) (*grad)[k] += pull * (x[k] - delta_prior_rad);
+    }
+  };
   std::vector<double> w(used.size(), 1.0);
   Eigen::MatrixXd H(P, P);
   const size_t n_groups = size_t(G);
@@ -307,15 +341,7 @@ Solution solve(const std::vector<GroundSample>& used, const std::vector<int>& de
       H.noalias() -= B[size_t(g)] * Ag.solve(B[size_t(g)].transpose());
       grad.noalias() -= B[size_t(g)] * Ag.solve(Ar[size_t(g)]);
     }
-    // Per-beam offsets have a gauge: δ_b ∝ tan|e_b| lifts every beam's floor alike, as a plane
-    // offset does (exactly so from a level sensor at one height). A weak pull towards
-    // delta_prior_rad (a thousandth of each parameter's own information) fixes it; it moves the
-    // observed directions by ~0.1 %.
-    for (int k = 0; k < n_delta && n_delta > 1; ++k) {
-      const double lambda = 1e-3 * H(k, k);
-      H(k, k) += lambda;
-      grad[k] += lambda * (x[k] - delta_prior_rad);
-    }
+    pin_gauge(H, &grad);
     const double ridge = 1e-12 * std::max(1e-30, H.trace() / P);
     x += -(H + ridge * Eigen::MatrixXd::Identity(P, P)).ldlt().solve(grad);
     fit_offsets();
@@ -335,6 +361,7 @@ Solution solve(const std::vector<GroundSample>& used, const std::vector<int>& de
     M[size_t(g)] = Eigen::LDLT<Mat3>(A[size_t(g)] + 1e-9 * Mat3::Identity()).solve(B[size_t(g)].transpose()).transpose();
     H.noalias() -= M[size_t(g)] * B[size_t(g)].transpose();
   }
+  pin_gauge(H, nullptr);  // the gauge's own variance is removed by the least-spread report
   const Eigen::MatrixXd Hinv = H.ldlt().solve(Eigen::MatrixXd::Identity(P, P));
   // Two sandwiches: clustered by scan (one pose error per scan) and by beam (one beam's own
   // offset, common to all scans, is what the tied fit leaves in its residuals).
@@ -369,12 +396,15 @@ Solution solve(const std::vector<GroundSample>& used, const std::vector<int>& de
 Estimate estimate(const std::vector<GroundSample>& samples, int n_beams, const CalibrateConfig& config) {
   Estimate e;
   e.beam_points.assign(size_t(n_beams), 0);
-  for (const GroundSample& s : samples) ++e.beam_points[size_t(s.beam)];
+  std::vector<std::set<int>> beam_scans(static_cast<size_t>(n_beams));
+  for (const GroundSample& s : samples) ++e.beam_points[size_t(s.beam)], beam_scans[size_t(s.beam)].insert(s.scan);
+  e.beam_scans.assign(size_t(n_beams), 0);
+  for (int b = 0; b < n_beams; ++b) e.beam_scans[size_t(b)] = int(beam_scans[size_t(b)].size());
   // Parameters: δ_b of each observed beam, then c1, c2.
   std::vector<int> param(size_t(n_beams), -1);
   int nb = 0;
   for (int b = 0; b < n_beams; ++b)
-    if (e.beam_points[size_t(b)] >= config.min_beam_points) param[size_t(b)] = nb++;
+    if (e.beam_points[size_t(b)] >= config.min_beam_points && e.beam_scans[size_t(b)] >= config.min_beam_scans) param[size_t(b)] = nb++;
   e.beam_observed.assign(size_t(n_beams), false);
   for (int b = 0; b < n_beams; ++b) e.beam_observed[size_t(b)] = param[size_t(b)] >= 0;
   std::vector<GroundSample> used;
@@ -511,7 +541,7 @@ json quality_of(const Estimate& e) {
   if (e.refused) return q;
   json beams = json::array();
   for (size_t b = 0; b < e.offset_deg.size(); ++b)
-    beams.push_back({{"beam", b}, {"points", e.beam_points[b]}, {"observed", bool(e.beam_observed[b])},
+    beams.push_back({{"beam", b}, {"points", e.beam_points[b]}, {"scans", e.beam_scans[b]}, {"observed", bool(e.beam_observed[b])},
                      {"offset_deg", e.offset_deg[b]}, {"sigma_deg", e.offset_sigma_deg[b]}});
   q["common_offset_deg"] = e.common_deg;
   q["common_offset_sigma_deg"] = e.common_sigma_deg;

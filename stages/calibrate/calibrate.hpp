@@ -53,6 +53,7 @@ struct CalibrateConfig {
   double max_slope_deg = 15.0;           // a floor point's neighbours on the beams above and below climb less than this (a ramp's 7°, not a wall) [deg]
   int iterations = 6;                    // re-weighted solves
   int min_beam_points = 200;             // a beam with fewer ground points keeps the common offset
+  int min_beam_scans = 30;               // and in fewer scans: its σ, clustered by scan, needs some 30 clusters to mean anything
   double max_beam_sigma_deg = 0.03;      // a beam whose offset's σ exceeds this (the per-beam target) keeps the common offset [deg]
   int min_points = 5000;                 // ground points needed at all
   double far_range_m = 10.0;             // a 0.1° elevation error lifts the floor 1.7 cm here, the range noise [m]
@@ -74,6 +75,7 @@ struct CalibrateConfig {
     v("max_slope_deg", max_slope_deg, "a floor point's neighbours on the beams above and below climb less than this (a ramp, not a wall) [deg]");
     v("iterations", iterations, "re-weighted least-squares solves");
     v("min_beam_points", min_beam_points, "a beam with fewer ground points keeps the common offset");
+    v("min_beam_scans", min_beam_scans, "a beam seen in fewer scans keeps the common offset (its sigma is clustered by scan)");
     v("max_beam_sigma_deg", max_beam_sigma_deg, "a beam whose offset's sigma exceeds this keeps the common offset (the issue's per-beam target) [deg]");
     v("min_points", min_points, "ground points needed at all (else refused)");
     v("far_range_m", far_range_m, "a 0.1 deg elevation error lifts the floor 1.7 cm here, the range noise [m]");
@@ -123,6 +125,7 @@ struct Estimate {
   int points = 0, scans = 0, groups = 0;
   double far_share = 0, incidence_p05_deg = 0, incidence_p95_deg = 0;
   std::vector<int> beam_points;            // ground points per beam
+  std::vector<int> beam_scans;             // scans with ground points on the beam
   std::vector<bool> beam_observed;         // its offset estimated (else the common one)
   std::vector<double> offset_deg, offset_sigma_deg;  // δ_b and σ per beam (the common one where unobserved)
   double common_deg = 0, common_sigma_deg = 0;       // mean of the observed δ_b
