@@ -235,46 +235,108 @@ std::vector<GroundSample> garage_samples(const Sensor& s, double level_share, co
   return out;
 }
 
-void report(const char* what, const Sensor& s, const Estimate& e) {
-  double mean = 0, rms = 0;
-  int n = 0;
-  for (size_t b = 0; b < s.offset_deg.size(); ++b)
-    if (e.beam_observed[b]) mean += s.offset_deg[b], ++n;
-  mean /= std::max(1, n);
-  for (size_t b = 0; b < s.offset_deg.size(); ++b)
-    if (e.beam_observed[b]) rms += std::pow(e.offset_deg[b] - s.offset_deg[b], 2);
-  rms = std::sqrt(rms / std::max(1, n));
-  // The truth in the least-spread gauge (δ_b + k tan|e_b|, k minimising the spread).
+// The estimate against the truth over the beams it observed: the truth's mean, its least-spread
+// gauge (δ_b + k tan|e_b|, k minimising the spread: what the floors can fix, README), and the
+// per-beam RMS error against the latter.
+struct Scores {
+  int beams = 0;
+  double truth_mean_deg = 0, gauge_mean_deg = 0, rms_deg = 0;
+};
+Scores score(const Sensor& s, const Estimate& e) {
   std::vector<double> t, d;
+  std::vector<size_t> idx;
   for (size_t b = 0; b < s.offset_deg.size(); ++b)
-    if (e.beam_observed[b]) t.push_back(std::tan(std::abs(s.nominal_deg[b] * kDeg))), d.push_back(s.offset_deg[b]);
-  double mt = 0, md = 0;
-  for (size_t i = 0; i < t.size(); ++i) mt += t[i] / t.size(), md += d[i] / t.size();
-  double num = 0, den = 0;
+    if (e.beam_observed[b])
+      t.push_back(std::tan(std::abs(s.nominal_deg[b] * kDeg))), d.push_back(s.offset_deg[b]), idx.push_back(b);
+  Scores out;
+  out.beams = int(t.size());
+  if (t.size() < 3) return out;
+  const double n = double(t.size());
+  double mt = 0, md = 0, num = 0, den = 0;
+  for (size_t i = 0; i < t.size(); ++i) mt += t[i] / n, md += d[i] / n;
   for (size_t i = 0; i < t.size(); ++i) num += (d[i] - md) * (t[i] - mt), den += (t[i] - mt) * (t[i] - mt);
   const double k = -num / den;
-  double gmean = 0, grms = 0;
-  for (size_t i = 0; i < t.size(); ++i) gmean += (d[i] + k * t[i]) / t.size();
-  for (size_t i = 0, j = 0; i < s.offset_deg.size(); ++i)
-    if (e.beam_observed[i]) grms += std::pow(e.offset_deg[i] - d[j] - k * t[j], 2) / t.size(), ++j;
-  std::printf("   truth in the least-spread gauge: mean %.4f, per-beam rms against it %.4f\n", gmean, std::sqrt(grms));
-  auto law = [&](double a) { const double x = a / 90.0; return s.c1 * x + s.c2 * x * x; };
-  std::printf("%s: %s common %.4f +- %.4f truth %.4f; per-beam rms %.4f (%d beams); bias45 %.4f/%.4f bias80 %.4f/%.4f\n",
-              what, e.refused ? e.reason.c_str() : "ok", e.common_deg, e.common_sigma_deg, mean, rms, n,
-              e.bias_at_m(45), law(45), e.bias_at_m(80), law(80));
+  out.truth_mean_deg = md;
+  for (size_t i = 0; i < t.size(); ++i) {
+    out.gauge_mean_deg += (d[i] + k * t[i]) / n;
+    out.rms_deg += std::pow(e.offset_deg[idx[i]] - d[i] - k * t[i], 2) / n;
+  }
+  out.rms_deg = std::sqrt(out.rms_deg);
+  return out;
 }
 
-TEST(CalibrateExperiment, DISABLED_Garage) {
+// The targets on a garage drive with the simulator's error model (elevation −0.2° common
+// and 0.05° per beam, 0.2 m (α/90°)² range bias, 2 cm noise): ramps show each beam at several
+// incidences, so one joint fit separates the beams' offsets from the law. The tied fit's answer
+// (the estimator before) was off by 0.05° and 50 % here.
+TEST(Calibrate, RecoversPerBeamOffsetsAndTheLawFromAGarageDriveWithRamps) {
+  const Sensor s = make_sensor();
   CalibrateConfig config = test_config();
   config.points_per_scan = 3000;
-  config.max_elevation_sigma_deg = 1e9, config.max_bias_sigma_m = 1e9;
-  for (double spread : {0.0, 0.05})
-    for (double level : {1.0, 0.57, 0.0}) {
-      Sensor s = make_sensor();
-      for (double& o : s.offset_deg) o = -0.2 + (o + 0.2) * spread / 0.05;
-      const Estimate e = estimate(garage_samples(s, level, config, 3), 32, config);
-      report(strf("spread %.2f level share %.2f", spread, level).c_str(), s, e);
+  const Estimate e = estimate(garage_samples(s, 0.57, config, 3), 32, config);
+  ASSERT_FALSE(e.refused) << e.reason;
+  const Scores sc = score(s, e);
+  ASSERT_GT(sc.beams, 20);
+  EXPECT_LT(sc.rms_deg, 0.03);                                   // the per-beam target
+  EXPECT_NEAR(e.common_deg, sc.gauge_mean_deg, 3 * e.common_sigma_deg + 0.005);
+  EXPECT_NEAR(e.common_deg, sc.truth_mean_deg, 0.03);           // the common target
+  for (double a : {45.0, 80.0}) {
+    const double x = a / 90.0, truth = s.c1 * x + s.c2 * x * x;
+    EXPECT_NEAR(e.bias_at_m(a), truth, 0.2 * truth) << a << " deg";
+  }
+}
+
+// A level drive sees each beam at one incidence: its offset and the law there are one unknown,
+// so the σ of the joint fit is large and the estimate is refused, not a number.
+TEST(Calibrate, ALevelDriveWithBeamSpreadIsRefused) {
+  const Sensor s = make_sensor();
+  CalibrateConfig config = test_config();
+  config.points_per_scan = 3000;
+  const Estimate e = estimate(garage_samples(s, 1.0, config, 3), 32, config);
+  EXPECT_TRUE(e.refused);
+  EXPECT_NE(e.reason.find("sigma"), std::string::npos) << e.reason;
+}
+
+// The foot of a wall within the band of the floor is not a floor point: the beam above hits the
+// same wall higher up. The floor in front of it is kept.
+TEST(Calibrate, WallFeetAreNotSampledAsFloor) {
+  Sensor s = make_sensor();
+  for (double& o : s.offset_deg) o = 0.0;
+  s.c2 = 0.0, s.noise_m = 0.0;
+  const double wall_x = 6.0;
+  // The floor z = −1.8 (sensor frame at the origin), and a wall x = wall_x in front.
+  PointCloud c;
+  for (int col = 0; col < s.columns; ++col) {
+    const double az = 2 * M_PI * col / s.columns;
+    for (size_t b = 0; b < s.nominal_deg.size(); ++b) {
+      const double e = s.nominal_deg[b] * kDeg;
+      const Eigen::Vector3d u(std::cos(e) * std::cos(az), std::cos(e) * std::sin(az), std::sin(e));
+      double r = u.z() < -1e-3 ? 1.8 / -u.z() : 1e9;
+      if (u.x() > 1e-3) r = std::min(r, wall_x / u.x());
+      if (r > 60.0) continue;
+      c.xyz.push_back((r * u).cast<float>());
+      c.ring.push_back(uint16_t(b));
     }
+  }
+  const std::vector<int> beam(c.ring.begin(), c.ring.end());
+  const std::vector<FloorPlane> floors = {FloorPlane{0, Eigen::Vector3d::UnitZ(), -1.8}};
+  std::vector<GroundSample> out;
+  CalibrateConfig config = test_config();
+  config.points_per_scan = 1000000;
+  sample_scan(c, c, beam, Eigen::Isometry3d::Identity(), floors, 0, config, out);
+  int wall = 0, floor = 0;
+  for (const GroundSample& g : out) (g.residual_m > 0.01 ? wall : floor) += 1;
+  EXPECT_EQ(wall, 0);
+  EXPECT_GT(floor, 5000);
+  // Without the wall test the band alone would keep the wall's bottom 0.3 m.
+  CalibrateConfig loose = config;
+  loose.max_slope_deg = 89.9;
+  loose.range_noise_m = 10.0;
+  std::vector<GroundSample> all;
+  sample_scan(c, c, beam, Eigen::Isometry3d::Identity(), floors, 0, loose, all);
+  int wall_all = 0;
+  for (const GroundSample& g : all) wall_all += g.residual_m > 0.01;
+  EXPECT_GT(wall_all, 20);
 }
 
 TEST(Calibrate, TooFewPointsAreRefused) {
