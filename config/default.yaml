@@ -312,9 +312,14 @@ calibrate:
   min_range_m: 1.0  # points nearer are dropped (the vehicle) [m]
   max_range_m: 60.0  # points farther are dropped (grazing returns drop out) [m]
   band_m: 0.3  # ground points: within this of a floor plane (a 0.3 deg error at 60 m) [m]
-  loss_scale_m: 0.05  # Cauchy loss scale: 2.5 sigma of a 2 cm range noise [m]
+  loss_sigmas: 3.0  # Tukey biweight cut: a residual beyond this many of its own sigma weighs nothing
+  residual_floor_m: 0.005  # sigma floor of a residual: pose, deskew and plane errors left by the free offset and tilt [m]
+  range_noise_m: 0.02  # 1 sigma range noise (a spinning LiDAR's datasheet) [m]
+  max_slope_deg: 15.0  # a floor point's neighbours on the beams above and below climb less than this (a ramp, not a wall) [deg]
   iterations: 6  # re-weighted least-squares solves
   min_beam_points: 200  # a beam with fewer ground points keeps the common offset
+  min_beam_scans: 30  # a beam seen in fewer scans keeps the common offset (its sigma is clustered by scan)
+  max_beam_sigma_deg: 0.03  # a beam whose offset's sigma exceeds this keeps the common offset (the issue's per-beam target) [deg]
   min_points: 5000  # ground points needed at all (else refused)
   far_range_m: 10.0  # a 0.1 deg elevation error lifts the floor 1.7 cm here, the range noise [m]
   min_far_share: 0.05  # share of ground points beyond far_range_m at least (else refused)
