@@ -12,12 +12,18 @@
 // turns the sensor by a few degrees at most), ρ_i its range, x_i = α_i / 90°
 // its incidence on the plane, δ_b its beam's elevation offset (io/
 // lidar_calibration.hpp gives the model and its sign), and o_g a free offset
-// per (scan, floor): the planes and the poses' heights came from the same
-// biased points and must not anchor the result. o_g is eliminated in closed
-// form (Schur complement); the rest is a weighted linear least squares,
-// re-weighted with a Cauchy loss (cars' wheels, ramp ends). σ: the larger of
-// the least-squares covariance and the sandwich covariance clustered by scan
-// (the points of one scan share its pose error, so they are not independent).
+// per (scan, floor) with a free tilt: the planes and the poses' heights came
+// from the same biased points and must not anchor the result. o_g is
+// eliminated in closed form (Schur complement); one Gauss-Newton fit of every
+// beam's δ_b and c1, c2 together (a tied fit, one δ for all, is its start),
+// weighted by 1/σᵢ² (the range noise across the floor and a floor) and
+// re-weighted by Tukey's biweight. Ground points: within the band of a floor
+// plane below the sensor, nearer it than any ramp landmark, their neighbours
+// on the beams ≥ 1° above and below on a level surface with them (not the
+// feet of walls and cars). The offsets are reported in the least-spread gauge
+// (δ_b + k tan|e_b| is a change of the sensor's height, which the floors do
+// not see). σ: the largest of the least-squares covariance and sandwich
+// covariances clustered by scan and by beam.
 //
 // Refuses (writes the identity calibration, warns, exits 0) when the floors
 // do not observe the calibration: too few ground points, too few of them far
