@@ -47,7 +47,7 @@
 namespace gs::calibrate {
 
 struct CalibrateConfig {
-  bool enabled = false;                  // off by default: on garage-demo the floors do not separate beam offsets from the bias (README)
+  bool enabled = false;                  // off by default: its σ is 2-5× too small and most of the matrix is not measured with it (README)
   int max_scans = 300;                   // scans sampled evenly over the session at most
   int points_per_scan = 3000;            // ground points kept per scan at most (evenly over the firing order)
   double min_range_m = 1.0;              // points nearer are dropped (the vehicle), as assemble-map [m]
