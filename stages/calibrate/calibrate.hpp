@@ -12,12 +12,18 @@
 // turns the sensor by a few degrees at most), ρ_i its range, x_i = α_i / 90°
 // its incidence on the plane, δ_b its beam's elevation offset (io/
 // lidar_calibration.hpp gives the model and its sign), and o_g a free offset
-// per (scan, floor): the planes and the poses' heights came from the same
-// biased points and must not anchor the result. o_g is eliminated in closed
-// form (Schur complement); the rest is a weighted linear least squares,
-// re-weighted with a Cauchy loss (cars' wheels, ramp ends). σ: the larger of
-// the least-squares covariance and the sandwich covariance clustered by scan
-// (the points of one scan share its pose error, so they are not independent).
+// per (scan, floor) with a free tilt: the planes and the poses' heights came
+// from the same biased points and must not anchor the result. o_g is
+// eliminated in closed form (Schur complement); one Gauss-Newton fit of every
+// beam's δ_b and c1, c2 together (a tied fit, one δ for all, is its start),
+// weighted by 1/σᵢ² (the range noise across the floor and a floor) and
+// re-weighted by Tukey's biweight. Ground points: within the band of a floor
+// plane below the sensor, nearer it than any ramp landmark, their neighbours
+// on the beams ≥ 1° above and below on a level surface with them (not the
+// feet of walls and cars). The offsets are reported in the least-spread gauge
+// (δ_b + k tan|e_b| is a change of the sensor's height, which the floors do
+// not see). σ: the largest of the least-squares covariance and sandwich
+// covariances clustered by scan and by beam.
 //
 // Refuses (writes the identity calibration, warns, exits 0) when the floors
 // do not observe the calibration: too few ground points, too few of them far
@@ -41,15 +47,20 @@
 namespace gs::calibrate {
 
 struct CalibrateConfig {
-  bool enabled = false;                  // off by default: on garage-demo the floors do not separate beam offsets from the bias (README)
+  bool enabled = false;                  // off by default: its σ is 2-5× too small and most of the matrix is not measured with it (README)
   int max_scans = 300;                   // scans sampled evenly over the session at most
   int points_per_scan = 3000;            // ground points kept per scan at most (evenly over the firing order)
   double min_range_m = 1.0;              // points nearer are dropped (the vehicle), as assemble-map [m]
   double max_range_m = 60.0;             // points farther are dropped: grazing beyond, the floor's returns drop out [m]
   double band_m = 0.3;                   // ground points: within this of a floor plane (a 0.3° error at 60 m) [m]
-  double loss_scale_m = 0.05;            // Cauchy scale: 2.5 σ of a 2 cm range noise [m]
+  double loss_sigmas = 3.0;              // Tukey's cut: a residual beyond this many σ of its own weighs nothing
+  double residual_floor_m = 0.005;       // σ floor of a residual: pose, deskew and plane errors the free offset and tilt leave (the range noise's share at grazing is ~1 mm) [m]
+  double range_noise_m = 0.02;           // 1σ range noise (a spinning LiDAR's datasheet) [m]
+  double max_slope_deg = 15.0;           // a floor point's neighbours on the beams above and below climb less than this (a ramp's 7°, not a wall) [deg]
   int iterations = 6;                    // re-weighted solves
   int min_beam_points = 200;             // a beam with fewer ground points keeps the common offset
+  int min_beam_scans = 30;               // and in fewer scans: its σ, clustered by scan, needs some 30 clusters to mean anything
+  double max_beam_sigma_deg = 0.03;      // a beam whose offset's σ exceeds this (the per-beam target) keeps the common offset [deg]
   int min_points = 5000;                 // ground points needed at all
   double far_range_m = 10.0;             // a 0.1° elevation error lifts the floor 1.7 cm here, the range noise [m]
   double min_far_share = 0.05;           // share of the ground points beyond far_range_m at least
@@ -64,9 +75,14 @@ struct CalibrateConfig {
     v("min_range_m", min_range_m, "points nearer are dropped (the vehicle) [m]");
     v("max_range_m", max_range_m, "points farther are dropped (grazing returns drop out) [m]");
     v("band_m", band_m, "ground points: within this of a floor plane (a 0.3 deg error at 60 m) [m]");
-    v("loss_scale_m", loss_scale_m, "Cauchy loss scale: 2.5 sigma of a 2 cm range noise [m]");
+    v("loss_sigmas", loss_sigmas, "Tukey biweight cut: a residual beyond this many of its own sigma weighs nothing");
+    v("residual_floor_m", residual_floor_m, "sigma floor of a residual: pose, deskew and plane errors left by the free offset and tilt [m]");
+    v("range_noise_m", range_noise_m, "1 sigma range noise (a spinning LiDAR's datasheet) [m]");
+    v("max_slope_deg", max_slope_deg, "a floor point's neighbours on the beams above and below climb less than this (a ramp, not a wall) [deg]");
     v("iterations", iterations, "re-weighted least-squares solves");
     v("min_beam_points", min_beam_points, "a beam with fewer ground points keeps the common offset");
+    v("min_beam_scans", min_beam_scans, "a beam seen in fewer scans keeps the common offset (its sigma is clustered by scan)");
+    v("max_beam_sigma_deg", max_beam_sigma_deg, "a beam whose offset's sigma exceeds this keeps the common offset (the issue's per-beam target) [deg]");
     v("min_points", min_points, "ground points needed at all (else refused)");
     v("far_range_m", far_range_m, "a 0.1 deg elevation error lifts the floor 1.7 cm here, the range noise [m]");
     v("min_far_share", min_far_share, "share of ground points beyond far_range_m at least (else refused)");
@@ -115,6 +131,7 @@ struct Estimate {
   int points = 0, scans = 0, groups = 0;
   double far_share = 0, incidence_p05_deg = 0, incidence_p95_deg = 0;
   std::vector<int> beam_points;            // ground points per beam
+  std::vector<int> beam_scans;             // scans with ground points on the beam
   std::vector<bool> beam_observed;         // its offset estimated (else the common one)
   std::vector<double> offset_deg, offset_sigma_deg;  // δ_b and σ per beam (the common one where unobserved)
   double common_deg = 0, common_sigma_deg = 0;       // mean of the observed δ_b
