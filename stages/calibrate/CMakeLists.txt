@@ -1,5 +1,5 @@
 # groundslam-calibrate: the LiDAR's beam elevations and range bias from the floors (issue 18).
-add_library(groundslam_calibrate STATIC calibrate.cpp)
+add_library(groundslam_calibrate STATIC calibrate.cpp calibrate_stage.cpp)
 target_link_libraries(groundslam_calibrate PUBLIC groundslam_io)
 groundslam_warnings(groundslam_calibrate)
 
