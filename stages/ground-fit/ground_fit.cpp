@@ -210,7 +210,7 @@ std::vector<int> segment_ground(const LocalMap& map, const std::vector<PathSampl
 }
 
 std::vector<int> segment_ground_disc(const LocalMap& map, const PathSample& vehicle, double radius_m,
-                                     const GroundFitConfig& config) {
+                                     const GroundFitConfig& config, const std::vector<DiscCut>& cuts) {
   // The ground the vehicle stands on, assumed one plane near it (paper §IV-C),
   // in every direction instead of along a path that is not there yet: height
   // along the vehicle's up within the band, distance across it within the disc.
@@ -220,7 +220,9 @@ std::vector<int> segment_ground_disc(const LocalMap& map, const PathSample& vehi
     const Eigen::Vector3d d = map.points[k] - vehicle.contact;
     const double h = vehicle.up.dot(d);
     if (std::abs(h) > config.height_tolerance_m || d.squaredNorm() - h * h > r2) continue;
-    near.push_back(int(k));
+    const bool cut = std::any_of(cuts.begin(), cuts.end(),
+                                 [&](const DiscCut& c) { return c.direction.dot(d) >= c.distance_m; });
+    if (!cut) near.push_back(int(k));
   }
   return with_ground_normals(map, near, std::vector<int>(near.size(), 0), {vehicle}, config);
 }
@@ -398,17 +400,38 @@ GroundFit fit_keyframe(const LocalMap& map, const std::vector<PathSample>& full_
   // key-frame. Other rejections (ill-conditioned, no convergence, CP
   // singularity) are the plane's, not the region's, and stand.
   if (out.accepted || out.ransac_inliers >= config.min_inliers || !config.local_map_fallback) return out;
-  // The disc assumes one plane all round the key-frame. Where the path shows
+  // The disc assumes one plane around the key-frame. Where the path shows
   // the ground bending (path_on_own_plane cut it: a ramp's start, a vertical
-  // curve), the disc ends at the nearest sample beyond the cut.
-  double radius_m = config.disc_radius();
+  // curve), the disc is cut by the line across the path at each sample
+  // beyond the cut: the ramp ahead is left out, the ground behind and beside
+  // stays. (Ending the disc at that sample's distance left a 16-beam
+  // sensor, which meets the floor 6.7 m out, no ground at all on the first
+  // key-frames of a garage whose ramp starts 2 m ahead: small16-noimu.)
+  const double radius_m = config.disc_radius();
   const int lo = full_sample - keyframe_sample, hi = lo + int(path.size());
-  for (int i = 0; i < int(full_path.size()); ++i)
-    if (i < lo || i >= hi)
-      radius_m = std::min(radius_m, (full_path[size_t(i)].contact - vehicle.contact).norm());
-  GroundFit disc = fit_region(map, segment_ground_disc(map, vehicle, radius_m, config), vehicle,
+  std::vector<DiscCut> cuts;
+  double nearest_cut_m = 0.0;
+  for (int i = 0; i < int(full_path.size()); ++i) {
+    if (i >= lo && i < hi) continue;
+    const Eigen::Vector3d d = full_path[size_t(i)].contact - vehicle.contact;
+    // Samples above or below the height band (a helix's turn overhead) do
+    // not cut: the path's first samples beyond the cut, near the plane, do.
+    if (std::abs(vehicle.up.dot(d)) > config.height_tolerance_m) continue;
+    const Eigen::Vector3d across = d - vehicle.up * vehicle.up.dot(d);
+    const double distance_m = across.norm();
+    if (distance_m >= radius_m) continue;
+    if (distance_m < 1e-6) {  // the path leaves the plane under the key-frame itself: no disc
+      cuts = {DiscCut{vehicle.forward, 0.0}, DiscCut{-vehicle.forward, 0.0}};
+      nearest_cut_m = 0.0;
+      break;
+    }
+    cuts.push_back({across / distance_m, distance_m});
+    nearest_cut_m = nearest_cut_m > 0 ? std::min(nearest_cut_m, distance_m) : distance_m;
+  }
+  GroundFit disc = fit_region(map, segment_ground_disc(map, vehicle, radius_m, config, cuts), vehicle,
                               GroundRegion::kLocalMap, config, seed);
   disc.disc_radius_m = radius_m;
+  disc.disc_cut_m = nearest_cut_m;
   disc.path_samples = out.path_samples;
   disc.path_ransac_inliers = out.ransac_inliers;
   disc.path_reason = out.reason;
@@ -434,7 +457,7 @@ json to_json(int keyframe_id, int scan, const GroundFit& fit) {
             {"converged", fit.converged}};
   if (fit.region == GroundRegion::kLocalMap)
     j["path_region"] = {{"ransac_inliers", fit.path_ransac_inliers}, {"reason", fit.path_reason},
-                        {"disc_radius_m", fit.disc_radius_m}};
+                        {"disc_radius_m", fit.disc_radius_m}, {"disc_cut_m", fit.disc_cut_m}};
   if (fit.inliers > 0)
     j["residuals"] = {{"rms_m", fit.residuals.rms_m},
                       {"mean_m", fit.residuals.mean_m},

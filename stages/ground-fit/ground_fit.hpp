@@ -10,8 +10,9 @@
 //      path, as at a drive's start, most of it in the sensor's blind circle),
 //      the region is a disc of the local map under the key-frame instead
 //      (local_map_fallback; beyond the paper): within disc_radius_m of the
-//      wheel contact point across the key-frame's up (no further than the
-//      path stays on the key-frame's plane, where it is cut), the same height
+//      wheel contact point across the key-frame's up (where the path leaves
+//      the key-frame's plane, the disc is cut by the line across the path
+//      there, so a ramp ahead does not take the ground behind), the same height
 //      band and normal test against the key-frame's up;
 //   2. an initial CP plane Π_0 by RANSAC among planes that contain the wheel
 //      contact point (within contact_tolerance_m) and whose normal is within
@@ -141,7 +142,8 @@ struct GroundFit {
   GroundRegion region = GroundRegion::kPath;              // the region the fit (or its rejection) is from
   int path_ransac_inliers = 0;  // the path region's RANSAC inliers (its reason in path_reason) when region is kLocalMap
   std::string path_reason;      // why the path region gave no fit, when region is kLocalMap
-  double disc_radius_m = 0.0;   // the disc's radius, when region is kLocalMap: disc_radius(), or less where the path's plane ends nearer [m]
+  double disc_radius_m = 0.0;   // the disc's radius, when region is kLocalMap: disc_radius() [m]
+  double disc_cut_m = 0.0;      // the nearest cut's distance (where the path leaves the plane; 0: none) [m]
   Eigen::Vector3d cp_lidar = Eigen::Vector3d::Zero();     // Π in the key-frame's LiDAR frame [m]
   Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();          // Σ_Π, scaled and floored [m²]
   Eigen::Matrix3d cov_raw = Eigen::Matrix3d::Zero();      // eq. (13) as computed [m²]
@@ -161,10 +163,17 @@ struct GroundFit {
 // must be the key-frame's own sample; the others in path order.
 std::vector<int> segment_ground(const LocalMap& map, const std::vector<PathSample>& path,
                                 int keyframe_sample, const GroundFitConfig& config);
+// A line across the ground that ends the fallback disc: points at or beyond
+// distance_m along `direction` (a unit vector across the vehicle's up, from
+// its contact point) are not the key-frame's plane.
+struct DiscCut {
+  Eigen::Vector3d direction = Eigen::Vector3d::UnitX();
+  double distance_m = 0.0;
+};
 // Step 1, the fallback region: ground in the disc of radius_m around the
-// vehicle's contact point, across its up.
+// vehicle's contact point, across its up, short of every cut.
 std::vector<int> segment_ground_disc(const LocalMap& map, const PathSample& vehicle, double radius_m,
-                                     const GroundFitConfig& config);
+                                     const GroundFitConfig& config, const std::vector<DiscCut>& cuts = {});
 
 struct RansacResult {
   bool found = false;

@@ -308,9 +308,10 @@ TEST(GroundFit, ShortPathTakesTheGroundFromTheLocalMap) {
   EXPECT_EQ(path_only.ransac_inliers, fit.path_ransac_inliers);
 }
 
-// The disc assumes one plane all round the key-frame: where the path shows a
-// ramp starting 2 m ahead, the disc ends there, and with the nearby ground in
-// the blind circle there is no fit rather than one over both planes.
+// The disc assumes one plane around the key-frame: where the path shows a
+// ramp starting 2 m ahead, the disc is cut by the line across the path there.
+// The nearby ground is in the blind circle; the ground behind and beside the
+// key-frame gives the fit, the level floor's, not one over both planes.
 TEST(GroundFit, DiscEndsWhereThePathLeavesThePlane) {
   const Site site{2.0, 4.0};
   const std::vector<Eigen::Isometry3d> poses = path_poses(site, -5.0, 10.0, 0.25);
@@ -331,9 +332,17 @@ TEST(GroundFit, DiscEndsWhereThePathLeavesThePlane) {
   const std::vector<PathSample> path = path_near(poses, 20, lidar_base(), config, &s);
   const GroundFit fit = fit_keyframe(map, path, s, config, 2);
   EXPECT_EQ(fit.region, GroundRegion::kLocalMap);
-  EXPECT_NEAR(fit.disc_radius_m, 2.0, config.path_step_m);
-  EXPECT_FALSE(fit.accepted);
-  EXPECT_NE(fit.reason.find("local map's disc"), std::string::npos) << fit.reason;
+  EXPECT_NEAR(fit.disc_cut_m, 2.0, config.path_step_m);
+  EXPECT_DOUBLE_EQ(fit.disc_radius_m, config.disc_radius());
+  ASSERT_TRUE(fit.accepted) << fit.reason;
+  EXPECT_LT((fit.cp_lidar - Eigen::Vector3d(0, 0, -kLidarHeight)).norm(), 0.005);
+  EXPECT_LT(normal_angle(fit.cp_lidar, Eigen::Vector3d::UnitZ()), 0.05 * kDeg);
+
+  // The cut itself: no point at or beyond it is a candidate.
+  const PathSample& vehicle = path[size_t(s)];
+  const DiscCut cut{vehicle.forward, fit.disc_cut_m};
+  for (int k : segment_ground_disc(map, vehicle, config.disc_radius(), config, {cut}))
+    EXPECT_LT(vehicle.forward.dot(map.points[size_t(k)] - vehicle.contact), fit.disc_cut_m);
 }
 
 // A disc radius set explicitly bounds the region: a disc that holds fewer
