@@ -154,6 +154,9 @@ struct PreparedScan {
   std::vector<Eigen::Vector3d> source;     // ... downsampled at icp_voxel_m: registered
   std::vector<Eigen::Vector3d> map_points; // ... downsampled at scan_voxel_m: maintains the map
   std::vector<Eigen::Matrix3d> map_covariances;
+  // The frame the points are in, in the sensor frame at the stamp: identity,
+  // or at constant velocity (cv_mid_sweep) the pose at the sweep's middle.
+  Eigen::Isometry3d T_stamp_reg = Eigen::Isometry3d::Identity();
   double ms = 0.0;                         // time taken [ms]
 };
 
@@ -228,7 +231,11 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     nominal_dt = dts[dts.size() / 2];
   }
   SlidingMap map(config.sliding_map);
-  Eigen::Isometry3d T_world_prev = Eigen::Isometry3d::Identity();
+  // Registration frames (PreparedScan::T_stamp_reg): the map, the ICP and
+  // the constant-velocity history live in them; trajectory and edges are at
+  // the stamps.
+  Eigen::Isometry3d T_world_prev = Eigen::Isometry3d::Identity();  // scan k-1's registration frame
+  Eigen::Isometry3d T_stamp_reg_prev = Eigen::Isometry3d::Identity();
   Vector6d twist_prev = Vector6d::Zero();  // Log(T_{k-2,k-1}) / dt, [ω, v] [rad/s, m/s]
   Eigen::Vector3d velocity_prev = Eigen::Vector3d::Zero();  // world frame [m/s]
   PredictionScale prediction_scale(config.prediction_gate_window);
@@ -255,6 +262,8 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
   auto finish = [&](size_t k, const Vector6d& twist, PreparedScan& p, bool keep_raw) {
     const Clock::time_point t0 = Clock::now();
     p.twist = Vector6d::Zero();
+    p.T_stamp_reg = Eigen::Isometry3d::Identity();
+    bool to_reg = false;  // the points are moved from the stamp's frame to T_stamp_reg's
     PointCloud scan;
     if (deskew.present() && p.raw.has_time()) {
       const auto [lo, hi] = std::minmax_element(p.raw.time_s.begin(), p.raw.time_s.end());
@@ -262,6 +271,11 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     } else if (cv && p.raw.has_time()) {
       p.twist = twist;
       scan = compensate(p.raw, SweepMotion::constant_velocity(twist));
+      if (config.cv_mid_sweep) {
+        const auto [lo, hi] = std::minmax_element(p.raw.time_s.begin(), p.raw.time_s.end());
+        p.T_stamp_reg = se3_exp(0.5 * double(*lo + *hi) * twist);
+        to_reg = true;
+      }
     } else {
       scan = keep_raw ? p.raw : std::move(p.raw);
     }
@@ -270,6 +284,10 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     if (p.points.size() < 10)
       throw InputError(session.scan_files[k], strf("scan %zu: only %zu points within %.1f .. %.1f m", k,
                                                    p.points.size(), config.min_range_m, config.max_range_m));
+    if (to_reg) {
+      const Eigen::Isometry3d T_reg_stamp = p.T_stamp_reg.inverse();
+      for (Eigen::Vector3d& q : p.points) q = T_reg_stamp * q;
+    }
     p.source = voxel_downsample(p.points, config.icp_voxel_m);
     p.ms += ms_since(t0);
   };
@@ -349,6 +367,7 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
       st.ms_read = scan.ms;
       out.twists.push_back(scan.twist);
       map.maintain(scan.map_points, scan.map_covariances);
+      T_world_prev = T_stamp_reg_prev = scan.T_stamp_reg;
       st.overlap = 1.0;
       st.map_points = int(map.size());
       out.trajectory.push_back({st.stamp, Eigen::Isometry3d::Identity()});
@@ -365,7 +384,8 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
         deskew.present() ? deskew.at(session.stamps[k - 1]).inverse() * deskew.at(st.stamp)
                          : se3_exp(twist_prev * dt);
 
-    // 3. Scan-to-map registration: the map is in L_{k-1}, so T_map_scan = T_{k-1,k}.
+    // 3. Scan-to-map registration: the map is in L_{k-1}, so T_map_scan = T_{k-1,k}
+    // (between registration frames).
     const Clock::time_point t_icp = Clock::now();
     const IcpResult icp = register_coarse_to_fine(source, map.index(), T_prev_curr_guess, config, noise);
     st.ms_icp = ms_since(t_icp);
@@ -429,6 +449,14 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     if (st.overlap < config.min_overlap) add_flag(st.flag, "low_overlap");
     st.sigma_pos_m = std::sqrt(std::max(0.0, cov.bottomRightCorner<3, 3>().trace()));
 
+    // The edge between the stamps: T_{s,k-1} T_{k-1,k} T_{s,k}⁻¹ with
+    // T_s = T_stamp_reg; a right perturbation ε of T_{k-1,k} is Ad(T_{s,k}) ε
+    // of the stamps' edge.
+    const Eigen::Isometry3d T_edge = T_stamp_reg_prev * T_prev_curr * scan.T_stamp_reg.inverse();
+    const Matrix6d Ad = se3_adjoint(scan.T_stamp_reg);
+    const Matrix6d cov_edge = Ad * cov * Ad.transpose();
+    T_stamp_reg_prev = scan.T_stamp_reg;
+
     // Motion beyond the platform's limits.
     const Eigen::Isometry3d T_world_curr = T_world_prev * T_prev_curr;
     if (dt > 0) {
@@ -453,8 +481,8 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     st.map_points = int(map.size());
     st.ms_map = ms_since(t_map);
 
-    out.edges.push_back({k - 1, k, T_prev_curr, cov});
-    out.trajectory.push_back({st.stamp, T_world_curr});
+    out.edges.push_back({k - 1, k, T_edge, cov_edge});
+    out.trajectory.push_back({st.stamp, T_world_curr * scan.T_stamp_reg.inverse()});
     T_world_prev = T_world_curr;
     st.ms = ms_since(t0);
     out.scans.push_back(st);

@@ -2,6 +2,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <fstream>
 #include <random>
@@ -107,35 +108,69 @@ TEST(Odometry, BoxSessionFollowsTheGroundTruthWithValidOutputs) {
 TEST(Odometry, ConstantVelocityCompensationRecordsTheMotionItUsed) {
   TempDir dir;
   const fs::path session = gs::testing::write_box_session(dir.path(), 6);
-  for (const bool again : {false, true}) {
-    const fs::path work = dir / (again ? "again" : "once");
-    const auto res = gs::testing::run(  // no deskew: constant velocity
-        odometry_cmd(session, work, again ? "" : "--set odometry.recompensate_cv=false"));
+  const gs::io::Session opened = gs::io::open_session(session);
+  struct Variant {
+    const char* name;
+    const char* sets;
+    bool again, mid;
+  };
+  for (const Variant& v : {Variant{"once", "--set odometry.recompensate_cv=false --set odometry.cv_mid_sweep=false", false, false},
+                           Variant{"once-mid", "--set odometry.recompensate_cv=false", false, true},
+                           Variant{"again", "", true, true}}) {
+    const fs::path work = dir / v.name;
+    const auto res = gs::testing::run(odometry_cmd(session, work, v.sets));  // no deskew: constant velocity
     ASSERT_EQ(res.exit_code, 0) << res.out;
     const nlohmann::json qa = read_json(work / "odometry" / "qa.json");
     EXPECT_EQ(qa["quality"]["compensation"], "constant_velocity");
     const auto est = gs::io::read_tum(work / "odometry" / "trajectory.tum");
     const auto twists = gs::io::read_scan_twists(work / "odometry" / "scan_motion.csv");
     ASSERT_EQ(twists.size(), 6u);
-    EXPECT_EQ(twists[0].norm(), 0.0);  // the first scan: no motion known
+    EXPECT_EQ(twists[0].norm(), 0.0) << v.name;  // the first scan: no motion known
+    // The registration frame of scan k in its stamp's: the middle of the sweep
+    // at the scan's own twist (cv_mid_sweep), else the stamp's.
+    auto T_stamp_reg = [&](size_t k) {
+      if (!v.mid) return Eigen::Isometry3d(Eigen::Isometry3d::Identity());
+      const gs::PointCloud scan = gs::io::read_scan(opened, k);
+      const auto [lo, hi] = std::minmax_element(scan.time_s.begin(), scan.time_s.end());
+      return gs::se3_exp(0.5 * double(*lo + *hi) * twists[k]);
+    };
     for (size_t k = 2; k < est.size(); ++k) {
-      EXPECT_GT(twists[k][3], 1.0) << "scan " << k;  // moving forward
-      if (again) continue;  // its own increment's twist, from the first registration (not recorded)
-      // Once: ξ = Log(T_{k-2,k-1}) / dt, the previous increment's; none for scan 1.
+      EXPECT_GT(twists[k][3], 1.0) << v.name << " scan " << k;  // moving forward
+      if (v.again) continue;  // its own increment's twist, from the first registration (not recorded)
+      // Once: ξ = Log(T_{k-2,k-1}) / dt, the previous increment's between
+      // registration frames; none for scan 1.
       const double dt = est[k - 1].stamp - est[k - 2].stamp;
-      const gs::Vector6d previous = gs::se3_log(est[k - 2].T.inverse() * est[k - 1].T) / dt;
-      EXPECT_LT((twists[k] - previous).norm(), 1e-5) << "scan " << k;
+      const Eigen::Isometry3d T_reg = T_stamp_reg(k - 2).inverse() * est[k - 2].T.inverse() * est[k - 1].T * T_stamp_reg(k - 1);
+      const gs::Vector6d previous = gs::se3_log(T_reg) / dt;
+      EXPECT_LT((twists[k] - previous).norm(), 1e-5) << v.name << " scan " << k;
     }
-    if (!again) {
-      EXPECT_EQ(twists[1].norm(), 0.0);
-    }
+    if (!v.again) EXPECT_EQ(twists[1].norm(), 0.0) << v.name;
   }
+}
+
+// The 90 % quantiles of the per-scan increment errors against the truth,
+// translation [m] and rotation [deg].
+std::pair<double, double> increment_error_q90(const gs::io::Trajectory& est, const gs::io::Trajectory& gt) {
+  std::vector<double> dt, dr;
+  for (size_t k = 1; k < est.size() && k < gt.size(); ++k) {
+    const Eigen::Isometry3d D = (gt[k - 1].T.inverse() * gt[k].T).inverse() * (est[k - 1].T.inverse() * est[k].T);
+    dt.push_back(D.translation().norm());
+    dr.push_back(Eigen::AngleAxisd(D.rotation()).angle() * 180.0 / M_PI);
+  }
+  auto q90 = [](std::vector<double> v) {
+    std::sort(v.begin(), v.end());
+    return v.empty() ? 0.0 : v[size_t(0.9 * double(v.size() - 1))];
+  };
+  return {q90(dt), q90(dr)};
 }
 
 // LiDAR-only (issue 15): a 16-beam drive through the small garage without
 // IMU or wheel, compensated at constant velocity, stays within 1 % of its
 // path (before the re-compensation with each scan's own twist: 34.9 m on a
-// 101 m path on the whole preset).
+// 101 m path on the whole preset). Registered in the frame at the middle of
+// each sweep, a twist's error no longer shifts the scan it compensates: the
+// per-scan errors' 90 % quantiles are well below those of the stamp's frame
+// (measured 0.008 m / 0.03° against 0.015 m / 0.085°).
 TEST(Odometry, SixteenBeamDriveWithoutImuStaysWithinOnePercentOfItsPath) {
   TempDir dir;
   const fs::path session = dir / "s";
@@ -143,17 +178,24 @@ TEST(Odometry, SixteenBeamDriveWithoutImuStaysWithinOnePercentOfItsPath) {
                                     session.string() + " --log-level warn --set imu.enabled=false " +
                                     "--set wheel.enabled=false --set trajectory.max_scans=130 --set sensor.columns=450 2>&1");
   ASSERT_EQ(sim.exit_code, 0) << sim.out;
-  const fs::path work = dir / "work";
-  const auto res = gs::testing::run(odometry_cmd(session, work));
-  ASSERT_EQ(res.exit_code, 0) << res.out;
-  const auto est = gs::io::read_tum(work / "odometry" / "trajectory.tum");
   const auto gt = gs::io::read_tum(session / "ground_truth.tum");
-  ASSERT_EQ(est.size(), gt.size());
   double path_m = 0;
   for (size_t k = 1; k < gt.size(); ++k) path_m += (gt[k].T.translation() - gt[k - 1].T.translation()).norm();
   ASSERT_GT(path_m, 25.0);
-  const auto [trans_m, rot_deg] = max_absolute_error(est, gt);
-  EXPECT_LT(trans_m, 0.01 * path_m) << "path " << path_m << " m, largest rotation error " << rot_deg << " deg";
+  std::pair<double, double> q90_mid, q90_stamp;
+  for (const bool mid : {true, false}) {
+    const fs::path work = dir / (mid ? "mid" : "stamp");
+    const auto res = gs::testing::run(odometry_cmd(session, work, mid ? "" : "--set odometry.cv_mid_sweep=false"));
+    ASSERT_EQ(res.exit_code, 0) << res.out;
+    const auto est = gs::io::read_tum(work / "odometry" / "trajectory.tum");
+    ASSERT_EQ(est.size(), gt.size());
+    (mid ? q90_mid : q90_stamp) = increment_error_q90(est, gt);
+    if (!mid) continue;
+    const auto [trans_m, rot_deg] = max_absolute_error(est, gt);
+    EXPECT_LT(trans_m, 0.01 * path_m) << "path " << path_m << " m, largest rotation error " << rot_deg << " deg";
+  }
+  EXPECT_LT(q90_mid.first, 0.8 * q90_stamp.first);
+  EXPECT_LT(q90_mid.second, 0.6 * q90_stamp.second);
 }
 
 TEST(Odometry, RangeBasedMaintenanceAlsoTracks) {
