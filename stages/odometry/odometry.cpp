@@ -155,7 +155,7 @@ struct PreparedScan {
   std::vector<Eigen::Vector3d> map_points; // ... downsampled at scan_voxel_m: maintains the map
   std::vector<Eigen::Matrix3d> map_covariances;
   // The frame the points are in, in the sensor frame at the stamp: identity,
-  // or at constant velocity (cv_mid_sweep) the pose at the sweep's middle.
+  // or (mid_sweep) the pose at the sweep's middle.
   Eigen::Isometry3d T_stamp_reg = Eigen::Isometry3d::Identity();
   double ms = 0.0;                         // time taken [ms]
 };
@@ -236,6 +236,7 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
   // the stamps.
   Eigen::Isometry3d T_world_prev = Eigen::Isometry3d::Identity();  // scan k-1's registration frame
   Eigen::Isometry3d T_stamp_reg_prev = Eigen::Isometry3d::Identity();
+  Eigen::Isometry3d T_world_prev_stamp = Eigen::Isometry3d::Identity();  // scan k-1's pose at its stamp
   Vector6d twist_prev = Vector6d::Zero();  // Log(T_{k-2,k-1}) / dt, [ω, v] [rad/s, m/s]
   Eigen::Vector3d velocity_prev = Eigen::Vector3d::Zero();  // world frame [m/s]
   PredictionScale prediction_scale(config.prediction_gate_window);
@@ -268,10 +269,15 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     if (deskew.present() && p.raw.has_time()) {
       const auto [lo, hi] = std::minmax_element(p.raw.time_s.begin(), p.raw.time_s.end());
       scan = compensate(p.raw, deskew.sweep(session.stamps[k], *lo, *hi));
+      if (config.mid_sweep) {
+        const double stamp = session.stamps[k];
+        p.T_stamp_reg = deskew.at(stamp).inverse() * deskew.at(stamp + 0.5 * double(*lo + *hi));
+        to_reg = true;
+      }
     } else if (cv && p.raw.has_time()) {
       p.twist = twist;
       scan = compensate(p.raw, SweepMotion::constant_velocity(twist));
-      if (config.cv_mid_sweep) {
+      if (config.mid_sweep) {
         const auto [lo, hi] = std::minmax_element(p.raw.time_s.begin(), p.raw.time_s.end());
         p.T_stamp_reg = se3_exp(0.5 * double(*lo + *hi) * twist);
         to_reg = true;
@@ -381,7 +387,8 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
 
     // 2. Prediction of T_{k-1,k}.
     const Eigen::Isometry3d T_prev_curr_guess =
-        deskew.present() ? deskew.at(session.stamps[k - 1]).inverse() * deskew.at(st.stamp)
+        deskew.present() ? T_stamp_reg_prev.inverse() * deskew.at(session.stamps[k - 1]).inverse() *
+                               deskew.at(st.stamp) * scan.T_stamp_reg
                          : se3_exp(twist_prev * dt);
 
     // 3. Scan-to-map registration: the map is in L_{k-1}, so T_map_scan = T_{k-1,k}
@@ -457,11 +464,13 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     const Matrix6d cov_edge = Ad * cov * Ad.transpose();
     T_stamp_reg_prev = scan.T_stamp_reg;
 
-    // Motion beyond the platform's limits.
+    // Motion beyond the platform's limits, between the stamps' poses (the
+    // trajectory handed on).
     const Eigen::Isometry3d T_world_curr = T_world_prev * T_prev_curr;
+    const Eigen::Isometry3d T_world_curr_stamp = T_world_curr * scan.T_stamp_reg.inverse();
     if (dt > 0) {
-      const Eigen::Vector3d velocity = (T_world_curr.translation() - T_world_prev.translation()) / dt;
-      const double turn_rate_deg_s = rotation_angle(T_prev_curr.linear()) / kDeg / dt;
+      const Eigen::Vector3d velocity = (T_world_curr_stamp.translation() - T_world_prev_stamp.translation()) / dt;
+      const double turn_rate_deg_s = rotation_angle(T_edge.linear()) / kDeg / dt;
       const bool beyond = velocity.norm() > config.limits.max_speed_m_s ||
                           (k > 1 && (velocity - velocity_prev).norm() / dt > config.limits.max_accel_m_s2) ||
                           turn_rate_deg_s > config.limits.max_turn_rate_deg_s;
@@ -482,8 +491,9 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     st.ms_map = ms_since(t_map);
 
     out.edges.push_back({k - 1, k, T_edge, cov_edge});
-    out.trajectory.push_back({st.stamp, T_world_curr * scan.T_stamp_reg.inverse()});
+    out.trajectory.push_back({st.stamp, T_world_curr_stamp});
     T_world_prev = T_world_curr;
+    T_world_prev_stamp = T_world_curr_stamp;
     st.ms = ms_since(t0);
     out.scans.push_back(st);
     progress.tick();

@@ -9,9 +9,9 @@
 //          (read ahead, the last twist known then; zero for the first
 //          scans), then, once T_{k-1,k} is registered, its own twist, and the
 //          scan registered again (recompensate_cv); the points are then
-//          moved into the sensor frame at the sweep's middle (cv_mid_sweep),
+//          moved into the sensor frame at the sweep's middle (mid_sweep),
 //          in which steps 2–4 run, and the pose brought back to the stamp
-//          with the same twist, else
+//          with the same twist (deskew motion: likewise), else
 //        - nothing, for already compensated scans (KITTI) or scans without
 //          per-point time;
 //   2. predict T_{k-1,k}: the deskew motion between the stamps, or constant
@@ -149,12 +149,13 @@ struct OdometryConfig {
   // failed so, each wipe leaving the next scans a map of a few scans.
   bool keep_supported_unconverged = true;      // no deskew: an unconverged ICP with overlap >= min_overlap keeps its estimate (flag unconverged)
   bool recompensate_cv = true;                 // constant velocity: each scan compensated again with its own increment and re-registered
-  // At constant velocity a twist error δ shifts a scan compensated to its
-  // stamp (the sweep's start) by δ·T/2 and feeds into the next twist; in the
-  // frame at the middle of its sweep the scan's pose is, to first order,
-  // independent of that error (the distortion is symmetric about it), as in
-  // KISS-ICP's deskew. The stamp pose is recovered with the scan's own twist.
-  bool cv_mid_sweep = true;                    // constant velocity: each scan registered in the sensor frame at the middle of its sweep
+  // A twist error δ over the sweep shifts a scan compensated to its stamp
+  // (the sweep's start) by about δ·T/2; in the frame at the middle of its
+  // sweep the same error bends it symmetrically and, to first order, does
+  // not move it (KISS-ICP deskews so too). At constant velocity that error
+  // fed the next twist; with deskew's motion it is the EKF's error over the
+  // sweep. The stamp pose is recovered with the same motion.
+  bool mid_sweep = true;                       // each raw sweep registered in the sensor frame at the middle of its sweep
   int min_inliers = 200;                       // fewer ICP inliers: flagged few_inliers
   double max_failed_share = 0.05;              // more failed scans than this share: exit 4 (unreliable)
   bool allow_unreliable = false;               // true: a run beyond max_failed_share finishes with a loud warning
@@ -201,10 +202,11 @@ struct OdometryConfig {
       "scan's edge (qa.json: prediction_gate; 0: the gate as configured)");
     v("min_overlap", min_overlap,
       "share of registered points matched to the map below this: flagged low_overlap");
-    v("cv_mid_sweep", cv_mid_sweep,
-      "constant velocity: each scan is registered in the sensor frame at the middle of its sweep, "
-      "where an error of the twist it was compensated with bends it symmetrically instead of "
-      "shifting it; trajectory and edges are brought back to the stamps with the scan's twist");
+    v("mid_sweep", mid_sweep,
+      "each raw sweep is registered in the sensor frame at the middle of its sweep, where an error "
+      "of the motion it was compensated with (the constant velocity's twist, the EKF's) bends it "
+      "symmetrically instead of shifting it; trajectory and edges are brought back to the stamps "
+      "with that motion");
     v("recompensate_cv", recompensate_cv,
       "constant-velocity compensation (no deskew motion): once a scan is registered it is "
       "compensated again with its own increment's twist and registered once more; with only the "

@@ -114,7 +114,7 @@ TEST(Odometry, ConstantVelocityCompensationRecordsTheMotionItUsed) {
     const char* sets;
     bool again, mid;
   };
-  for (const Variant& v : {Variant{"once", "--set odometry.recompensate_cv=false --set odometry.cv_mid_sweep=false", false, false},
+  for (const Variant& v : {Variant{"once", "--set odometry.recompensate_cv=false --set odometry.mid_sweep=false", false, false},
                            Variant{"once-mid", "--set odometry.recompensate_cv=false", false, true},
                            Variant{"again", "", true, true}}) {
     const fs::path work = dir / v.name;
@@ -127,7 +127,7 @@ TEST(Odometry, ConstantVelocityCompensationRecordsTheMotionItUsed) {
     ASSERT_EQ(twists.size(), 6u);
     EXPECT_EQ(twists[0].norm(), 0.0) << v.name;  // the first scan: no motion known
     // The registration frame of scan k in its stamp's: the middle of the sweep
-    // at the scan's own twist (cv_mid_sweep), else the stamp's.
+    // at the scan's own twist (mid_sweep), else the stamp's.
     auto T_stamp_reg = [&](size_t k) {
       if (!v.mid) return Eigen::Isometry3d(Eigen::Isometry3d::Identity());
       const gs::PointCloud scan = gs::io::read_scan(opened, k);
@@ -185,7 +185,7 @@ TEST(Odometry, SixteenBeamDriveWithoutImuStaysWithinOnePercentOfItsPath) {
   std::pair<double, double> q90_mid, q90_stamp;
   for (const bool mid : {true, false}) {
     const fs::path work = dir / (mid ? "mid" : "stamp");
-    const auto res = gs::testing::run(odometry_cmd(session, work, mid ? "" : "--set odometry.cv_mid_sweep=false"));
+    const auto res = gs::testing::run(odometry_cmd(session, work, mid ? "" : "--set odometry.mid_sweep=false"));
     ASSERT_EQ(res.exit_code, 0) << res.out;
     const auto est = gs::io::read_tum(work / "odometry" / "trajectory.tum");
     ASSERT_EQ(est.size(), gt.size());
@@ -379,6 +379,11 @@ TEST(Odometry, APredictionTheIcpAndItsHistoryContradictIsOverruled) {
       motion.push_back({truth[k].stamp - 1e-4, gs::interpolate(truth[k - 1].T, truth[k].T, 0.999)});
     motion.push_back({truth[k].stamp, k >= 3 ? jump * truth[k].T : truth[k].T});
   }
+  // As deskew's motion.tum, the table covers the last sweep too (its middle
+  // is the last scan's registration frame): one scan on at the last increment.
+  const size_t last = truth.size() - 1;
+  motion.push_back({2 * truth[last].stamp - truth[last - 1].stamp,
+                    jump * truth[last].T * (truth[last - 1].T.inverse() * truth[last].T)});
   const fs::path judged = dir / "judged", gated = dir / "gated", ungated = dir / "ungated";
   for (const fs::path& work : {judged, gated, ungated}) {
     fs::create_directories(work / "deskew");
@@ -399,7 +404,8 @@ TEST(Odometry, APredictionTheIcpAndItsHistoryContradictIsOverruled) {
   EXPECT_NEAR(scans_column(gated, 9)[3], std::sqrt(3.0) * 0.02, 1e-6);
   EXPECT_EQ(row(ungated, 3).find("off_prediction"), std::string::npos) << row(ungated, 3);
   for (size_t k = 1; k <= 2; ++k) EXPECT_EQ(row(gated, k).find("off_prediction"), std::string::npos) << row(gated, k);
-  EXPECT_EQ(read_json(judged / "odometry" / "qa.json")["counts"]["prediction_overruled_scans"], 1);
+  EXPECT_EQ(read_json(judged / "odometry" / "qa.json")["counts"]["prediction_overruled_scans"], 1)
+      << row(judged, 1) << "\n" << row(judged, 2) << "\n" << row(judged, 3) << "\n" << row(judged, 4) << "\n" << row(judged, 5);
 
   // Scan 2 -> 3: the prediction's 15 cm jump when the gate trusts it, the truth otherwise.
   const auto step = [&](const fs::path& work) -> Eigen::Vector3d {
