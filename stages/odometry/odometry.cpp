@@ -448,7 +448,27 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     } else if (deskew.present() && config.prediction_tilt_sigma_deg > 0) {
       fuse_prediction_tilt(T_prev_curr_guess, config.prediction_tilt_sigma_deg * kDeg, &T_prev_curr, &cov);
     }
-    if (recompensate) recompensate_and_register(k, dt, scan, st, T_prev_curr, cov);
+    // Without deskew the platform's acceleration bounds the translation
+    // (MotionLimits::hold_translation): the constant-velocity prediction is
+    // off by at most a·dt² over one scan (the velocity it extrapolates is the
+    // last increment's mean, a scan older), a registration farther from it
+    // slid along a direction the scene does not fix.
+    auto hold_translation = [&] {
+      if (deskew.present() || !config.limits.hold_translation || k < 2 || !(dt > 0) || !st.converged) return;
+      const Eigen::Vector3d t_cv = T_prev_curr_guess.translation();
+      if ((T_prev_curr.translation() - t_cv).norm() <= config.limits.max_accel_m_s2 * dt * dt) return;
+      T_prev_curr.translation() = t_cv;
+      const double sigma_m = config.limits.max_accel_m_s2 * dt * dt;  // the prediction's error under the bound
+      cov.bottomRows<3>().setZero();
+      cov.rightCols<3>().setZero();
+      cov.bottomRightCorner<3, 3>() = Eigen::Matrix3d::Identity() * sigma_m * sigma_m;
+      if (st.flag.find("held_translation") == std::string::npos) add_flag(st.flag, "held_translation");
+    };
+    hold_translation();
+    if (recompensate) {
+      recompensate_and_register(k, dt, scan, st, T_prev_curr, cov);
+      hold_translation();
+    }
     st.ms_read = scan.ms;
     out.twists.push_back(scan.twist);
     if (icp.settled) add_flag(st.flag, "settled");

@@ -49,17 +49,24 @@
 namespace gs::odometry {
 
 // Physical limits of the platform: a motion beyond them flags the scan
-// ("motion_limit"), it does not change the estimate.
+// ("motion_limit"); without deskew the translation is also held to the
+// acceleration bound (hold_translation): in a featureless stretch the ICP
+// stopped a 4.5 m/s drive within a scan (helix32-noimu, before mid-sweep).
 struct MotionLimits {
   double max_speed_m_s = 30.0;         // faster: flagged [m/s]
-  double max_accel_m_s2 = 15.0;        // larger change of velocity between scans: flagged [m/s²]
+  double max_accel_m_s2 = 15.0;        // larger change of velocity between scans: flagged [m/s²] (1.5 g, beyond any ground vehicle's braking)
   double max_turn_rate_deg_s = 120.0;  // faster rotation: flagged [deg/s]
+  bool hold_translation = true;        // without deskew: a translation off the constant-velocity prediction by more than max_accel_m_s2·dt² takes the prediction's (flag held_translation)
   template <class V>
   void visit(V& v) {
     v("max_speed_m_s", max_speed_m_s, "faster: the scan is flagged motion_limit [m/s]");
     v("max_accel_m_s2", max_accel_m_s2,
       "larger change of velocity between consecutive scans: flagged motion_limit [m/s^2]");
     v("max_turn_rate_deg_s", max_turn_rate_deg_s, "faster rotation: flagged motion_limit [deg/s]");
+    v("hold_translation", hold_translation,
+      "without deskew's prediction: a registered translation off the constant-velocity prediction by "
+      "more than max_accel_m_s2 dt^2 takes the prediction's, with that as its sigma (flag "
+      "held_translation; the rotation stays the ICP's)");
   }
 };
 

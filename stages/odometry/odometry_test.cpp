@@ -540,6 +540,40 @@ TEST(Odometry, APredictionOffByMoreThanItsSigmaWidensTheGate) {
   EXPECT_LT(error_of(checked), 0.5 * error_of(fixed));
 }
 
+// Without deskew, a registration that stops the platform within a scan is
+// held to its acceleration limit (off the constant-velocity prediction by
+// more than max_accel dt²). Scans 6..9 of the box session are copies
+// of scan 5, as a featureless corridor whose only axial cue moves with the
+// sensor would look: the ICP says the 3 m/s drive stopped (30 m/s² in one
+// scan, beyond the 15 m/s² limit). With hold_translation the translation is
+// the constant-velocity prediction's (flag held_translation), without it the
+// trajectory stops.
+TEST(Odometry, AStopWithinOneScanIsHeldToTheAccelerationLimit) {
+  TempDir dir;
+  const fs::path session = gs::testing::write_box_session(dir.path(), 10);
+  for (int i = 6; i < 10; ++i) {
+    char name[32];
+    std::snprintf(name, sizeof name, "%06d.pcd", i);
+    fs::copy_file(session / "lidar" / "000005.pcd", session / "lidar" / name, fs::copy_options::overwrite_existing);
+  }
+  const fs::path held = dir / "held", free_run = dir / "free";
+  deskew_off(session, held);
+  deskew_off(session, free_run);
+  ASSERT_EQ(gs::testing::run(odometry_cmd(session, held)).exit_code, 0);
+  ASSERT_EQ(gs::testing::run(odometry_cmd(session, free_run, "--set limits.hold_translation=false")).exit_code, 0);
+  const auto step = [](const fs::path& work, size_t k) {
+    const gs::io::Trajectory est = gs::io::read_tum(work / "odometry" / "trajectory.tum");
+    return (est[k - 1].T.inverse() * est[k].T).translation().norm();
+  };
+  for (size_t k = 6; k < 10; ++k) {
+    EXPECT_NEAR(step(held, k), 0.3, 0.03) << "scan " << k;
+    EXPECT_LT(step(free_run, k), 0.05) << "scan " << k;
+    EXPECT_NE(lines_of(held / "odometry" / "scans.csv")[k + 1].find("held_translation"), std::string::npos) << k;
+  }
+  for (size_t k = 2; k < 6; ++k)
+    EXPECT_EQ(lines_of(held / "odometry" / "scans.csv")[k + 1].find("held_translation"), std::string::npos) << k;
+}
+
 // A run whose registrations mostly fail (one ICP iteration, no settling) is
 // unreliable: exit 4, no qa.json, the message names scans.csv; with
 // allow_unreliable it finishes with the warning. The box session's ordinary
