@@ -50,13 +50,16 @@ namespace gs::odometry {
 
 // Physical limits of the platform: a motion beyond them flags the scan
 // ("motion_limit"); without deskew the translation is also held to the
-// acceleration bound (hold_translation): in a featureless stretch the ICP
+// acceleration bound (hold_translation, off by default): in a featureless stretch the ICP
 // stopped a 4.5 m/s drive within a scan (helix32-noimu, before mid-sweep).
 struct MotionLimits {
   double max_speed_m_s = 30.0;         // faster: flagged [m/s]
   double max_accel_m_s2 = 15.0;        // larger change of velocity between scans: flagged [m/s²] (1.5 g, beyond any ground vehicle's braking)
   double max_turn_rate_deg_s = 120.0;  // faster rotation: flagged [deg/s]
-  bool hold_translation = true;        // without deskew: a translation off the constant-velocity prediction by more than max_accel_m_s2·dt² takes the prediction's (flag held_translation)
+  // Off by default: it gains on demo64 LiDAR-only (0.184 -> 0.084 m) and demo64-noimu (0.158 -> 0.049)
+  // but a vibrating van falls back to LiDAR-only and its noise trips it (demo32-industrial-vibe
+  // Ground-SLAM 0.071 -> 0.189 m); the bound must first be checked against the registration's noise.
+  bool hold_translation = false;       // without deskew: a translation off the constant-velocity prediction by more than max_accel_m_s2·dt² takes the prediction's (flag held_translation)
   template <class V>
   void visit(V& v) {
     v("max_speed_m_s", max_speed_m_s, "faster: the scan is flagged motion_limit [m/s]");
