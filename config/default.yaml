@@ -168,7 +168,8 @@ odometry:
     max_speed_m_s: 30.0  # faster: the scan is flagged motion_limit [m/s]
     max_accel_m_s2: 15.0  # larger change of velocity between consecutive scans: flagged motion_limit [m/s^2]
     max_turn_rate_deg_s: 120.0  # faster rotation: flagged motion_limit [deg/s]
-    hold_translation: false  # without deskew's prediction: a registered translation off the constant-velocity prediction by more than max_accel_m_s2 dt^2 takes the prediction's, with that as its sigma (flag held_translation; the rotation stays the ICP's)
+    hold_noise_factor: 3.0  # the hold's bound is also at least this times the 90 % quantile of the last 50 accepted scans' departures from constant velocity [m/s^2]: the registration's own noise (3: ~7.5 sigma)
+    hold_translation: true  # without deskew's prediction: a registered translation off the constant-velocity prediction by more than max_accel_m_s2 dt^2 takes the prediction's, with that as its sigma (flag held_translation; the rotation stays the ICP's)
 
 keyframe-export:
   keyframes:  # key-frame selection thresholds

@@ -240,6 +240,7 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
   Vector6d twist_prev = Vector6d::Zero();  // Log(T_{k-2,k-1}) / dt, [ω, v] [rad/s, m/s]
   Eigen::Vector3d velocity_prev = Eigen::Vector3d::Zero();  // world frame [m/s]
   PredictionScale prediction_scale(config.prediction_gate_window);
+  PredictionScale departures(50);  // the last accepted departures from constant velocity [m/s²] (hold_translation)
   Progress progress("odometry", n);
   out.trajectory.reserve(n);
   out.twists.reserve(n);
@@ -453,21 +454,29 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     // off by at most a·dt² over one scan (the velocity it extrapolates is the
     // last increment's mean, a scan older), a registration farther from it
     // slid along a direction the scene does not fix.
-    auto hold_translation = [&] {
+    // The bound is checked against the registration's own noise: at least
+    // hold_noise_factor × the 90 % quantile of the recent departures.
+    auto hold_translation = [&](bool final_pass) {
       if (deskew.present() || !config.limits.hold_translation || k < 2 || !(dt > 0) || !st.converged) return;
       const Eigen::Vector3d t_cv = T_prev_curr_guess.translation();
-      if ((T_prev_curr.translation() - t_cv).norm() <= config.limits.max_accel_m_s2 * dt * dt) return;
+      const double departure_m_s2 = (T_prev_curr.translation() - t_cv).norm() / (dt * dt);
+      const double bound_m_s2 =
+          std::max(config.limits.max_accel_m_s2, config.limits.hold_noise_factor * departures.quantile90());
+      if (departure_m_s2 <= bound_m_s2) {
+        if (final_pass) departures.add(departure_m_s2);
+        return;
+      }
       T_prev_curr.translation() = t_cv;
-      const double sigma_m = config.limits.max_accel_m_s2 * dt * dt;  // the prediction's error under the bound
+      const double sigma_m = bound_m_s2 * dt * dt;  // the prediction's error under the bound
       cov.bottomRows<3>().setZero();
       cov.rightCols<3>().setZero();
       cov.bottomRightCorner<3, 3>() = Eigen::Matrix3d::Identity() * sigma_m * sigma_m;
       if (st.flag.find("held_translation") == std::string::npos) add_flag(st.flag, "held_translation");
     };
-    hold_translation();
+    hold_translation(!recompensate);
     if (recompensate) {
       recompensate_and_register(k, dt, scan, st, T_prev_curr, cov);
-      hold_translation();
+      hold_translation(true);
     }
     st.ms_read = scan.ms;
     out.twists.push_back(scan.twist);
@@ -532,13 +541,17 @@ void PredictionScale::add(double d2) {
   }
 }
 
-double PredictionScale::scale() const {
-  if (recent_.size() < 10) return 1.0;
+double PredictionScale::quantile90() const {
+  if (recent_.size() < 10) return 0.0;
   std::vector<double> v = recent_;
   const size_t q = size_t(0.9 * double(v.size() - 1) + 0.5);
   std::nth_element(v.begin(), v.begin() + long(q), v.end());
+  return v[q];
+}
+
+double PredictionScale::scale() const {
   constexpr double kChi2Q90Dof6 = 10.645;  // 90 % quantile of chi-square with 6 dof
-  return std::max(1.0, v[q] / kChi2Q90Dof6);
+  return recent_.size() < 10 ? 1.0 : std::max(1.0, quantile90() / kChi2Q90Dof6);
 }
 
 GateVerdict judge_prediction(double d2_icp_prediction, double d2_icp_history, double d2_prediction_history,

@@ -50,22 +50,28 @@ namespace gs::odometry {
 
 // Physical limits of the platform: a motion beyond them flags the scan
 // ("motion_limit"); without deskew the translation is also held to the
-// acceleration bound (hold_translation, off by default): in a featureless stretch the ICP
+// acceleration bound (hold_translation): in a featureless stretch the ICP
 // stopped a 4.5 m/s drive within a scan (helix32-noimu, before mid-sweep).
 struct MotionLimits {
   double max_speed_m_s = 30.0;         // faster: flagged [m/s]
   double max_accel_m_s2 = 15.0;        // larger change of velocity between scans: flagged [m/s²] (1.5 g, beyond any ground vehicle's braking)
   double max_turn_rate_deg_s = 120.0;  // faster rotation: flagged [deg/s]
-  // Off by default: it gains on demo64 LiDAR-only (0.184 -> 0.084 m) and demo64-noimu (0.158 -> 0.049)
-  // but a vibrating van falls back to LiDAR-only and its noise trips it (demo32-industrial-vibe
-  // Ground-SLAM 0.071 -> 0.189 m); the bound must first be checked against the registration's noise.
-  bool hold_translation = false;       // without deskew: a translation off the constant-velocity prediction by more than max_accel_m_s2·dt² takes the prediction's (flag held_translation)
+  bool hold_translation = true;        // without deskew: a translation off the constant-velocity prediction by more than max_accel_m_s2·dt² takes the prediction's (flag held_translation)
+  // ... and beyond hold_noise_factor × the 90 % quantile of the last 50
+  // scans' departures from it: a vibrating platform's registration departs
+  // from constant velocity by its noise alone (demo32-industrial-vibe
+  // LiDAR-only: 22 scans held, Ground-SLAM 0.071 -> 0.189 m, without this).
+  // 3 × the 90 % quantile: about 7.5 σ of a 3-d Gaussian departure.
+  double hold_noise_factor = 3.0;      // the hold's bound is at least this × the 90 % quantile of the recent departures
   template <class V>
   void visit(V& v) {
     v("max_speed_m_s", max_speed_m_s, "faster: the scan is flagged motion_limit [m/s]");
     v("max_accel_m_s2", max_accel_m_s2,
       "larger change of velocity between consecutive scans: flagged motion_limit [m/s^2]");
     v("max_turn_rate_deg_s", max_turn_rate_deg_s, "faster rotation: flagged motion_limit [deg/s]");
+    v("hold_noise_factor", hold_noise_factor,
+      "the hold's bound is also at least this times the 90 % quantile of the last 50 accepted "
+      "scans' departures from constant velocity [m/s^2]: the registration's own noise (3: ~7.5 sigma)");
     v("hold_translation", hold_translation,
       "without deskew's prediction: a registered translation off the constant-velocity prediction by "
       "more than max_accel_m_s2 dt^2 takes the prediction's, with that as its sigma (flag "
@@ -320,6 +326,7 @@ class PredictionScale {
   explicit PredictionScale(int window) : window_(window) {}
   void add(double d2);
   double scale() const;
+  double quantile90() const;  // of the recent values (0: fewer than 10)
  private:
   int window_;
   std::vector<double> recent_;  // ring of the last window_ distances

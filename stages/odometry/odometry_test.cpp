@@ -559,7 +559,7 @@ TEST(Odometry, AStopWithinOneScanIsHeldToTheAccelerationLimit) {
   const fs::path held = dir / "held", free_run = dir / "free";
   deskew_off(session, held);
   deskew_off(session, free_run);
-  ASSERT_EQ(gs::testing::run(odometry_cmd(session, held, "--set limits.hold_translation=true")).exit_code, 0);
+  ASSERT_EQ(gs::testing::run(odometry_cmd(session, held)).exit_code, 0);
   ASSERT_EQ(gs::testing::run(odometry_cmd(session, free_run, "--set limits.hold_translation=false")).exit_code, 0);
   const auto step = [](const fs::path& work, size_t k) {
     const gs::io::Trajectory est = gs::io::read_tum(work / "odometry" / "trajectory.tum");
