@@ -483,6 +483,20 @@ TEST(Odometry, TheGateJudgesByTheRecentHistory) {
 // scale at 1, and a few outliers (the tunnel scans the gate is for) do not
 // widen it; draws whose variance is 4× the nominal give about 4; fewer than
 // ten distances, 1; window 0, always 1.
+// The hold's noise check reads the 90 % quantile of the last values: of
+// 1..100 in a window of 50, the last 50 (51..100), whose 90 % is ~95; a
+// single outlier does not move it.
+TEST(Odometry, TheHoldsNoiseQuantileFollowsTheLastDepartures) {
+  gs::odometry::PredictionScale departures(50);
+  EXPECT_EQ(departures.quantile90(), 0.0);  // fewer than 10: no check
+  for (int i = 1; i <= 100; ++i) departures.add(double(i));
+  EXPECT_NEAR(departures.quantile90(), 95.0, 1.0);
+  gs::odometry::PredictionScale steady(50);
+  for (int i = 0; i < 49; ++i) steady.add(2.0);
+  steady.add(1000.0);
+  EXPECT_EQ(steady.quantile90(), 2.0);
+}
+
 TEST(Odometry, PredictionScaleFollowsTheRecentDistances) {
   std::mt19937 rng(7);
   std::chi_squared_distribution<double> chi2(6.0);
