@@ -244,6 +244,7 @@ associate:
   tilt_check: true  # every deskew tilt prior checked against the odometry's relative rotation and the level floors' fits before associate or optimize uses it (associate/tilt_check.json); false: unchecked; beyond the paper
   tilt_check_window_keyframes: 10  # the check's sliding window, key-frames (centred on the prior's)
   tilt_check_probability: 0.999  # chi-square (2 dof) probability below which a prior passes
+  tilt_check_run_probability: 0.99  # chi-square (2M dof) probability below which the run's test of the EKF's claimed sigma (the summed absolute d2 of M disjoint key-frame blocks) passes; one test per run, so no many-test margin
   tilt_check_max_inflation: 2.0  # a prior that passes only with its sigma scaled by more than this is dropped
   tilt_check_floor_sigma_deg: 0.2  # a level floor's fitted normal error beyond its covariance, common to a window (flatness, fit bias) [deg]
   tilt_check_max_dropped_share: 0.5  # more of the priors dropped than this share: the EKF is not trusted and every prior is dropped (the paper's graph)

@@ -68,6 +68,7 @@ void AssociateConfig::validate() const {
   require(tilt_rate_bias_sigma_deg_per_m >= 0, "tilt_rate_bias_sigma_deg_per_m must be >= 0");
   require(tilt_check_window_keyframes >= 1, "tilt_check_window_keyframes must be >= 1");
   require(tilt_check_probability > 0 && tilt_check_probability < 1, "tilt_check_probability must be in (0, 1)");
+  require(tilt_check_run_probability > 0 && tilt_check_run_probability < 1, "tilt_check_run_probability must be in (0, 1)");
   require(tilt_check_max_inflation >= 1, "tilt_check_max_inflation must be >= 1");
   require(tilt_check_floor_sigma_deg >= 0, "tilt_check_floor_sigma_deg must be >= 0");
   require(tilt_check_max_dropped_share >= 0 && tilt_check_max_dropped_share <= 1,

@@ -70,6 +70,9 @@ struct AssociateConfig {
   bool tilt_check = true;                     // false: every prior passes unchecked
   int tilt_check_window_keyframes = 10;       // window of the tests: ~12 m at the 1.2 m key-frame spacing, several fits averaged, shorter than a ramp
   double tilt_check_probability = 0.999;      // chi-square (2 dof) probability of a pass, as the plane test's
+  // The run's test is one test per run, not one per key-frame: it needs no
+  // margin for many tests, so the conventional single-test level.
+  double tilt_check_run_probability = 0.99;   // chi-square (2M dof) probability of a pass of the run's test of the EKF's claimed σ
   double tilt_check_max_inflation = 2.0;      // a prior whose σ must grow more than this to pass is dropped: a σ off by more is not repaired by scaling
   double tilt_check_floor_sigma_deg = 0.2;    // a level floor's fitted normal beyond its Σ_Π, common to a window (flatness, fit bias; garage: 0.19° per axis observed, 0.12° claimed) [deg]
   double tilt_check_max_dropped_share = 0.5;  // more of the priors dropped than this: the EKF is not trusted, every prior dropped (the paper's graph)
@@ -103,6 +106,9 @@ struct AssociateConfig {
     v("tilt_check_window_keyframes", tilt_check_window_keyframes,
       "the check's sliding window, key-frames (centred on the prior's)");
     v("tilt_check_probability", tilt_check_probability, "chi-square (2 dof) probability below which a prior passes");
+    v("tilt_check_run_probability", tilt_check_run_probability,
+      "chi-square (2M dof) probability below which the run's test of the EKF's claimed sigma (the summed "
+      "absolute d2 of M disjoint key-frame blocks) passes; one test per run, so no many-test margin");
     v("tilt_check_max_inflation", tilt_check_max_inflation,
       "a prior that passes only with its sigma scaled by more than this is dropped");
     v("tilt_check_floor_sigma_deg", tilt_check_floor_sigma_deg,

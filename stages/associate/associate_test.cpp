@@ -447,6 +447,33 @@ TEST(TiltCheck, AnOffsetUnderEachWindowsThresholdFailsTheRunsTest) {
   EXPECT_EQ(honest.count("pass"), int(priors.size()));
 }
 
+// The run's test is one test per run, at tilt_check_run_probability (0.99),
+// not at the per-window 0.999: an offset whose sum over the blocks falls
+// between the two quantiles (small16-walk's EKF: 40.1 between 34.8 and
+// 42.3) is not trusted at the default and trusted at 0.999.
+TEST(TiltCheck, TheRunsTestIsTakenAtItsOwnProbability) {
+  const Profile level{[](double) { return 0.0; }, [](double) { return 0.0; }};
+  const Chain c = make_chain(level, 0, 60, 1.0, 6);
+  const AssociateConfig config;
+  AssociateConfig lenient = config;
+  lenient.tilt_check_run_probability = 0.999;
+  const auto fits = level_fits(associate(c.kfs, c.obs, kUp, config), config);
+  bool found = false;
+  for (double roll_deg = 0.5; roll_deg <= 1.5 && !found; roll_deg += 0.02) {
+    const auto priors = ekf_priors(c, roll_deg, kNoPitchError, 0.4);
+    const io::TiltCheck strict = check_tilts(c.kfs, priors, fits, config);
+    const io::TiltCheck loose = check_tilts(c.kfs, priors, fits, lenient);
+    ASSERT_EQ(strict.run_chi2, loose.run_chi2);  // the same statistic, two thresholds
+    ASSERT_LT(strict.run_threshold_chi2, loose.run_threshold_chi2);
+    if (strict.run_chi2 <= strict.run_threshold_chi2 || strict.run_chi2 > loose.run_threshold_chi2) continue;
+    found = true;
+    EXPECT_FALSE(strict.trusted) << roll_deg;
+    EXPECT_TRUE(io::apply_tilt_check(priors, strict).empty()) << roll_deg;
+    EXPECT_TRUE(loose.trusted) << roll_deg;
+  }
+  EXPECT_TRUE(found) << "no offset between the run test's 0.99 and 0.999 quantiles";
+}
+
 // A pitch that drifts by 2° over 10 key-frames on a ramp (after 10 m of
 // level floor), where no level floor is near: the relative test against the
 // odometry drops it there; before and after the drift the priors pass.

@@ -176,7 +176,7 @@ io::TiltCheck check_tilts(const io::Keyframes& kfs, const std::vector<pose_graph
   if (!blocks.empty()) {
     out.run_chi2 = 0.0;
     for (const Window& w : blocks) out.run_chi2 += w.chi2(1.0);
-    out.run_threshold_chi2 = chi2_quantile_even(out.run_windows, config.tilt_check_probability);
+    out.run_threshold_chi2 = chi2_quantile_even(out.run_windows, config.tilt_check_run_probability);
     run_failed = out.run_chi2 > out.run_threshold_chi2;
   }
 

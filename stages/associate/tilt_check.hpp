@@ -33,7 +33,8 @@
 // floor is not what it claims. The absolute statistic of M disjoint blocks
 // of key-frames (the window's width each, no key-frame shared) adds up to
 //   D = Σ_m d²_m ~ χ²_2M   when the claimed σ is right.
-// D ≤ χ²_2M(p): the claim holds. Otherwise the EKF is not trusted: the sum
+// D ≤ χ²_2M(p): the claim holds (p = tilt_check_run_probability, 0.99: one
+// test per run, no many-test margin). Otherwise the EKF is not trusted: the sum
 // cannot tell a σ claimed too small from an error the blocks share (an
 // offset, a bias), and the graph, taking each key-frame's prior as
 // independent, follows a shared error whatever σ scale the priors get
