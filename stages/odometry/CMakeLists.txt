@@ -5,3 +5,4 @@ groundslam_warnings(groundslam_odometry)
 
 groundslam_stage(odometry SOURCES main.cpp LIBS groundslam_odometry)
 groundslam_test(odometry_test SOURCES odometry_test.cpp LIBS groundslam_odometry)
+groundslam_test(odometry_gate_test SOURCES odometry_gate_test.cpp LIBS groundslam_odometry)
