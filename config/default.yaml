@@ -261,7 +261,7 @@ optimize:
   plane_covariance_updates: 0  # the plane residual covariance is recomputed at the current estimate and re-solved this many times
   tilt_prior: true  # roll and pitch of every key-frame referenced to gravity by the deskew EKF (WORK/deskew/motion.tum, mode imu); beyond the paper
   tilt_sigma_deg: 0.1  # added in quadrature to the EKF's own 1 sigma tilt (deskew/tilt_sigma.txt), whose errors are correlated in time [deg]
-  plane_residual: "auto"  # ground factor: cp (eq. 19, 3 dof), distance (the key-frame's height above the plane, 1 dof), auto: distance when tilt priors are in the graph, else cp
+  plane_residual: "distance"  # ground factor: distance (the key-frame's height above the plane, and its normal with distance_normals), cp (eq. 19 as written, 3 dof), auto: distance when tilt priors are in the graph, else cp
   distance_normals: true  # plane_residual distance: each observation's normal as its own residual with the sigma of its fit (the height factor alone leaves it to a weak prior per landmark); beyond the paper
   tilt_rate_bias_sigma_deg_per_m: 0.05  # > 0: a constant roll and pitch rate bias of the odometry edges per metre is estimated with a zero-mean prior of this 1 sigma (the ICP's systematic pitch); 0: none; beyond the paper [deg/m]
   parallel_floors_sigma_deg: 0.2  # > 0: every floor landmark held parallel to the first floor with this 1 sigma; 0: off; beyond the paper [deg]

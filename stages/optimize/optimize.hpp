@@ -51,7 +51,19 @@ struct OptimizeConfig {
   bool tilt_prior = true;               // roll/pitch of each key-frame from the deskew EKF (gravity), when it ran in mode imu
   double tilt_sigma_deg = 0.1;          // added in quadrature to the EKF's own tilt σ (deskew/tilt_sigma.txt): its errors are correlated in time [deg]
   double parallel_floors_sigma_deg = 0.2;  // > 0: floor landmarks held parallel to the first floor with this 1σ (issue 6: floors parallel within 0.2°) [deg]
-  std::string plane_residual = "auto";  // cp (eq. 19) | distance (height above the plane only) | auto: distance with tilt priors, else cp
+  // The ground factor. distance: eq. (19)'s observation split into the
+  // key-frame's height above the landmark and (distance_normals) its normal.
+  // In eq. (19)'s world form the observed normal's error δn enters the
+  // height residual times the key-frame's horizontal distance from the world
+  // origin (d_obs^w = d^j + (R n^j)ᵀ t): a 0.3° bias is 0.15 m at 30 m, beyond
+  // Σ_Π, and the graph bends the weakest edges to absorb it. Basis: the 18
+  // matrix cases (issue 16; those with tilt priors used it already): on the
+  // 9 without, Ground-Odom helix32-noimu 0.180 -> 0.095 m, rawsweep-cw-noimu
+  // 0.058 -> 0.046, industrial-vibe z 0.055 -> 0.042; the largest loss,
+  // demo64-noimu Ground-SLAM z 0.032 -> 0.036 (its odometry 0.036).
+  // cp: eq. (19) as written (make ablation's paper graph); auto: distance
+  // with tilt priors, else cp (the default before).
+  std::string plane_residual = "distance";  // distance (height + normal) | cp (eq. 19 as written) | auto: distance with tilt priors, else cp
   // distance: each observation's normal as its own residual, σ from Σ_Π
   // (garage Ground-Odom z 0.052 -> 0.040 m, floors 3.065 / 3.040 -> 3.046 /
   // 3.029 m apart, rot 0.130 -> 0.159 deg); false: a weak prior per landmark.
@@ -81,7 +93,7 @@ struct OptimizeConfig {
     v("tilt_sigma_deg", tilt_sigma_deg,
       "added in quadrature to the EKF's own 1 sigma tilt (deskew/tilt_sigma.txt), whose errors are correlated in time [deg]");
     v.choice("plane_residual", plane_residual, {"auto", "cp", "distance"},
-             "ground factor: cp (eq. 19, 3 dof), distance (the key-frame's height above the plane, 1 dof), auto: distance when tilt priors are in the graph, else cp");
+             "ground factor: distance (the key-frame's height above the plane, and its normal with distance_normals), cp (eq. 19 as written, 3 dof), auto: distance when tilt priors are in the graph, else cp");
     v("distance_normals", distance_normals,
       "plane_residual distance: each observation's normal as its own residual with the sigma of its fit "
       "(the height factor alone leaves it to a weak prior per landmark); beyond the paper");

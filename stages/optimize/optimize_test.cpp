@@ -225,7 +225,7 @@ TEST(Optimize, ARolledPriorStreamIsRejectedAndTheGraphIsThePapers) {
   ASSERT_EQ(kf_with.size(), kf_without.size());
   for (size_t k = 0; k < kf_with.size(); ++k)
     EXPECT_LT((kf_with[k].matrix() - kf_without[k].matrix()).norm(), 1e-12) << "key-frame " << k;
-  EXPECT_EQ(with.solve.plane_residual, without.solve.plane_residual);  // eq. (19)'s CP residual in both
+  EXPECT_EQ(with.solve.plane_residual, without.solve.plane_residual);  // the same ground factor in both
 
   write_deskew(dir.path(), f, 0.0);  // an honest EKF: its priors enter
   Result honest;
