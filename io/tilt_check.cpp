@@ -24,6 +24,9 @@ json tilt_check_json(const TiltCheck& c) {
               {"run_windows", c.run_windows},
               {"run_chi2", c.run_chi2},
               {"run_threshold_chi2", c.run_threshold_chi2},
+              {"shared_fits", c.shared_fits},
+              {"shared_offset_deg", c.shared_offset_deg},
+              {"shared_sigma_deg", c.shared_sigma_deg},
               {"priors", int(c.keyframes.size())},
               {"passed", c.count("pass")},
               {"inflated", c.count("inflated")},
@@ -55,6 +58,11 @@ TiltCheck read_tilt_check(const fs::path& file) {
     c.run_windows = json_int(doc, "run_windows", file, "tilt check", 0);
     c.run_chi2 = doc.at("run_chi2").get<double>();
     c.run_threshold_chi2 = doc.at("run_threshold_chi2").get<double>();
+    c.shared_fits = json_int(doc, "shared_fits", file, "tilt check", 0);
+    c.shared_offset_deg = doc.at("shared_offset_deg").get<double>();
+    c.shared_sigma_deg = doc.at("shared_sigma_deg").get<double>();
+    if (!(c.shared_sigma_deg >= 0.0 && std::isfinite(c.shared_sigma_deg)))
+      throw InputError(file, "shared_sigma_deg must be a number >= 0");
     for (const json& k : doc.at("keyframes")) {
       TiltVerdict v;
       v.keyframe = json_int(k, "id", file, "tilt verdict", 0);
@@ -85,7 +93,8 @@ std::vector<pose_graph::TiltObservation> apply_tilt_check(const std::vector<pose
   for (pose_graph::TiltObservation o : priors) {
     const auto it = by_kf.find(o.keyframe);
     if (it == by_kf.end() || it->second->verdict == "dropped") continue;
-    o.sigma_rad *= it->second->sigma_scale;
+    const double shared_rad = check.shared_sigma_deg * 3.14159265358979323846 / 180.0;
+    o.sigma_rad = std::hypot(o.sigma_rad * it->second->sigma_scale, shared_rad);
     out.push_back(o);
   }
   return out;

@@ -6,6 +6,7 @@
 //
 //   {"schema": "groundslam.tilt_check", "version": 1, "checked", "trusted",
 //    "threshold_chi2", "max_inflation", "run_windows", "run_chi2", "run_threshold_chi2",
+//    "shared_fits", "shared_offset_deg", "shared_sigma_deg",
 //    "priors", "passed", "inflated", "dropped",
 //    "keyframes": [{"id", "verdict": "pass|inflated|dropped", "sigma_scale",
 //                   "reason", "chi2_relative", "chi2_absolute", "level_fits"}]}
@@ -44,6 +45,12 @@ struct TiltCheck {
   int run_windows = 0;             // blocks with level-floor fits (0: no run test)
   double run_chi2 = -1.0;          // Σ d² at the claimed σ, -1 when not tested
   double run_threshold_chi2 = -1.0;  // χ²_{2·run_windows} at the check's probability, -1 when not tested
+  // The error the priors share: the angle between the EKF's up and the
+  // level floors' fitted normals averaged over the run (tilt_check.hpp), and
+  // the σ every prior gets added in quadrature for it.
+  int shared_fits = 0;              // level-floor fits averaged
+  double shared_offset_deg = 0.0;   // |mean residual| over them [deg]
+  double shared_sigma_deg = 0.0;    // added in quadrature to every prior's σ (0: none) [deg]
   std::vector<TiltVerdict> keyframes;  // one per key-frame with a prior, in key-frame order
   int count(const std::string& verdict) const;
 };
@@ -53,8 +60,8 @@ void write_tilt_check(const std::filesystem::path& file, const TiltCheck& check)
 TiltCheck read_tilt_check(const std::filesystem::path& file);  // InputError naming the file
 
 // The priors the verdict lets in: passed ones as they are, inflated ones
-// with σ × sigma_scale; dropped ones and key-frames without a verdict are
-// left out.
+// with σ × sigma_scale, both with shared_sigma_deg added in quadrature;
+// dropped ones and key-frames without a verdict are left out.
 std::vector<pose_graph::TiltObservation> apply_tilt_check(const std::vector<pose_graph::TiltObservation>& priors,
                                                           const TiltCheck& check);
 

@@ -483,6 +483,8 @@ json tilt_check_summary(const io::TiltCheck& c) {
           {"dropped_relative", count("dropped", "relative")},
           {"dropped_absolute", count("dropped", "absolute")},
           {"dropped_not_trusted", count("dropped", "not trusted")},
+          {"shared_offset_deg", c.shared_offset_deg},
+          {"shared_sigma_deg", c.shared_sigma_deg},
           {"run_windows", c.run_windows},
           {"run_chi2", c.run_chi2},
           {"run_threshold_chi2", c.run_threshold_chi2},
@@ -533,6 +535,11 @@ Association run(const AssociateConfig& config, StageContext& ctx) {
       ctx.qa.warn(strf("the deskew EKF's tilt disagrees with the LiDAR (%d of %zu priors failed the check): every "
                        "tilt prior dropped, the graph is the paper's",
                        q["dropped_relative"].get<int>() + q["dropped_absolute"].get<int>(), check.keyframes.size()));
+    } else if (check.trusted && check.shared_sigma_deg > 0) {
+      ctx.qa.warn(strf("the deskew EKF's up is %.2f deg off the level floors' over the run (%d fits), more than "
+                       "associate.tilt_sigma_deg %.2f: an error the priors share; every prior's sigma gets %.2f deg "
+                       "added in quadrature",
+                       check.shared_offset_deg, check.shared_fits, config.tilt_sigma_deg, check.shared_sigma_deg));
     }
   }
   const fs::path check_file = ctx.out / "tilt_check.json";

@@ -76,6 +76,7 @@ struct AssociateConfig {
   double tilt_check_max_inflation = 2.0;      // a prior whose σ must grow more than this to pass is dropped: a σ off by more is not repaired by scaling
   double tilt_check_floor_sigma_deg = 0.2;    // a level floor's fitted normal beyond its Σ_Π, common to a window (flatness, fit bias; garage: 0.19° per axis observed, 0.12° claimed) [deg]
   double tilt_check_max_dropped_share = 0.5;  // more of the priors dropped than this: the EKF is not trusted, every prior dropped (the paper's graph)
+  bool tilt_check_shared_offset = true;       // every prior's σ covers the EKF's offset from the level floors averaged over the run (an error the priors share, tilt_check.hpp)
   template <class V>
   void visit(V& v) {
     v("probability", probability, "chi-square test probability (3 dof) for the same plane");
@@ -115,6 +116,9 @@ struct AssociateConfig {
       "a level floor's fitted normal error beyond its covariance, common to a window (flatness, fit bias) [deg]");
     v("tilt_check_max_dropped_share", tilt_check_max_dropped_share,
       "more of the priors dropped than this share: the EKF is not trusted and every prior is dropped (the paper's graph)");
+    v("tilt_check_shared_offset", tilt_check_shared_offset,
+      "every prior's sigma covers the EKF's offset from the level floors averaged over the run (an error the priors share); "
+      "false: the priors' own sigma only");
   }
   void validate() const;  // ConfigError when a value is out of range
 };

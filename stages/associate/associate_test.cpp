@@ -474,6 +474,37 @@ TEST(TiltCheck, TheRunsTestIsTakenAtItsOwnProbability) {
   EXPECT_TRUE(found) << "no offset between the run test's 0.99 and 0.999 quantiles";
 }
 
+// A trusted EKF whose error the key-frames share: a 0.35° roll offset
+// under a claimed 0.4° passes every window and the run's test, and the
+// offset from the level floors averaged over the run (0.35°, beyond
+// tilt_sigma_deg's 0.1°) is added to every prior's σ in quadrature. An
+// honest stream gets nothing added; the layer off adds nothing either.
+TEST(TiltCheck, AnOffsetThePriorsShareWidensEveryPrior) {
+  const Profile level{[](double) { return 0.0; }, [](double) { return 0.0; }};
+  const Chain c = make_chain(level, 0, 60, 1.0, 6);
+  const AssociateConfig config;
+  const auto fits = level_fits(associate(c.kfs, c.obs, kUp, config), config);
+  const auto priors = ekf_priors(c, 0.35, kNoPitchError, 0.4);
+  const io::TiltCheck check = check_tilts(c.kfs, priors, fits, config);
+  EXPECT_TRUE(check.trusted);
+  EXPECT_EQ(check.count("pass"), int(priors.size()));
+  EXPECT_GT(check.shared_fits, int(priors.size()) / 2);
+  EXPECT_NEAR(check.shared_offset_deg, 0.35, 0.05);
+  const double expected = std::sqrt(check.shared_offset_deg * check.shared_offset_deg - 0.1 * 0.1);
+  EXPECT_NEAR(check.shared_sigma_deg, expected, 1e-9);
+  const auto widened = io::apply_tilt_check(priors, check);
+  ASSERT_EQ(widened.size(), priors.size());
+  for (size_t k = 0; k < priors.size(); ++k)
+    EXPECT_NEAR(widened[k].sigma_rad, std::hypot(priors[k].sigma_rad, expected * kDeg), 1e-12);
+
+  const io::TiltCheck honest = check_tilts(c.kfs, ekf_priors(c, 0.0, kNoPitchError, 0.4), fits, config);
+  EXPECT_LT(honest.shared_offset_deg, 0.1);
+  EXPECT_EQ(honest.shared_sigma_deg, 0.0);
+  AssociateConfig off = config;
+  off.tilt_check_shared_offset = false;
+  EXPECT_EQ(check_tilts(c.kfs, priors, fits, off).shared_sigma_deg, 0.0);
+}
+
 // A pitch that drifts by 2° over 10 key-frames on a ramp (after 10 m of
 // level floor), where no level floor is near: the relative test against the
 // odometry drops it there; before and after the drift the priors pass.

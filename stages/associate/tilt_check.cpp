@@ -74,6 +74,28 @@ double chi2_quantile_even(int m, double p) {
   return hi;
 }
 
+// The priors' shared error (tilt_check.hpp): the residual n − up of every
+// level-floor fit with a prior, in its key-frame's tangent axes (roll- and
+// pitch-like whatever the yaw), averaged over the run.
+void shared_offset(const std::vector<LevelFit>& fits, const std::map<int, const pose_graph::TiltObservation*>& prior,
+                   double tilt_sigma_deg, io::TiltCheck* out) {
+  Eigen::Vector2d sum = Eigen::Vector2d::Zero();
+  int n = 0;
+  for (const LevelFit& f : fits) {
+    const auto it = prior.find(f.keyframe);
+    if (it == prior.end()) continue;
+    const Eigen::Vector3d& up = it->second->up_kf;
+    const Eigen::Vector3d n_up = f.normal_kf.dot(up) < 0 ? Eigen::Vector3d(-f.normal_kf) : f.normal_kf;
+    sum += tangent_basis(up).transpose() * (n_up - up);
+    ++n;
+  }
+  out->shared_fits = n;
+  if (n == 0) return;
+  out->shared_offset_deg = (sum / double(n)).norm() / kDeg;
+  const double excess = out->shared_offset_deg * out->shared_offset_deg - tilt_sigma_deg * tilt_sigma_deg;
+  out->shared_sigma_deg = excess > 0 ? std::sqrt(excess) : 0.0;
+}
+
 }  // namespace
 
 std::vector<LevelFit> level_fits(const Association& a, const AssociateConfig& config) {
@@ -214,6 +236,7 @@ io::TiltCheck check_tilts(const io::Keyframes& kfs, const std::vector<pose_graph
   const double share = tested > 0 ? double(tested_dropped) / tested
                                   : out.keyframes.empty() ? 0.0
                                                           : double(out.count("dropped")) / double(out.keyframes.size());
+  if (config.tilt_check_shared_offset) shared_offset(fits, prior, config.tilt_sigma_deg, &out);
   if (run_failed || share > config.tilt_check_max_dropped_share) {
     out.trusted = false;
     for (io::TiltVerdict& v : out.keyframes)

@@ -41,8 +41,22 @@
 // (measured: small16-moving-consumer's priors at 2× σ still cost Ground-Odom
 // 0.021 → 0.078 m). Not trusted either when more than max_dropped_share of
 // the priors are dropped (of those the level floors tested, when any were).
-// Not trusted: every prior is dropped, and the graph is the paper's eq. (19)
-// graph.
+// Not trusted: every prior is dropped, and the graph is the paper's graph.
+//
+// The error the priors share (tilt_check_shared_offset). A trusted EKF's
+// error can still be one the key-frames share: the graph takes N priors as
+// independent, so a common error of σ enters as if it were σ/√N. The
+// residual r = n_j − up_j averaged over every level-floor fit of the run
+// measures it (the fits' own noise, 0.2–0.5° per fit, averages down; their
+// common bias from the sensor's errors does not, so it is an upper bound):
+//   offset = |mean_j r_j|,  shared σ = √max(0, offset² − tilt_sigma_deg²),
+// added in quadrature to every prior's σ (tilt_sigma_deg already covers an
+// offset up to its size). demo32-consumer-offset (a consumer IMU whose
+// clock is 20 ms off): the EKF is 0.22° off per axis while it claims 0.16°
+// and passes every test; offset 0.31°, shared σ 0.29°: Ground-Odom 0.061 →
+// 0.027 m, Ground-SLAM 0.044 → 0.023 (its odometry 0.040). The other IMU
+// cases of the matrix that pass the test: offsets 0.03–0.15° (the fits'
+// bias included), shared σ 0–0.11°, their figures within 0.006 m / 0.006°.
 #pragma once
 
 #include <Eigen/Core>
