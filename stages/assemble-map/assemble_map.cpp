@@ -150,6 +150,8 @@ void floor_quality(const AssembleMapConfig& config, int floor, const FloorInfo& 
   q["plane_from"] = fi.plane.at("from");
   q["ground_points"] = t.points;
   q["ground_thickness_m"] = t.rms_m;
+  q["ground_surface_thickness_m"] = t.surface_rms_m;
+  q["ground_clutter_share"] = t.clutter_share;
   q["ground_normal"] = {t.normal.x(), t.normal.y(), t.normal.z()};
   q["ground_offset_m"] = t.offset_m;
   q["ground_bowl_m"] = number(bowl.bowl_m);
@@ -163,7 +165,8 @@ void floor_quality(const AssembleMapConfig& config, int floor, const FloorInfo& 
                                          config.raster_max_cells);
   residual["floor"] = floor;
   q["rasters"].push_back(residual);
-  log::info(strf("floor %d: %zu voxels, ground thickness %.3f m, bowl %.3f m", floor, pts.size(), t.rms_m, bowl.bowl_m));
+  log::info(strf("floor %d: %zu voxels, ground thickness %.3f m (surface %.3f m, %.1f %% clutter), bowl %.3f m", floor,
+                 pts.size(), t.rms_m, t.surface_rms_m, 100.0 * t.clutter_share, bowl.bowl_m));
 }
 
 void write_cloud(const fs::path& file, const std::vector<Eigen::Vector3d>& pts) {

@@ -25,29 +25,27 @@ Thickness ground_thickness(const std::vector<Eigen::Vector3d>& points, const Eig
   return plane_thickness(ground_points(points, n, d, band_m, voxel_m), n, d);
 }
 
-Thickness plane_thickness(const std::vector<Eigen::Vector3d>& g, const Eigen::Vector3d& n, double d) {
-  Thickness t;
-  t.points = int(g.size());
-  t.normal = n;
-  t.offset_m = d;
-  if (g.size() < 3) return t;
-  Eigen::Vector3d mean = Eigen::Vector3d::Zero();
-  for (const auto& p : g) mean += p;
-  mean /= double(g.size());
-  Eigen::Matrix3d C = Eigen::Matrix3d::Zero();
-  for (const auto& p : g) C += (p - mean) * (p - mean).transpose();
-  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es(C);
-  Eigen::Vector3d nf = es.eigenvectors().col(0);
-  if (nf.dot(n) < 0) nf = -nf;
-  double s2 = 0;
-  for (const auto& p : g) s2 += std::pow(nf.dot(p - mean), 2);
-  t.rms_m = std::sqrt(s2 / double(g.size()));
-  t.normal = nf;
-  t.offset_m = nf.dot(mean);
-  return t;
-}
-
 namespace {
+struct PcaPlane {
+  Eigen::Vector3d normal, mean;
+  double rms_m = 0.0;
+};
+// The least-squares plane of g (oriented along n) and its RMS residual.
+PcaPlane pca_plane(const std::vector<Eigen::Vector3d>& g, const Eigen::Vector3d& n) {
+  PcaPlane out;
+  out.mean = Eigen::Vector3d::Zero();
+  for (const auto& p : g) out.mean += p;
+  out.mean /= double(g.size());
+  Eigen::Matrix3d C = Eigen::Matrix3d::Zero();
+  for (const auto& p : g) C += (p - out.mean) * (p - out.mean).transpose();
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es(C);
+  out.normal = es.eigenvectors().col(0);
+  if (out.normal.dot(n) < 0) out.normal = -out.normal;
+  double s2 = 0;
+  for (const auto& p : g) s2 += std::pow(out.normal.dot(p - out.mean), 2);
+  out.rms_m = std::sqrt(s2 / double(g.size()));
+  return out;
+}
 double median(std::vector<double> v) {
   if (v.empty()) return std::numeric_limits<double>::quiet_NaN();
   const size_t m = v.size() / 2;
@@ -55,6 +53,35 @@ double median(std::vector<double> v) {
   if (v.size() % 2) return v[m];
   return 0.5 * (v[m] + *std::max_element(v.begin(), v.begin() + long(m)));
 }
+}  // namespace
+
+Thickness plane_thickness(const std::vector<Eigen::Vector3d>& g, const Eigen::Vector3d& n, double d) {
+  Thickness t;
+  t.points = int(g.size());
+  t.normal = n;
+  t.offset_m = d;
+  if (g.size() < 3) return t;
+  const PcaPlane all = pca_plane(g, n);
+  t.rms_m = all.rms_m;
+  t.normal = all.normal;
+  t.offset_m = all.normal.dot(all.mean);
+  // The surface: within 3 robust σ of the median residual (1.4826·MAD is σ
+  // for a Gaussian surface; what stands on the floor is not Gaussian).
+  std::vector<double> r(g.size());
+  for (size_t i = 0; i < g.size(); ++i) r[i] = all.normal.dot(g[i] - all.mean);
+  const double med = median(r);
+  std::vector<double> dev(r.size());
+  for (size_t i = 0; i < r.size(); ++i) dev[i] = std::abs(r[i] - med);
+  const double cut = 3.0 * 1.4826 * median(dev);
+  std::vector<Eigen::Vector3d> surface;
+  for (size_t i = 0; i < g.size(); ++i)
+    if (std::abs(r[i] - med) <= cut) surface.push_back(g[i]);
+  t.clutter_share = 1.0 - double(surface.size()) / double(g.size());
+  t.surface_rms_m = surface.size() >= 3 ? pca_plane(surface, n).rms_m : all.rms_m;
+  return t;
+}
+
+namespace {
 // 2-D points bucketed by cells of the radius: whether any is within it of q
 // looks at the 3 × 3 cells around q's.
 class PathGrid {

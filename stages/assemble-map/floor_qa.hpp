@@ -14,11 +14,18 @@ struct Thickness {
   double rms_m = 0.0;             // RMS distance to their plane
   Eigen::Vector3d normal = Eigen::Vector3d::UnitZ();  // fitted, oriented up
   double offset_m = 0.0;          // nᵀ p of the fitted plane
+  // The floor's surface without what stands on it or shows through it
+  // within the band (wheel stops, kerbs, the feet of walls, a ramp below):
+  // the plane refitted to the points within 3 robust σ (1.4826·MAD) of the
+  // first fit, their RMS to it, and the share of the points left out.
+  double surface_rms_m = 0.0;
+  double clutter_share = 0.0;
 };
 // Ground points: within band_m of the plane (n, d); voxel-centroid filtered.
 std::vector<Eigen::Vector3d> ground_points(const std::vector<Eigen::Vector3d>& points, const Eigen::Vector3d& n,
                                            double d, double band_m, double voxel_m);
-// Their least-squares plane (PCA) and the RMS distance to it; (n, d) orients it.
+// Their least-squares plane (PCA) and the RMS distance to it; (n, d) orients
+// it. Then the surface's: the same within 3 robust σ of that plane.
 Thickness plane_thickness(const std::vector<Eigen::Vector3d>& ground, const Eigen::Vector3d& n, double d);
 // ground_points, then plane_thickness.
 Thickness ground_thickness(const std::vector<Eigen::Vector3d>& points, const Eigen::Vector3d& n, double d,
