@@ -1,5 +1,6 @@
 # groundslam-report: the HTML QA page of a work dir.
-add_library(groundslam_report STATIC svg.cpp report.cpp verdict.cpp floors.cpp)
+add_library(groundslam_report STATIC svg.cpp html.cpp load.cpp sections.cpp map_sections.cpp report.cpp verdict.cpp
+            floors.cpp)
 target_link_libraries(groundslam_report PUBLIC groundslam_io)
 groundslam_warnings(groundslam_report)
 
