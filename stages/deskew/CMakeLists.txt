@@ -1,5 +1,5 @@
 # groundslam-deskew: IMU + wheel EKF motion for scan compensation (paper §IV-A).
-add_library(groundslam_deskew STATIC ekf.cpp deskew.cpp)
+add_library(groundslam_deskew STATIC ekf.cpp estimate_motion.cpp deskew.cpp)
 target_link_libraries(groundslam_deskew PUBLIC groundslam_io)
 groundslam_warnings(groundslam_deskew)
 
