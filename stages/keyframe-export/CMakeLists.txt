@@ -1,5 +1,5 @@
 # groundslam-keyframe-export: key-frames and local maps by replaying the odometry's sliding map.
-add_library(groundslam_keyframe_export STATIC keyframe_export.cpp)
+add_library(groundslam_keyframe_export STATIC keyframe_export.cpp replay_settings.cpp replay.cpp)
 target_link_libraries(groundslam_keyframe_export PUBLIC groundslam_io)
 groundslam_warnings(groundslam_keyframe_export)
 

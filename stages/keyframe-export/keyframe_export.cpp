@@ -1,19 +1,14 @@
+// keyframe-export's stage: key-frame selection, the covariance along the
+// chain, edges.json, the inputs' checks and run(), which replays the sliding
+// map over the scans and writes keyframes.json and the local maps. The
+// replay's settings: replay_settings.cpp; its worker threads: replay.hpp.
 #include "stages/keyframe-export/keyframe_export.hpp"
 
 #include <omp.h>
 
 #include <Eigen/Cholesky>
 #include <algorithm>
-#include <chrono>
-#include <ctime>
 #include <cmath>
-#include <condition_variable>
-#include <deque>
-#include <functional>
-#include <map>
-#include <mutex>
-#include <optional>
-#include <thread>
 
 #include "io/json_artifact.hpp"
 #include "io/local_map.hpp"
@@ -24,6 +19,7 @@
 #include "pipeline/config.hpp"
 #include "pipeline/errors.hpp"
 #include "pipeline/log.hpp"
+#include "stages/keyframe-export/replay.hpp"
 
 namespace gs::keyframe_export {
 namespace fs = std::filesystem;
@@ -121,135 +117,6 @@ void write_odometry_edges(const fs::path& file, const std::vector<OdometryEdge>&
   io::write_artifact(file, doc, "groundslam.odometry_edges", 1);
 }
 
-// ---------------------------------------------------------------------------
-// The replay's settings.
-
-namespace {
-
-// The first map below `node` (itself included, depth-first, at most `depth`
-// levels down) that holds `key`, with its dotted path; a non-map node when
-// there is none (test with IsMap(): a default node converts to true).
-YAML::Node find_map_with(const YAML::Node& node, const std::string& key, int depth, std::string* path) {
-  if (!node.IsMap()) return YAML::Node();
-  if (node[key]) return node;
-  if (depth == 0) return YAML::Node();
-  for (const auto& kv : node) {
-    std::string sub;
-    YAML::Node found = find_map_with(kv.second, key, depth - 1, &sub);
-    if (found.IsMap()) {
-      *path = kv.first.as<std::string>() + (sub.empty() ? "" : "." + sub);
-      return found;
-    }
-  }
-  return YAML::Node();
-}
-
-// Collects the keys of a visitable struct that are present in a YAML map.
-struct PresentKeys {
-  const YAML::Node& node;
-  std::vector<std::string> keys;
-  template <class T>
-  void operator()(const char* key, T&, const char*) {
-    if (node[key]) keys.push_back(key);
-  }
-  void choice(const char* key, std::string& v, std::initializer_list<const char*>, const char* c) {
-    (*this)(key, v, c);
-  }
-  template <class S>
-  void section(const char*, S&, const char*) {}
-};
-
-// A scalar double at node[key], recorded in *taken as "odometry.<prefix><key>".
-bool take_double(const YAML::Node& node, const std::string& key, const std::string& prefix,
-                 const fs::path& file, double* value, std::vector<std::string>* taken) {
-  if (!node.IsMap() || !node[key]) return false;
-  try {
-    *value = node[key].as<double>();
-  } catch (const YAML::Exception&) {
-    throw InputError(file, "odometry." + prefix + key + " is not a number");
-  }
-  taken->push_back("odometry." + prefix + key);
-  return true;
-}
-
-// The vertical-angle correction of the odometry: a number-valued key with
-// "vertical" in its name, ending in _deg, anywhere in the section.
-bool find_vertical_correction(const YAML::Node& node, const std::string& prefix, const fs::path& file,
-                              double* value, std::vector<std::string>* taken) {
-  if (!node.IsMap()) return false;
-  for (const auto& kv : node) {
-    const std::string k = kv.first.as<std::string>();
-    if (kv.second.IsScalar() && k.find("vertical") != std::string::npos && k.size() > 4 &&
-        k.compare(k.size() - 4, 4, "_deg") == 0)
-      return take_double(node, k, prefix, file, value, taken);
-    if (kv.second.IsMap() && find_vertical_correction(kv.second, prefix + k + ".", file, value, taken)) return true;
-  }
-  return false;
-}
-
-}  // namespace
-
-ReplaySettings replay_settings(const KeyframeExportConfig& config, const fs::path& odometry_config,
-                               const io::LidarModel& lidar) {
-  ReplaySettings s;
-  s.sliding_map = config.sliding_map;
-  s.vertical_correction_deg = config.vertical_angle_correction_deg;
-  s.min_range_m = config.min_range_m;
-  s.max_range_m = config.max_range_m;
-  // Noise: the session's sensor model, else PointNoise's defaults; the config's when set.
-  if (lidar.range_noise_m > 0) s.noise.range_sigma_m = lidar.range_noise_m;
-  if (lidar.angle_noise_deg > 0) s.noise.angle_sigma_rad = lidar.angle_noise_deg * kDeg;
-  if (config.range_sigma_m > 0) s.noise.range_sigma_m = config.range_sigma_m;
-  if (config.angle_sigma_deg > 0) s.noise.angle_sigma_rad = config.angle_sigma_deg * kDeg;
-  s.source = "keyframe-export config";
-  if (config.replay_settings != "odometry" || !fs::exists(odometry_config)) return s;
-
-  YAML::Node odo;
-  try {
-    odo = config::read_section(odometry_config, "odometry");
-  } catch (const ConfigError& e) {
-    throw InputError(odometry_config, std::string("the odometry's effective config: ") + e.what());
-  }
-  s.source = "odometry/config.yaml";
-  if (!odo || !odo.IsMap()) return s;
-
-  // The sliding map: the sub-map holding SlidingMapConfig's keys (read
-  // leniently: the keys it has override, others stay as configured here).
-  std::string map_path;
-  const YAML::Node map_node = find_map_with(odo, "max_points_per_voxel", 2, &map_path);
-  if (map_node.IsMap()) {
-    const std::string prefix = "odometry" + (map_path.empty() ? "" : "." + map_path);
-    try {
-      config::Reader reader(map_node, prefix, odometry_config.string());
-      s.sliding_map.visit(reader);  // no finish(): the odometry's other keys are its own
-    } catch (const ConfigError& e) {
-      throw InputError(odometry_config, e.what());
-    }
-    s.sliding_map.refresh_positions = config.sliding_map.refresh_positions;  // the replay's own (see the header)
-    s.sliding_map.refresh_sigma_ratio = config.sliding_map.refresh_sigma_ratio;
-    PresentKeys present{map_node, {}};
-    s.sliding_map.visit(present);
-    for (const std::string& k : present.keys)
-      if (k != "refresh_positions" && k != "refresh_sigma_ratio") s.from_odometry.push_back(prefix + "." + k);
-  }
-  find_vertical_correction(odo, "", odometry_config, &s.vertical_correction_deg, &s.from_odometry);
-  // Range limits of the scans fed to the map, at the section's top level.
-  take_double(odo, "min_range_m", "", odometry_config, &s.min_range_m, &s.from_odometry);
-  take_double(odo, "max_range_m", "", odometry_config, &s.max_range_m, &s.from_odometry);
-  // Point noise, when the odometry configures it (PointNoise's names or the session's).
-  std::string noise_path;
-  const YAML::Node noise_node = find_map_with(odo, "range_sigma_m", 2, &noise_path);
-  const std::string np = noise_path.empty() ? "" : noise_path + ".";
-  if (noise_node.IsMap()) {
-    take_double(noise_node, "range_sigma_m", np, odometry_config, &s.noise.range_sigma_m, &s.from_odometry);
-    double deg = 0;
-    if (take_double(noise_node, "angle_sigma_deg", np, odometry_config, &deg, &s.from_odometry))
-      s.noise.angle_sigma_rad = deg * kDeg;
-    take_double(noise_node, "angle_sigma_rad", np, odometry_config, &s.noise.angle_sigma_rad, &s.from_odometry);
-  }
-  return s;
-}
-
 namespace {
 
 // Every input checked before anything is written.
@@ -291,37 +158,6 @@ Inputs read_inputs(const io::Session& session, const fs::path& traj_file, const 
   return in;
 }
 
-// Scan points as the map takes them: in range, in double.
-std::vector<Eigen::Vector3d> scan_points(const PointCloud& cloud, const ReplaySettings& s) {
-  std::vector<Eigen::Vector3d> points;
-  points.reserve(cloud.size());
-  const double min2 = s.min_range_m * s.min_range_m, max2 = s.max_range_m * s.max_range_m;
-  for (const Eigen::Vector3f& p : cloud.xyz) {
-    const double r2 = double(p.squaredNorm());
-    if (r2 < min2 || (s.max_range_m > 0 && r2 > max2)) continue;
-    points.push_back(p.cast<double>());
-  }
-  return points;
-}
-
-using Clock = std::chrono::steady_clock;
-double seconds(Clock::time_point a, Clock::time_point b) { return std::chrono::duration<double>(b - a).count(); }
-// CPU time of the calling thread [s].
-double thread_cpu_s() {
-  timespec t{};
-  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
-  return double(t.tv_sec) + 1e-9 * double(t.tv_nsec);
-}
-
-// Where the replay's time went [s]: the main thread's share (waiting for a
-// prepared scan, moving, maintaining, copying key-frame maps out, waiting for
-// the writer) and the workers' busy time (summed over the workers).
-struct ReplayTiming {
-  double wall_s = 0, wait_read_s = 0, move_s = 0, maintain_s = 0, copy_s = 0, wait_write_s = 0;
-  double main_cpu_s = 0;  // the main thread's CPU time: the critical path on an idle machine
-  double read_s = 0, prepare_s = 0, write_s = 0;
-};
-
 // OpenMP regions of the calling thread, and the pool's loops
 // (pipeline/parallel.hpp) of every thread, run serially while it lives:
 // the replay's own threads are the parallelism.
@@ -335,209 +171,6 @@ struct SerialLoops {
     omp_set_num_threads(omp_threads);
     parallel::set_threads(pool_threads);
   }
-};
-
-// A scan as maintain() takes it.
-struct PreparedScan {
-  std::vector<Eigen::Vector3d> points;       // downsampled at scan_voxel_m, in range
-  std::vector<Eigen::Matrix3d> covariances;  // their sensor covariances
-  std::string error;                         // the reading's failure, if any
-};
-
-// Scans read (decompressed, compensated), range-filtered, downsampled and
-// given their sensor covariances (SlidingMap::prepare_scan, thread-safe) by
-// `workers` threads, at most `window` ahead of the one next() hands out, in
-// scan order; next() prepares the scan itself when no worker has taken it
-// yet (so the caller never idles, and 0 workers is the serial replay). The
-// points are those maintain(scan, noise) would prepare.
-class ScanPrefetch {
- public:
-  ScanPrefetch(const io::ScanReader& reader, const SlidingMapConfig& map_config, const ReplaySettings& settings,
-               int workers, size_t window)
-      : reader_(reader), preparer_(map_config), settings_(settings), window_(std::max<size_t>(window, 1)),
-        slots_(window_) {
-    for (int w = 0; w < workers; ++w) threads_.emplace_back([this] { work(); });
-  }
-  ~ScanPrefetch() {
-    {
-      const std::lock_guard<std::mutex> lock(mutex_);
-      stop_ = true;
-    }
-    changed_.notify_all();
-    for (std::thread& t : threads_) t.join();
-  }
-  // The next scan in order; InputError when it could not be read.
-  PreparedScan next() {
-    std::unique_lock<std::mutex> lock(mutex_);
-    std::optional<PreparedScan>& slot = slots_[taken_ % window_];
-    if (claimed_ == taken_) {  // no worker has it: the caller prepares it rather than wait
-      ++claimed_;
-      lock.unlock();
-      prepare(taken_);
-      lock.lock();
-    }
-    changed_.wait(lock, [&] { return slot.has_value(); });
-    PreparedScan scan = std::move(*slot);
-    slot.reset();
-    ++taken_;
-    lock.unlock();
-    changed_.notify_all();
-    if (!scan.error.empty()) throw InputError(scan.error);
-    return scan;
-  }
-  // Summed over the workers [s]: reading (decoding, compensation, range
-  // filter), and downsampling with the sensor covariances.
-  double read_s() const { return read_s_; }
-  double prepare_s() const { return prepare_s_; }
-
- private:
-  void work() {
-    omp_set_num_threads(1);  // the threads are the parallelism (as in the old reading loop, whose regions nested)
-    for (;;) {
-      size_t k;
-      {
-        std::unique_lock<std::mutex> lock(mutex_);
-        changed_.wait(lock, [&] { return stop_ || claimed_ >= reader_.size() || claimed_ < taken_ + window_; });
-        if (stop_ || claimed_ >= reader_.size()) return;
-        k = claimed_++;
-      }
-      prepare(k);
-    }
-  }
-  // Prepares scan k into its slot.
-  void prepare(size_t k) {
-    const auto t0 = Clock::now();
-    auto t1 = t0;
-    PreparedScan scan;
-    try {
-      const std::vector<Eigen::Vector3d> in_range = scan_points(reader_.read(k), settings_);
-      t1 = Clock::now();
-      preparer_.prepare_scan(in_range, settings_.noise, scan.points, scan.covariances);
-    } catch (const std::exception& e) {
-      scan.error = e.what();
-    }
-    const auto t2 = Clock::now();
-    {
-      const std::lock_guard<std::mutex> lock(mutex_);
-      slots_[k % window_] = std::move(scan);
-      read_s_ += seconds(t0, t1);
-      prepare_s_ += seconds(t1, t2);
-    }
-    changed_.notify_all();
-  }
-  const io::ScanReader& reader_;
-  const SlidingMap preparer_;  // its config only: prepare_scan
-  const ReplaySettings& settings_;
-  const size_t window_;
-  std::mutex mutex_;
-  std::condition_variable changed_;
-  std::vector<std::optional<PreparedScan>> slots_;  // scan k in slot k % window
-  size_t claimed_ = 0, taken_ = 0;
-  bool stop_ = false;
-  double read_s_ = 0, prepare_s_ = 0;
-  std::vector<std::thread> threads_;
-};
-
-// Local maps written by a thread of their own (the flush to disk of each
-// file takes longer than the map's update on a loaded disk), a few queued at
-// most. A failed write is rethrown by the next push() or by finish().
-class LocalMapWriter {
- public:
-  LocalMapWriter(io::PcdEncoding encoding, io::LocalMapLayout layout)
-      : encoding_(encoding), layout_(layout), thread_([this] { work(); }) {}
-  ~LocalMapWriter() {
-    {
-      const std::lock_guard<std::mutex> lock(mutex_);
-      stop_ = true;
-      jobs_.clear();  // a failure is unwinding: what is not written stays unwritten
-    }
-    changed_.notify_all();
-    if (thread_.joinable()) thread_.join();
-  }
-  // Queues a copy of the map; returns the time it waited for room [s].
-  double push(const fs::path& file, const std::vector<Eigen::Vector3d>& points,
-              const std::vector<Eigen::Matrix3d>& covariances) {
-    const auto t0 = Clock::now();
-    std::unique_lock<std::mutex> lock(mutex_);
-    changed_.wait(lock, [&] { return jobs_.size() < kQueue || error_; });
-    if (error_) std::rethrow_exception(error_);
-    const double waited = seconds(t0, Clock::now());
-    // A spent job's buffers, when there is one: no fresh pages to fault in.
-    Job job;
-    if (!spent_.empty()) {
-      job = std::move(spent_.back());
-      spent_.pop_back();
-    }
-    lock.unlock();
-    job.file = file;
-    job.points.assign(points.begin(), points.end());
-    job.covariances.assign(covariances.begin(), covariances.end());
-    lock.lock();
-    jobs_.push_back(std::move(job));
-    lock.unlock();
-    changed_.notify_all();
-    return waited;
-  }
-  // Waits for every queued map to be written.
-  void finish() {
-    {
-      std::unique_lock<std::mutex> lock(mutex_);
-      changed_.wait(lock, [&] { return (jobs_.empty() && !busy_) || error_; });
-      stop_ = true;
-    }
-    changed_.notify_all();
-    thread_.join();
-    if (error_) std::rethrow_exception(error_);
-  }
-  double busy_s() const { return busy_s_; }  // after finish()
-
- private:
-  static constexpr size_t kQueue = 4;
-  struct Job {
-    fs::path file;
-    std::vector<Eigen::Vector3d> points;
-    std::vector<Eigen::Matrix3d> covariances;
-  };
-  void work() {
-    omp_set_num_threads(1);
-    for (;;) {
-      Job job;
-      {
-        std::unique_lock<std::mutex> lock(mutex_);
-        changed_.wait(lock, [&] { return stop_ || !jobs_.empty(); });
-        if (jobs_.empty()) return;  // stopped
-        job = std::move(jobs_.front());
-        jobs_.pop_front();
-        busy_ = true;
-      }
-      const auto t0 = Clock::now();
-      std::exception_ptr error;
-      try {
-        io::write_local_map(job.file, job.points, job.covariances, layout_, encoding_);
-      } catch (...) {
-        error = std::current_exception();
-      }
-      {
-        const std::lock_guard<std::mutex> lock(mutex_);
-        busy_ = false;
-        busy_s_ += seconds(t0, Clock::now());
-        spent_.push_back(std::move(job));
-        if (error && !error_) error_ = error;
-      }
-      changed_.notify_all();
-      if (error) return;
-    }
-  }
-  const io::PcdEncoding encoding_;
-  const io::LocalMapLayout layout_;
-  std::mutex mutex_;
-  std::condition_variable changed_;
-  std::deque<Job> jobs_;
-  std::vector<Job> spent_;  // written, their buffers kept for the next push()
-  bool busy_ = false, stop_ = false;
-  std::exception_ptr error_;
-  double busy_s_ = 0;
-  std::thread thread_;  // last: started once the rest is built
 };
 
 void remove_outputs(const fs::path& out) {
