@@ -9,6 +9,7 @@
 #include <algorithm>
 #include <cstring>
 #include <fstream>
+#include <limits>
 #include <map>
 #include <set>
 
@@ -49,6 +50,94 @@ std::vector<uint8_t> zstd_decompress(const uint8_t* data, size_t size, const std
   ZSTD_freeDStream(z);
   if (ret != 0) throw InputError(where, "zstd data ends inside a frame (truncated)");
   return out;
+}
+
+namespace {
+
+// "4096 bytes", "1.5 GiB": a size for a message.
+std::string size_text(uint64_t bytes) {
+  if (bytes < 1024) return strf("%llu bytes", (unsigned long long)bytes);
+  const char* units[] = {"KiB", "MiB", "GiB", "TiB"};
+  double v = double(bytes) / 1024.0;
+  int u = 0;
+  while (v >= 1024.0 && u < 3) v /= 1024.0, ++u;
+  return strf("%.1f %s", v, units[u]);
+}
+
+}  // namespace
+
+void decompress_zstd_file(const fs::path& file, const fs::path& out, uint64_t max_bytes) {
+  const fs::path dir = out.has_parent_path() ? out.parent_path() : fs::path(".");
+  constexpr uint64_t kUnknown = std::numeric_limits<uint64_t>::max();
+  // The free space of the temporary folder's file system; unknown (the cap
+  // alone bounds the output) when it cannot be told.
+  const auto available = [&]() {
+    std::error_code ec;
+    const fs::space_info s = fs::space(dir, ec);
+    return ec || s.available == static_cast<uintmax_t>(-1) ? kUnknown : uint64_t(s.available);
+  };
+  const uint64_t free_at_start = available();
+  // The bound of the whole output, from the free space measured when
+  // `written_then` bytes of it were on disk: the cap, or those bytes plus the
+  // free space less the margin, the smaller.
+  uint64_t free_bytes = free_at_start;
+  const auto bound = [&](uint64_t written_then) {
+    if (free_bytes == kUnknown) return max_bytes;
+    const uint64_t room = free_bytes > kTempSpaceMarginBytes ? free_bytes - kTempSpaceMarginBytes : 0;
+    return std::min(max_bytes, written_then + room);
+  };
+  const auto too_big = [&](uint64_t limit) {
+    return InputError(file, strf("zstd file decompresses to more than %s (the smaller of the cap, %s, and the free "
+                                 "space in the temporary folder less %s); free space in TMPDIR %s: %s (set TMPDIR "
+                                 "to a larger file system, or decompress the bag first)",
+                                 size_text(limit).c_str(), size_text(max_bytes).c_str(),
+                                 size_text(kTempSpaceMarginBytes).c_str(), dir.string().c_str(),
+                                 free_at_start == kUnknown ? "unknown" : size_text(free_at_start).c_str()));
+  };
+  std::ifstream in(file, std::ios::binary);
+  std::vector<char> src(ZSTD_DStreamInSize()), dst(ZSTD_DStreamOutSize());
+  in.read(src.data(), std::streamsize(src.size()));
+  size_t have = size_t(in.gcount());
+  // Before writing: the first frame's content size, when its header states it.
+  const unsigned long long stated = ZSTD_getFrameContentSize(src.data(), have);
+  if (stated != ZSTD_CONTENTSIZE_UNKNOWN && stated != ZSTD_CONTENTSIZE_ERROR && stated > bound(0))
+    throw too_big(bound(0));
+  std::ofstream o(out, std::ios::binary | std::ios::trunc);
+  try {
+    std::unique_ptr<ZSTD_DStream, size_t (*)(ZSTD_DStream*)> z(ZSTD_createDStream(), ZSTD_freeDStream);
+    constexpr uint64_t kRecheckBytes = uint64_t(64) << 20;  // the free space looked at again this often
+    uint64_t written = 0, checked_at = 0;
+    size_t ret = 0;
+    while (have > 0) {
+      ZSTD_inBuffer i{src.data(), have, 0};
+      bool full = false;  // a full output buffer may hold back more output
+      while (i.pos < i.size || full) {
+        ZSTD_outBuffer b{dst.data(), dst.size(), 0};
+        ret = ZSTD_decompressStream(z.get(), &b, &i);
+        if (ZSTD_isError(ret)) throw InputError(file, std::string("zstd file does not decompress: ") + ZSTD_getErrorName(ret));
+        if (written - checked_at >= kRecheckBytes) {  // others may be filling the file system too
+          free_bytes = available();
+          checked_at = written;
+        }
+        const uint64_t limit = bound(checked_at);
+        if (written + b.pos > limit) throw too_big(limit);
+        o.write(dst.data(), std::streamsize(b.pos));
+        if (!o) throw InputError(out, "cannot write the decompressed storage file");
+        written += b.pos;
+        full = b.pos == b.size;
+      }
+      in.read(src.data(), std::streamsize(src.size()));
+      have = size_t(in.gcount());
+    }
+    if (ret != 0) throw InputError(file, "zstd file ends inside a frame (truncated)");
+    o.close();
+    if (!o) throw InputError(out, "cannot write the decompressed storage file");
+  } catch (...) {
+    o.close();
+    std::error_code ec;
+    fs::remove(out, ec);  // no partial storage file left behind
+    throw;
+  }
 }
 
 namespace {
@@ -250,7 +339,8 @@ std::string storage_of(const fs::path& file) {
 
 class Ros2Bag : public BagSource {
  public:
-  explicit Ros2Bag(const fs::path& path) : path_(path) {
+  Ros2Bag(const fs::path& path, uint64_t max_decompressed_bytes)
+      : path_(path), max_decompressed_bytes_(max_decompressed_bytes) {
     const fs::path folder = fs::is_directory(path) ? path : path.filename() == "metadata.yaml" ? path.parent_path() : "";
     if (folder.empty()) {
       files_.push_back({path, storage_of(path)});
@@ -395,34 +485,19 @@ class Ros2Bag : public BagSource {
   }
 
   // A whole storage file compressed by rosbag2 (FILE mode), decompressed as
-  // a stream into the temporary folder for the lifetime of the source.
+  // a stream into the temporary folder for the lifetime of the source,
+  // bounded by max_decompressed_bytes_ and the free space there.
   fs::path decompress_file(const fs::path& file) {
     const fs::path out = fs::temp_directory_path() /
                          ("groundslam-" + std::to_string(::getpid()) + "-" + std::to_string(temporaries_.size()) + "-" +
                           file.stem().string());
     temporaries_.push_back(out);
-    std::ifstream in(file, std::ios::binary);
-    std::ofstream o(out, std::ios::binary | std::ios::trunc);
-    std::unique_ptr<ZSTD_DStream, size_t (*)(ZSTD_DStream*)> z(ZSTD_createDStream(), ZSTD_freeDStream);
-    std::vector<char> src(ZSTD_DStreamInSize()), dst(ZSTD_DStreamOutSize());
-    size_t ret = 0;
-    while (in.read(src.data(), std::streamsize(src.size())) || in.gcount() > 0) {
-      ZSTD_inBuffer i{src.data(), size_t(in.gcount()), 0};
-      bool full = false;  // a full output buffer may hold back more output
-      while (i.pos < i.size || full) {
-        ZSTD_outBuffer b{dst.data(), dst.size(), 0};
-        ret = ZSTD_decompressStream(z.get(), &b, &i);
-        if (ZSTD_isError(ret)) throw InputError(file, std::string("zstd file does not decompress: ") + ZSTD_getErrorName(ret));
-        o.write(dst.data(), std::streamsize(b.pos));
-        full = b.pos == b.size;
-      }
-    }
-    if (ret != 0) throw InputError(file, "zstd file ends inside a frame (truncated)");
-    if (!o) throw InputError(out, "cannot write the decompressed storage file");
+    decompress_zstd_file(file, out, max_decompressed_bytes_);
     return out;
   }
 
   fs::path path_;
+  uint64_t max_decompressed_bytes_;  // decompress_zstd_file's bound
   std::vector<StoragePath> files_;
   std::vector<std::unique_ptr<StorageFile>> open_;
   std::vector<fs::path> temporaries_;
@@ -441,6 +516,10 @@ bool is_ros2_bag(const fs::path& bag) {
          bag.extension() == ".db3";
 }
 
-std::unique_ptr<BagSource> open_ros2_bag(const fs::path& bag) { return std::make_unique<Ros2Bag>(bag); }
+std::unique_ptr<BagSource> open_ros2_bag(const fs::path& bag, uint64_t max_decompressed_file_bytes) {
+  return std::make_unique<Ros2Bag>(bag, max_decompressed_file_bytes);
+}
+
+std::unique_ptr<BagSource> open_ros2_bag(const fs::path& bag) { return open_ros2_bag(bag, kMaxDecompressedFileBytes); }
 
 }  // namespace gs::import::detail

@@ -2,6 +2,8 @@
 // (MCAP and sqlite3), single files, split bags, compressed chunks and
 // messages, big-endian CDR, tf_static; every kind of bad ROS 2 bag.
 #include <gtest/gtest.h>
+#include <unistd.h>
+#include <zstd.h>
 
 #include <cstring>
 #include <fstream>
@@ -13,6 +15,7 @@
 #include "stages/import/import.hpp"
 #include "stages/import/import_test_util.hpp"
 #include "stages/import/mcap.hpp"
+#include "stages/import/ros2_bag.hpp"
 #include "stages/import/ros2_fixture.hpp"
 
 namespace gs::import {
@@ -229,6 +232,97 @@ TEST(Ros2Import, FileCompressionMode) {
     expect_same_session(r, tmp / "imported");
     EXPECT_EQ(describe_bag(tmp / "compressed")["compression"], "zstd (rosbag2 file mode)");
   }
+}
+
+// A zstd file rewritten as a stream whose frame header does not state the
+// content size (as rosbag2's streaming compressor may write it).
+void recompress_without_content_size(const fs::path& file) {
+  std::string plain;
+  {
+    const fs::path tmp = file.string() + ".plain";
+    detail::decompress_zstd_file(file, tmp);
+    std::ifstream in(tmp, std::ios::binary);
+    plain.assign(std::istreambuf_iterator<char>(in), {});
+    fs::remove(tmp);
+  }
+  ZSTD_CCtx* c = ZSTD_createCCtx();
+  ZSTD_CCtx_setParameter(c, ZSTD_c_contentSizeFlag, 0);
+  std::string packed(ZSTD_compressBound(plain.size()), '\0');
+  ZSTD_outBuffer out{packed.data(), packed.size(), 0};
+  ZSTD_inBuffer in{plain.data(), plain.size(), 0};
+  while (ZSTD_compressStream2(c, &out, &in, ZSTD_e_end) != 0) {
+  }
+  ZSTD_freeCCtx(c);
+  packed.resize(out.pos);
+  ASSERT_EQ(ZSTD_getFrameContentSize(packed.data(), packed.size()), ZSTD_CONTENTSIZE_UNKNOWN);
+  std::ofstream(file, std::ios::binary | std::ios::trunc) << packed;
+}
+
+// The temporary files of this process's FILE-mode decompressions.
+std::vector<fs::path> own_temporaries() {
+  const std::string prefix = "groundslam-" + std::to_string(::getpid()) + "-";
+  std::vector<fs::path> found;
+  for (const auto& e : fs::directory_iterator(fs::temp_directory_path()))
+    if (e.path().filename().string().rfind(prefix, 0) == 0) found.push_back(e.path());
+  return found;
+}
+
+// rosbag2 FILE mode, bounded: a storage file that decompresses to more than
+// the bound (by default the smaller of 64 GiB and the temporary folder's
+// free space less 1 GiB; here half the file's size) is an InputError naming
+// the file (exit 3), and leaves no temporary file behind: refused before
+// writing when its zstd header states the size, and as the output grows
+// when it does not.
+TEST(BadRos2Bag, FileCompressionBeyondTheBoundIsRefused) {
+  for (const bool size_stated : {true, false}) {
+    SCOPED_TRACE(size_stated ? "content size stated" : "content size not stated");
+    TempDir tmp;
+    testing::Ros2WriteOptions o;
+    o.file_compression = true;
+    const auto files = write_bag(make_recording(tmp.path(), 6), tmp / "bomb", o);
+    if (!size_stated) recompress_without_content_size(files[0]);
+    detail::decompress_zstd_file(files[0], tmp / "plain.mcap");  // under the default bound: whole
+    const uint64_t plain_bytes = fs::file_size(tmp / "plain.mcap");
+    // More than two of zstd's output buffers: some output is written before the bound is met.
+    ASSERT_GT(plain_bytes, 2 * ZSTD_DStreamOutSize());
+    const uint64_t limit = plain_bytes / 2;
+
+    const auto bag = detail::open_ros2_bag(tmp / "bomb", limit);
+    try {
+      bag->topics();  // opens the storage file
+      ADD_FAILURE() << "a storage file beyond the bound was read";
+    } catch (const InputError& e) {
+      const std::string what = e.what();
+      EXPECT_NE(what.find(files[0].string()), std::string::npos) << what;
+      EXPECT_NE(what.find("decompresses to more than"), std::string::npos) << what;
+      EXPECT_NE(what.find("free space in TMPDIR"), std::string::npos) << what;
+    }
+    EXPECT_EQ(own_temporaries(), std::vector<fs::path>{});  // removed at once, not when the bag closes
+
+    EXPECT_THROW(detail::decompress_zstd_file(files[0], tmp / "partial.mcap", limit), InputError);
+    EXPECT_FALSE(fs::exists(tmp / "partial.mcap"));
+    // At the file's size, the bound lets it through.
+    detail::decompress_zstd_file(files[0], tmp / "exact.mcap", plain_bytes);
+    EXPECT_EQ(fs::file_size(tmp / "exact.mcap"), plain_bytes);
+  }
+}
+
+// The binary at the default bound: a FILE-mode storage file whose zstd
+// header states 1 PiB (a zstd bomb's claim) is refused before anything is
+// written, exit 3 naming the file.
+TEST(BadRos2Bag, ZstdBombIsExitThree) {
+  TempDir tmp;
+  testing::Ros2WriteOptions o;
+  o.file_compression = true;
+  const auto files = write_bag(make_recording(tmp.path()), tmp / "bomb", o);
+  // Magic, a single-segment frame header with an 8-byte content size, then one RLE block.
+  std::string frame = {'\x28', '\xb5', '\x2f', '\xfd', '\xe0'};
+  for (int i = 0; i < 8; ++i) frame += char(((uint64_t(1) << 50) >> (8 * i)) & 0xff);
+  const uint32_t block = 1u | (1u << 1) | (131072u << 3);  // the last block, RLE, 128 KiB
+  frame += {char(block & 0xff), char((block >> 8) & 0xff), char((block >> 16) & 0xff), 'x'};
+  ASSERT_EQ(ZSTD_getFrameContentSize(frame.data(), frame.size()), uint64_t(1) << 50);
+  std::ofstream(files[0], std::ios::binary | std::ios::trunc) << frame;
+  expect_bad_bag(run_import("--bag " + (tmp / "bomb").string(), tmp / "out"), files[0], "decompresses to more than");
 }
 
 // ----- the binary: bad ROS 2 bags ---------------------------------------------
