@@ -41,15 +41,17 @@ TEST(AssembleMap, ThicknessOfAFlatFloor) {
   EXPECT_LT(t.clutter_share, 0.01);
   EXPECT_NEAR(t.surface_rms_m, t.rms_m, 0.001);
 
-  // Wheel stops and kerbs within the band (3 % of the floor, 12 cm high)
-  // fatten the band's RMS, not the surface's.
+  // Wheel stops and kerbs within the band (a 0.3 m strip along the floor,
+  // 12 cm high) fatten the band's RMS, not the surface's. Their 600 voxel
+  // centroids are 1.5 % of the band's (the floor's noise straddles a voxel
+  // boundary: two centroids per column).
   std::vector<Eigen::Vector3d> cluttered = pts;
   for (double x = 0; x < 20; x += 0.03)
     for (double y = 0; y < 0.3; y += 0.03) cluttered.emplace_back(x, y, 0.62 + noise(rng));
   const Thickness c = ground_thickness(cluttered, Eigen::Vector3d::UnitZ(), 0.55, 0.2, 0.1);
   EXPECT_GT(c.rms_m, 0.015);
   EXPECT_LT(c.surface_rms_m, 0.01);
-  EXPECT_NEAR(c.clutter_share, 0.03, 0.01);
+  EXPECT_NEAR(c.clutter_share, 0.015, 0.005);
 
   // A bowl (the drift the paper's Fig. 1a shows) is thicker.
   std::vector<Eigen::Vector3d> bowl;
