@@ -239,7 +239,7 @@ associate:
   floor_merge_max_angle_deg: 2.0  # merged landmarks' normals within this [deg]
   level_with_tilt: true  # world heights and normals under the odometry levelled by the deskew EKF's gravity-referenced tilt (odometry edges + tilt priors solved, deskew mode imu); beyond the paper
   tilt_sigma_deg: 0.1  # added in quadrature to the EKF's own 1 sigma tilt, as optimize's [deg]
-  level_with_ground: true  # floors merged by heights under the key-frames solved with the landmarks' ground factors (each landmark its own plane) instead of under the odometry, whose height drifts; beyond the paper
+  level_with_ground: false  # floors merged by heights under the key-frames solved with the landmarks' ground factors (each landmark its own plane) instead of under the odometry, whose height drifts; beyond the paper
   tilt_rate_bias_sigma_deg_per_m: 0.05  # level_with_ground: the solve's prior on the odometry's roll/pitch rate bias, as optimize's (0: none) [deg/m]
   tilt_check: true  # every deskew tilt prior checked against the odometry's relative rotation and the level floors' fits before associate or optimize uses it (associate/tilt_check.json); false: unchecked; beyond the paper
   tilt_check_window_keyframes: 10  # the check's sliding window, key-frames (centred on the prior's)

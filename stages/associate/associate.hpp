@@ -62,7 +62,11 @@ struct AssociateConfig {
   // across a slope sits metres off under it. The floors are merged under
   // the key-frames solved with every landmark's ground factors (each its own
   // plane, as optimize's; no floor yet), where the height follows the ground.
-  bool level_with_ground = true;         // merge floors by heights under the odometry solved with the landmarks' ground factors
+  // Off by default (issue 16's re-judging): on the 18 matrix cases and both
+  // presets it changes no floor and no figure (Ground-Odom to 1 mm); the
+  // heights under the odometry, with the chain's variance factor, merge
+  // campus32-fast's revisits since the mid-sweep odometry.
+  bool level_with_ground = false;        // merge floors by heights under the odometry solved with the landmarks' ground factors
   double tilt_rate_bias_sigma_deg_per_m = 0.05;  // that solve's odometry tilt-rate bias prior, as optimize's [deg/m]
   // Beyond the paper (issue 16): every tilt prior is checked against the
   // LiDAR (stages/associate/tilt_check.hpp) before associate's levelling and
