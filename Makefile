@@ -20,7 +20,7 @@ ifneq ($(MAKE_EXIT_PLUGIN),)
   load $(MAKE_EXIT_PLUGIN)
 endif
 
-.PHONY: all help deps build test demo demo-chain map map-only map-chain maps maps-only maps-chain bench ablation matrix clean
+.PHONY: all help deps build test demo demo-chain map map-only map-chain maps maps-only maps-chain bench ablation matrix matrix-layers clean
 
 all: build
 
@@ -146,6 +146,11 @@ bench: build
 	$(if $(filter odometry,$(BENCH)),scripts/bench-odometry $(BIN) $(abspath $(BUILD))/bench-cache $(ROOT)/bench/odometry.json $(BENCH_PRESET))
 	$(if $(filter chain,$(BENCH)),BENCH_JOBS=$(BENCH_JOBS) scripts/bench-chain $(BIN) $(abspath $(BUILD))/bench-cache $(ROOT)/bench $(BENCH_PRESET))
 	$(if $(filter threads,$(BENCH)),scripts/bench-threads $(BIN) $(abspath $(BUILD))/bench-cache $(ROOT)/bench/threads.json $(BENCH_PRESET))
+
+# Each ground-stage layer beyond the paper off alone on the matrix's cases
+# (after make matrix; bench/matrix-layers.md; LAYERS_LOOP=1: Ground-SLAM).
+matrix-layers: build
+	@scripts/matrix-layers $(BIN) $(abspath $(BUILD))/matrix-cache $(ROOT)/bench $(MATRIX_CASES)
 
 # The paper's four variants on one session (WORK/ablation.md, Tables I–IV).
 ablation: build
