@@ -248,6 +248,7 @@ associate:
   tilt_check_max_inflation: 2.0  # a prior that passes only with its sigma scaled by more than this is dropped
   tilt_check_floor_sigma_deg: 0.2  # a level floor's fitted normal error beyond its covariance, common to a window (flatness, fit bias) [deg]
   tilt_check_max_dropped_share: 0.5  # more of the priors dropped than this share: the EKF is not trusted and every prior is dropped (the paper's graph)
+  tilt_check_drop_on_rejected_prediction: false  # the odometry rejected deskew's IMU + wheel prediction for the LiDAR alone (odometry/qa.json): every tilt prior is dropped; false: the tilt check alone judges them
   tilt_check_shared_offset: true  # every prior's sigma covers the EKF's offset from the level floors averaged over the run (an error the priors share); false: the priors' own sigma only
 
 optimize:

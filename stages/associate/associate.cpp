@@ -451,8 +451,8 @@ namespace {
 // The check's figures for QA: how many priors passed, were inflated or
 // dropped, and why.
 // The odometry rejected deskew's IMU + wheel prediction for the LiDAR alone
-// (odometry.lidar_only_fallback): its filter diverged, so its tilt is no
-// prior either.
+// (odometry.lidar_only_fallback). With tilt_check_drop_on_rejected_prediction
+// its tilt is then no prior either, whatever the check finds.
 bool odometry_rejected_deskew(const fs::path& work) {
   const fs::path file = work / "odometry" / "qa.json";
   if (!fs::exists(file)) return false;
@@ -517,7 +517,8 @@ Association run(const AssociateConfig& config, StageContext& ctx) {
     ctx.qa.input(tilt_files.motion, "deskew motion (gravity-referenced tilt)");
     ctx.qa.input(tilt_files.sigma, "deskew tilt sigma");
     check = check_tilts(kfs, priors, level_fits(associate(kfs, obs, up_lidar, config), config), config);
-    const bool rejected = config.tilt_check && odometry_rejected_deskew(ctx.work);
+    const bool rejected =
+        config.tilt_check && config.tilt_check_drop_on_rejected_prediction && odometry_rejected_deskew(ctx.work);
     if (rejected) {
       check.trusted = false;
       for (io::TiltVerdict& v : check.keyframes) v.verdict = "dropped", v.sigma_scale = 1.0, v.reason = "not trusted";

@@ -80,6 +80,14 @@ struct AssociateConfig {
   double tilt_check_max_inflation = 2.0;      // a prior whose σ must grow more than this to pass is dropped: a σ off by more is not repaired by scaling
   double tilt_check_floor_sigma_deg = 0.2;    // a level floor's fitted normal beyond its Σ_Π, common to a window (flatness, fit bias; garage: 0.19° per axis observed, 0.12° claimed) [deg]
   double tilt_check_max_dropped_share = 0.5;  // more of the priors dropped than this: the EKF is not trusted, every prior dropped (the paper's graph)
+  // The odometry's LiDAR-only fallback judges deskew's IMU + wheel
+  // prediction of the motion, this check the EKF's tilt: a wheel that slips
+  // breaks the first, not the second. Off (issue 16's matrix): on
+  // demo32-stops-slip, whose prediction the odometry rejected, the check
+  // trusts the tilt (run test 23.8 < 68.7, the EKF's tilt NEES 1.19 for 2
+  // dof) and Ground-SLAM goes 0.043 -> 0.033 m; demo32-industrial-vibe's
+  // diverged EKF fails the run's test by itself (162 > 61), as before.
+  bool tilt_check_drop_on_rejected_prediction = false;  // the odometry rejected deskew's prediction for the LiDAR alone: every tilt prior dropped, whatever the check says
   bool tilt_check_shared_offset = true;       // every prior's σ covers the EKF's offset from the level floors averaged over the run (an error the priors share, tilt_check.hpp)
   template <class V>
   void visit(V& v) {
@@ -120,6 +128,9 @@ struct AssociateConfig {
       "a level floor's fitted normal error beyond its covariance, common to a window (flatness, fit bias) [deg]");
     v("tilt_check_max_dropped_share", tilt_check_max_dropped_share,
       "more of the priors dropped than this share: the EKF is not trusted and every prior is dropped (the paper's graph)");
+    v("tilt_check_drop_on_rejected_prediction", tilt_check_drop_on_rejected_prediction,
+      "the odometry rejected deskew's IMU + wheel prediction for the LiDAR alone (odometry/qa.json): every tilt prior "
+      "is dropped; false: the tilt check alone judges them");
     v("tilt_check_shared_offset", tilt_check_shared_offset,
       "every prior's sigma covers the EKF's offset from the level floors averaged over the run (an error the priors share); "
       "false: the priors' own sigma only");

@@ -620,9 +620,10 @@ TEST(TiltCheck, AGarageWithItsEkfTiltCorruptedStillHasOneFloorPerLevel) {
   EXPECT_EQ(floors(1.5, false).second, 0);  // unchecked (associate.tilt_check false): nothing dropped
 }
 
-// An odometry that rejected deskew's prediction (lidar_only_fallback) takes
-// the EKF's tilt priors with it: every one dropped, even an honest stream.
-TEST(TiltCheck, PriorsOfAnEkfTheOdometryRejectedAreDropped) {
+// An odometry that rejected deskew's prediction (lidar_only_fallback, e.g.
+// wheels that slip) leaves the tilt to the check: an honest stream passes.
+// With tilt_check_drop_on_rejected_prediction every prior is dropped.
+TEST(TiltCheck, PriorsOfAnEkfTheOdometryRejectedAreLeftToTheCheck) {
   std::vector<Eigen::Isometry3d> truth;
   const Chain c = three_level_garage(8, &truth);
   gs::testing::TempDir dir;
@@ -631,15 +632,18 @@ TEST(TiltCheck, PriorsOfAnEkfTheOdometryRejectedAreDropped) {
   std::filesystem::create_directories(work / "odometry");
   std::ofstream(work / "odometry" / "qa.json")
       << R"({"quality": {"deskew_prediction_rejected": {"kept": "lidar_only", "failed_scans_with_deskew": 520}}})";
-  StageContext ctx{{}, work, work / "associate", std::nullopt, 1, Qa("associate")};
-  std::filesystem::create_directories(ctx.out);
-  AssociateConfig config;
-  config.up = "lidar-z";
-  const Association a = run(config, ctx);
-  const auto& q = ctx.qa.doc()["quality"]["tilt_check"];
-  EXPECT_FALSE(q["trusted"].get<bool>());
-  EXPECT_EQ(q["dropped"].get<int>(), int(c.kfs.keyframes.size()));
-  EXPECT_EQ(a.floors.size(), 3u);
+  for (const bool drop : {false, true}) {
+    StageContext ctx{{}, work, work / "associate", std::nullopt, 1, Qa("associate")};
+    std::filesystem::create_directories(ctx.out);
+    AssociateConfig config;
+    config.up = "lidar-z";
+    config.tilt_check_drop_on_rejected_prediction = drop;
+    const Association a = run(config, ctx);
+    const auto& q = ctx.qa.doc()["quality"]["tilt_check"];
+    EXPECT_EQ(q["trusted"].get<bool>(), !drop);
+    EXPECT_EQ(q["dropped"].get<int>(), drop ? int(c.kfs.keyframes.size()) : 0);
+    EXPECT_EQ(a.floors.size(), 3u);
+  }
 }
 
 }  // namespace
