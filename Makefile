@@ -37,6 +37,7 @@ help:
 	@echo "  make bench       speed and memory: the odometry's variants, the whole chain per stage, threads under load (bench/)"
 	@echo "  make ablation    the paper's four variants on SESSION into WORK (WORK/ablation.md)"
 	@echo "  make matrix      the scenario matrix: simulated cases through the chain and evaluate (bench/matrix.md, .json)"
+	@echo "  make matrix-layers   after make matrix: each ground-stage layer off alone on every case (bench/matrix-layers.md; LAYERS_LOOP=1: Ground-SLAM)"
 	@echo "  make map ... SET=calibrate.enabled=true   with the LiDAR calibrated from the floors (groundslam-calibrate, before assemble-map)"
 	@echo "  make fuzz        the readers under libFuzzer + ASan + UBSan (clang, build-san/): FUZZ_SECONDS=N each, FUZZ_TARGETS=\"pcd ros2\""
 	@echo "  make sanitize    tests under ASan + UBSan (build-san/): a CI-sized subset; SANITIZE_TESTS=all every test binary"
