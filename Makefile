@@ -39,6 +39,7 @@ help:
 	@echo "  make matrix      the scenario matrix: simulated cases through the chain and evaluate (bench/matrix.md, .json)"
 	@echo "  make matrix-layers   after make matrix: each ground-stage layer off alone on every case (bench/matrix-layers.md; LAYERS_LOOP=1: Ground-SLAM)"
 	@echo "  make map ... SET=calibrate.enabled=true   with the LiDAR calibrated from the floors (groundslam-calibrate, before assemble-map)"
+	@echo "  make map ... SET=calibrate.enabled=true PASSES=2   and the whole chain run again on the calibrated scans, in WORK/pass2"
 	@echo "  make fuzz        the readers under libFuzzer + ASan + UBSan (clang, build-san/): FUZZ_SECONDS=N each, FUZZ_TARGETS=\"pcd ros2\""
 	@echo "  make sanitize    tests under ASan + UBSan (build-san/): a CI-sized subset; SANITIZE_TESTS=all every test binary"
 	@echo "  make clean       remove BUILD"
@@ -55,6 +56,7 @@ help:
 	@echo "  BUILD_TYPE=T     CMAKE_BUILD_TYPE of a new build folder (default Release)"
 	@echo "  JOBS=N           build and test jobs (default: the cores, nproc)"
 	@echo "  THREADS=N        threads per stage (default: all cores)"
+	@echo "  PASSES=N         make map: 1 (default), or 2: a second pass of the chain on calibrated scans (WORK/pass2: the run's products)"
 	@echo "  LOG_LEVEL=L      the stages' log level: debug | info | warn | error | quiet (default info)"
 	@echo "  DEMO=DIR         make demo's folder (default demo/)"
 	@echo "  BENCH_PRESET=P   make bench's simulated preset (default garage); BENCH_SESSION=DIR a recorded one instead"
@@ -107,9 +109,10 @@ endif
 map-chain: $(if $(filter map,$(MAKECMDGOALS)),build)
 	@mkdir -p "$(WORK)"; rm -f "$(WORK)/.exit"; rc=0; \
 	  $(MAKE) --no-print-directory -f pipeline/groundslam.mk map SESSION="$(SESSION)" WORK="$(WORK)" \
-	    $(if $(CONFIG),CONFIG="$(CONFIG)") $(if $(SET),SET="$(SET)") BIN="$(BIN)" || rc=$$?; \
+	    $(if $(CONFIG),CONFIG="$(CONFIG)") $(if $(SET),SET="$(SET)") $(if $(PASSES),PASSES="$(PASSES)") BIN="$(BIN)" || rc=$$?; \
 	  [ $$rc -ne 0 -a -s "$(WORK)/.failed" ] && read -r rc _ < "$(WORK)/.failed"; \
-	  [ $$rc -eq 0 ] && grep -q "^verdict: not trusted" "$(WORK)/report/verdict.txt" 2>/dev/null && rc=4; \
+	  final="$(WORK)"; [ "$(PASSES)" = 2 -a -f "$(WORK)/pass2/report/verdict.txt" ] && final="$(WORK)/pass2"; \
+	  [ $$rc -eq 0 ] && grep -q "^verdict: not trusted" "$$final/report/verdict.txt" 2>/dev/null && rc=4; \
 	  scripts/show-results "$(WORK)" "$(SESSION)" "$(BIN)"; echo $$rc > "$(WORK)/.exit"
 
 maps: maps-only

@@ -115,6 +115,7 @@ deskew:
 
 odometry:
   vertical_angle_correction_deg: 0.0  # elevation correction applied to every point (KITTI's HDL-64E needs ~0.2; 0: none) [deg]
+  calibration_file: ""  # groundslam-calibrate's calibration.json applied to every raw scan on read (a second pass on calibrated scans; "": none)
   min_range_m: 1.0  # nearer points (the vehicle itself) are dropped [m]
   max_range_m: 100.0  # farther points are dropped [m]
   icp_voxel_m: 0.5  # the scan is downsampled at this before registration [m]

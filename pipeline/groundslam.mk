@@ -81,7 +81,21 @@ endif
 # calibrate (the LiDAR's beam elevations and range bias from the floors) always runs before
 # assemble-map, which reads its calibration.json through io::ScanReader: with calibrate.enabled
 # false (the default) it writes the identity without reading a scan, so toggling it reruns
-# exactly calibrate and assemble-map. A second odometry pass on calibrated scans is not chained.
+# exactly calibrate and assemble-map.
+#
+# PASSES=2: a second pass of the whole chain on calibrated scans, in WORK/pass2, once
+# calibrate has run: the same CONFIG and SET plus odometry.calibration_file =
+# WORK/calibrate/calibration.json (keyframe-export's replay takes it from the odometry's
+# config; pass 2's own calibrate re-estimates from the raw scans with pass 2's poses, and its
+# assemble-map applies that). The LiDAR-only odometry's floor spacing error is the sensor's
+# (issue 16: on demo32-noimu the ramps' heights 3 % off, fixed by the calibration), which no
+# ground constraint sees. With the identity calibration (calibrate disabled or refused) pass 2
+# is skipped and WORK/pass2/SKIPPED.txt says so. Pass 2's products are the run's
+# (maps, trajectories, report, verdict); pass 1's stay beside them for comparison.
+PASSES ?= 1
+ifeq ($(filter 1 2,$(PASSES)),)
+  $(error PASSES=$(PASSES): 1 or 2)
+endif
 CHAIN := deskew odometry keyframe-export ground-fit associate optimize loop-close calibrate assemble-map
 reads.deskew :=
 reads.odometry := deskew
@@ -136,7 +150,8 @@ endif
 PREFLIGHT := $(if $(filter map,$(or $(MAKECMDGOALS),map)),preflight)
 
 .PHONY: map config-check preflight FORCE
-map: config-check preflight $(foreach s,$(FINAL),$(call done,$(s)))
+PASS2 := $(if $(and $(filter 2,$(PASSES)),$(filter calibrate,$(FINAL)),$(filter odometry,$(FINAL))),pass2)
+map: config-check preflight $(foreach s,$(FINAL),$(call done,$(s))) $(PASS2)
 	@echo "groundslam: $(SESSION) -> $(WORK)"
 	@$(if $(strip $(MISSING)),echo "groundslam: not built yet (skipped): $(MISSING)")
 	@$(if $(strip $(BLOCKED)),echo "groundslam: skipped (a stage they need is not built): $(BLOCKED)")
@@ -165,7 +180,8 @@ $(WORK)/.config:
 # One rule per stage: the done-markers of the built stages it reads.
 define stage_rule
 $(call done,$(1)): $(WORK)/.config/$(1).yaml $(BIN)/groundslam-$(1) $(SESSION_INDEX) \
-    $(foreach r,$(reads.$(1)),$(if $(filter $(r),$(FINAL)),$(call done,$(r)))) | $(PREFLIGHT)
+    $(foreach r,$(reads.$(1)),$(if $(filter $(r),$(FINAL)),$(call done,$(r)))) \
+    $(if $(filter odometry,$(1)),$(CALIBRATED_BY)) | $(PREFLIGHT)
 	@$(call run,$(1),echo "groundslam: running $(1)" \
 	  && $(BIN)/groundslam-$(1) $(COMMON) --config $(WORK)/.config/$(1).yaml || $$(call failed,$(1),$(WORK)/$(1)/error.txt))
 endef
@@ -198,6 +214,24 @@ $(WORK)/assemble-map/floor_%.qa.json: $(assemble_prereqs)
 	  && $(BIN)/groundslam-assemble-map $(COMMON) --config $(WORK)/.config/assemble-map.yaml --floor $* \
 	  || $(call failed,assemble-map --floor $*,$(WORK)/assemble-map/floor_$*.error.txt))
 endif
+
+# Pass 2 (PASSES=2): a sub-make over WORK/pass2 (itself incremental), whose odometry
+# also depends on pass 1's calibrate (CALIBRATED_BY). Its failure is the run's, in WORK/.failed.
+P2 := $(WORK)/pass2
+P2_SET := $(SET) odometry.calibration_file=$(WORK)/calibrate/calibration.json
+.PHONY: pass2
+pass2: $(call done,calibrate)
+	@mkdir -p $(P2); \
+	if grep -q '"identity": *true' $(WORK)/calibrate/calibration.json; then \
+	  echo "pass 2 skipped: $(WORK)/calibrate/calibration.json is the identity (calibrate disabled or refused, see its qa.json)" \
+	    | tee $(P2)/SKIPPED.txt; \
+	else rm -f $(P2)/SKIPPED.txt; echo "groundslam: pass 2 on calibrated scans -> $(P2)"; \
+	  $(if $(PLAN),echo "groundslam: todo pass2",$(MAKE) --no-print-directory -f $(GS_MK) map SESSION=$(SESSION) WORK=$(P2) \
+	    CONFIG=$(CONFIG) SET="$(P2_SET)" BIN=$(BIN) LOG_LEVEL=$(LOG_LEVEL) $(if $(THREADS),THREADS=$(THREADS)) \
+	    PASSES=1 CALIBRATED_BY=$(call done,calibrate) \
+	  || { rc=$$?; if [ -s $(P2)/.failed ]; then IFS=$$'\t' read -r rc step file < $(P2)/.failed; \
+	       printf '%s\t%s\t%s\n' $$rc "pass 2: $$step" "$$file" > $(WORK)/.failed; \
+	       else printf '%s\t%s\t%s\n' $$rc "pass 2" "" > $(WORK)/.failed; fi; exit $$rc; }); fi
 
 .PHONY: graph
 graph:

@@ -149,11 +149,13 @@ TEST(EndToEnd, ConfigErrorStopsBeforeAnyStage) {
 
 // The top-level `make map-only` (make map without the build step): the
 // chain, the summary, and the failing step's exit code.
-MapRun make_map_top(const fs::path& session, const fs::path& work, const std::string& set = "") {
+MapRun make_map_top(const fs::path& session, const fs::path& work, const std::string& set = "",
+                    const std::string& extra = "") {
   const fs::path build = gs::testing::bin("x").parent_path().parent_path();
   const std::string cmd = "make --no-print-directory -C " + gs::testing::source_dir().string() +
                           " map-only SESSION=" + session.string() + " WORK=" + work.string() +
-                          " BUILD=" + build.string() + " LOG_LEVEL=warn" + (set.empty() ? "" : " SET='" + set + "'");
+                          " BUILD=" + build.string() + " LOG_LEVEL=warn" + (set.empty() ? "" : " SET='" + set + "'") +
+                          (extra.empty() ? "" : " " + extra);
   const auto r = run(cmd);
   return {r.exit_code, stages_run(r.out), r.out};
 }
@@ -271,6 +273,53 @@ TEST(EndToEnd, VerdictFlagsARunBuiltToFailAndSetRerunsItsStages) {
   const auto typo = make_map_top(session, work, "odometri.icp.max_iterations=3");
   EXPECT_NE(typo.exit_code, 0);
   EXPECT_NE(typo.out.find("no stage named 'odometri'"), std::string::npos) << typo.out;
+}
+
+// PASSES=2: with the identity calibration pass 2 is skipped and says why;
+// with a calibration it runs the chain in WORK/pass2 on calibrated scans,
+// incrementally, and reruns from its odometry when calibrate reruns.
+TEST(EndToEnd, ASecondPassRunsTheChainOnCalibratedScans) {
+  if (!chain_built()) GTEST_SKIP() << "the whole chain is not built yet";
+  TempDir dir;
+  const fs::path session = gs::testing::write_box_session(dir.path(), 4);
+  const fs::path work = dir / "work";
+  const auto skipped = make_map_top(session, work, "", "PASSES=2");
+  const int exit_code = skipped.exit_code;  // the box's verdict, the same for both passes
+  EXPECT_TRUE(skipped.ran.count("calibrate")) << skipped.out;
+  EXPECT_NE(skipped.out.find("pass 2 skipped"), std::string::npos) << skipped.out;
+  EXPECT_TRUE(fs::exists(work / "pass2" / "SKIPPED.txt"));
+  EXPECT_FALSE(fs::exists(work / "pass2" / "odometry"));
+
+  // A calibration as calibrate writes one when it accepts.
+  const fs::path cal = work / "calibrate" / "calibration.json";
+  auto doc = nlohmann::json::parse(gs::read_file(cal));
+  doc["identity"] = false;
+  doc["beams_from"] = "single";
+  doc["elevation_offset_deg"] = {0.05};
+  std::ofstream(cal) << doc.dump(2);
+  const auto pass1_odometry = fs::last_write_time(work / "odometry" / "qa.json");
+  const auto second = make_map_top(session, work, "", "PASSES=2");
+  EXPECT_EQ(second.exit_code, exit_code) << second.out;
+  EXPECT_NE(second.out.find("pass 2 on calibrated scans"), std::string::npos) << second.out;
+  EXPECT_FALSE(fs::exists(work / "pass2" / "SKIPPED.txt"));
+  for (const char* stage : {"odometry", "keyframe-export"}) {
+    const auto qa = nlohmann::json::parse(gs::read_file(work / "pass2" / stage / "qa.json"));
+    EXPECT_NE(qa["inputs"].dump().find(cal.string()), std::string::npos) << stage << ": " << qa["inputs"].dump();
+  }
+  EXPECT_TRUE(fs::exists(work / "pass2" / "report" / "index.html"));
+  EXPECT_EQ(fs::last_write_time(work / "odometry" / "qa.json"), pass1_odometry);  // pass 1 untouched
+
+  const auto again = make_map_top(session, work, "", "PASSES=2");
+  EXPECT_TRUE(again.ran.empty()) << again.out;
+  // calibrate reran: pass 1's assemble-map, and pass 2 from its odometry on.
+  fs::last_write_time(work / "calibrate" / "qa.json", fs::file_time_type::clock::now());
+  const auto rerun = make_map_top(session, work, "", "PASSES=2");
+  EXPECT_TRUE(rerun.ran.count("odometry")) << rerun.out;
+  EXPECT_FALSE(rerun.ran.count("deskew")) << rerun.out;
+  EXPECT_TRUE(fs::exists(work / "pass2" / "odometry" / "qa.json"));
+  const auto bad = make_map_top(session, work, "", "PASSES=3");
+  EXPECT_NE(bad.exit_code, 0);
+  EXPECT_NE(bad.out.find("PASSES=3: 1 or 2"), std::string::npos) << bad.out;
 }
 
 TEST(EndToEnd, MapsRunsEverySessionAndSummarizes) {

@@ -209,7 +209,11 @@ Result run(const KeyframeExportConfig& config, StageContext& ctx) {
     ctx.qa.warn("no " + odo_config.string() + ": the replay uses keyframe-export's own sliding_map, "
                 "vertical_angle_correction_deg, noise and range settings");
   const SlidingMapConfig& map_config = settings.sliding_map;
-  const io::ScanReader reader(session, ctx.work, settings.vertical_correction_deg);
+  const io::LidarCalibration calibration = settings.calibration_file.empty()
+                                               ? io::LidarCalibration{}
+                                               : io::read_lidar_calibration(settings.calibration_file);
+  if (!settings.calibration_file.empty()) ctx.qa.input(settings.calibration_file, "LiDAR calibration (the odometry's)");
+  const io::ScanReader reader(session, ctx.work, settings.vertical_correction_deg, calibration);
   const size_t n = session.size();
 
   Result result;

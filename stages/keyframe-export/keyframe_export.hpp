@@ -166,6 +166,7 @@ void write_odometry_edges(const std::filesystem::path& file, const std::vector<O
 struct ReplaySettings {
   SlidingMapConfig sliding_map;
   double vertical_correction_deg = 0.0;
+  std::string calibration_file;            // the odometry's calibration_file ("" : none)
   PointNoise noise;
   double min_range_m = 0.0, max_range_m = 0.0;
   std::vector<std::string> from_odometry;  // keys taken from WORK/odometry/config.yaml

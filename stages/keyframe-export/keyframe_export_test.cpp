@@ -12,6 +12,7 @@
 #include <random>
 
 #include "io/json_artifact.hpp"
+#include "io/lidar_calibration.hpp"
 #include "io/local_map.hpp"
 #include "io/pcd.hpp"
 #include "io/scan_reader.hpp"
@@ -413,6 +414,39 @@ TEST_F(BoxRoom, SettingsComeFromTheOdometrysConfig) {
   StageContext ctx = make_context(session_, work);
   run(KeyframeExportConfig{}, ctx);
   EXPECT_EQ(ctx.qa.doc()["quality"]["replay"]["settings_from"], "odometry/config.yaml");
+}
+
+// A second pass on calibrated scans: the replay applies the calibration the
+// odometry applied (its config's calibration_file), so the local maps are of
+// the same scans the trajectory was registered on.
+TEST_F(BoxRoom, TheReplayAppliesTheOdometrysCalibration) {
+  io::LidarCalibration raise;
+  raise.identity = false;
+  raise.beams_from = "single";
+  raise.elevation_offset_deg = {1.0};
+  const fs::path cal = dir_->path() / "calibration.json";
+  io::write_artifact(cal, io::lidar_calibration_json(raise), "groundslam.lidar_calibration", 1);
+  auto first_map = [&](const std::string& name, const std::string& odometry_yaml) {
+    const fs::path work = fresh_work(name);
+    std::ofstream(work / "odometry" / "config.yaml") << "odometry:\n" << odometry_yaml;
+    StageContext ctx = make_context(session_, work);
+    run(KeyframeExportConfig{}, ctx);
+    return std::make_pair(io::read_local_map(io::local_map_path(ctx.out, 0)), ctx.qa.doc());
+  };
+  const auto [plain, plain_qa] = first_map("uncalibrated", "  max_range_m: 100\n");
+  const auto [raised, raised_qa] = first_map("calibrated", "  calibration_file: " + cal.string() + "\n");
+  EXPECT_EQ(plain_qa["inputs"].dump().find("calibration.json"), std::string::npos);
+  EXPECT_NE(raised_qa["inputs"].dump().find("calibration.json"), std::string::npos);
+  // Raised by 1° in each scan's own frame: seen from the key-frame, over a
+  // map merged from several scans, the mean elevation grows by most of it.
+  auto mean_elevation_deg = [](const io::LocalMap& m) {
+    double sum = 0;
+    for (const Eigen::Vector3d& p : m.points) sum += std::atan2(p.z(), p.head<2>().norm());
+    return sum / double(m.points.size()) * 180.0 / M_PI;
+  };
+  const double raised_by_deg = mean_elevation_deg(raised) - mean_elevation_deg(plain);
+  EXPECT_GT(raised_by_deg, 0.5);
+  EXPECT_LT(raised_by_deg, 1.2);
 }
 
 // ---------------------------------------------------------------------------

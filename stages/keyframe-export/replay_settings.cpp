@@ -127,6 +127,11 @@ ReplaySettings replay_settings(const KeyframeExportConfig& config, const fs::pat
       if (k != "refresh_positions" && k != "refresh_sigma_ratio") s.from_odometry.push_back(prefix + "." + k);
   }
   find_vertical_correction(odo, "", odometry_config, &s.vertical_correction_deg, &s.from_odometry);
+  // The LiDAR calibration the odometry applied (a second pass on calibrated scans).
+  if (odo["calibration_file"] && odo["calibration_file"].IsScalar() && !odo["calibration_file"].Scalar().empty()) {
+    s.calibration_file = odo["calibration_file"].Scalar();
+    s.from_odometry.push_back("odometry.calibration_file");
+  }
   // Range limits of the scans fed to the map, at the section's top level.
   take_double(odo, "min_range_m", "", odometry_config, &s.min_range_m, &s.from_odometry);
   take_double(odo, "max_range_m", "", odometry_config, &s.max_range_m, &s.from_odometry);

@@ -230,6 +230,9 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     std::nth_element(dts.begin(), dts.begin() + long(dts.size() / 2), dts.end());
     nominal_dt = dts[dts.size() / 2];
   }
+  const io::LidarCalibration calibration =
+      config.calibration_file.empty() ? io::LidarCalibration{} : io::read_lidar_calibration(config.calibration_file);
+  if (!calibration.identity) log::info("calibration: " + config.calibration_file);
   SlidingMap map(config.sliding_map);
   // Registration frames (PreparedScan::T_stamp_reg): the map, the ICP and
   // the constant-velocity history live in them; trajectory and edges are at
@@ -258,6 +261,7 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
     p.azimuth_coverage = stats.azimuth_coverage;
     p.points_in = int(p.raw.size());
     io::correct_vertical_angle(p.raw, config.vertical_angle_correction_deg);
+    io::apply_lidar_calibration(p.raw, calibration);  // as io::ScanReader: after the correction
     p.ms = ms_since(t0);
   };
   // keep_raw: the raw scan stays for a second compensation (constant velocity).

@@ -131,6 +131,7 @@ inline SlidingMapConfig default_sliding_map() {
 
 struct OdometryConfig {
   double vertical_angle_correction_deg = 0.0;  // elevation correction of every point (KITTI's HDL-64E: ~0.2) [deg]
+  std::string calibration_file = "";           // groundslam-calibrate's calibration.json applied to every raw scan on read ("": none)
   double min_range_m = 1.0;                    // nearer points (the vehicle itself) are dropped [m]
   double max_range_m = 100.0;                  // farther points are dropped [m]
   double icp_voxel_m = 0.5;                    // the scan registered is downsampled at this [m]
@@ -188,6 +189,8 @@ struct OdometryConfig {
   void visit(V& v) {
     v("vertical_angle_correction_deg", vertical_angle_correction_deg,
       "elevation correction applied to every point (KITTI's HDL-64E needs ~0.2; 0: none) [deg]");
+    v("calibration_file", calibration_file,
+      "groundslam-calibrate's calibration.json applied to every raw scan on read (a second pass on calibrated scans; \"\": none)");
     v("min_range_m", min_range_m, "nearer points (the vehicle itself) are dropped [m]");
     v("max_range_m", max_range_m, "farther points are dropped [m]");
     v("icp_voxel_m", icp_voxel_m, "the scan is downsampled at this before registration [m]");

@@ -219,6 +219,10 @@ void run(const OdometryConfig& config, StageContext& ctx) {
   if (fs::exists(motion_file)) ctx.qa.input(motion_file, "deskew motion");
   if (fs::exists(ctx.work / "deskew" / "deskew.json"))
     ctx.qa.input(ctx.work / "deskew" / "deskew.json", "deskew report");
+  if (!config.calibration_file.empty()) {
+    io::read_lidar_calibration(config.calibration_file);  // a missing or bad file: exit 3 before any scan
+    ctx.qa.input(config.calibration_file, "LiDAR calibration");
+  }
 
   const OdometryResult r = run_with_fallback(session, config, ctx);
   const double wall_ms = ms_since(t0);

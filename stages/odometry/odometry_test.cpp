@@ -9,6 +9,8 @@
 #include <sstream>
 
 #include "io/json_artifact.hpp"
+#include "io/lidar_calibration.hpp"
+#include "io/pcd.hpp"
 #include "io/scan_reader.hpp"
 #include "io/session.hpp"
 #include "io/trajectory.hpp"
@@ -197,6 +199,57 @@ TEST(Odometry, CorruptScanIsBadInputAndLeavesNoArtifacts) {
   EXPECT_FALSE(fs::exists(work / "odometry" / "trajectory.tum"));
   EXPECT_FALSE(fs::exists(work / "odometry" / "qa.json"));
   EXPECT_FALSE(fs::exists(work / "odometry" / "edges.json"));
+}
+
+// A second pass on calibrated scans (PASSES=2): the calibration file undoes a
+// sensor's elevation error before the registration, as io::ScanReader does
+// for the later stages. Every point of the box session lowered by 1°, then
+// raised by a calibration of +1°, gives the clean session's trajectory.
+TEST(Odometry, ACalibrationFileUndoesTheSensorsElevationError) {
+  TempDir dir;
+  const fs::path clean = gs::testing::write_box_session(dir / "clean", 8);
+  const fs::path bent = gs::testing::write_box_session(dir / "bent", 8);
+  gs::io::LidarCalibration lower;
+  lower.identity = false;
+  lower.beams_from = "single";
+  lower.elevation_offset_deg = {-1.0};
+  const gs::io::Session session = gs::io::open_session(bent);
+  for (size_t k = 0; k < session.size(); ++k) {
+    gs::PointCloud raw = gs::io::read_scan(session, k);
+    gs::io::apply_lidar_calibration(raw, lower);
+    gs::io::write_pcd(session.scan_files[k], raw);
+  }
+  gs::io::LidarCalibration raise = lower;
+  raise.elevation_offset_deg = {1.0};
+  const fs::path cal = dir / "calibration.json";
+  gs::io::write_artifact(cal, gs::io::lidar_calibration_json(raise), "groundslam.lidar_calibration", 1);
+
+  auto trajectory = [&](const fs::path& s, const std::string& name, const std::string& extra) {
+    const fs::path work = dir / name;
+    deskew_off(s, work);
+    const auto res = gs::testing::run(odometry_cmd(s, work, extra));
+    EXPECT_EQ(res.exit_code, 0) << res.out;
+    return gs::io::read_tum(work / "odometry" / "trajectory.tum");
+  };
+  const auto truth = gs::io::read_tum(clean / "ground_truth.tum");
+  const auto ref = trajectory(clean, "w-clean", "");
+  const auto uncorrected = trajectory(bent, "w-bent", "");
+  const auto corrected = trajectory(bent, "w-cal", "--set calibration_file=" + cal.string());
+  const auto [bent_m, bent_deg] = max_absolute_error(uncorrected, truth);
+  const auto [ref_m, ref_deg] = max_absolute_error(ref, truth);
+  const auto [same_m, same_deg] = max_absolute_error(corrected, ref);
+  EXPECT_GT(bent_m, 3 * ref_m) << "the 1° error must matter for the test to mean anything";
+  EXPECT_LT(same_m, 1e-4);
+  EXPECT_LT(same_deg, 1e-3);
+  const nlohmann::json qa = read_json(dir / "w-cal" / "odometry" / "qa.json");
+  EXPECT_NE(qa["inputs"].dump().find("calibration.json"), std::string::npos) << qa["inputs"].dump();
+
+  // A calibration file that is not there: exit 3 naming it, nothing written.
+  const auto missing = gs::testing::run(
+      odometry_cmd(bent, dir / "w-missing", "--set calibration_file=" + (dir / "nope.json").string()));
+  EXPECT_EQ(missing.exit_code, 3) << missing.out;
+  EXPECT_NE(missing.out.find("nope.json"), std::string::npos) << missing.out;
+  EXPECT_FALSE(fs::exists(dir / "w-missing" / "odometry" / "trajectory.tum"));
 }
 
 TEST(Odometry, ConfigRejectsUnknownKeysAndPrintsItsSection) {
