@@ -86,8 +86,8 @@ endif
 # PASSES=2: a second pass of the whole chain on calibrated scans, in WORK/pass2, once
 # calibrate has run: the same CONFIG and SET plus odometry.calibration_file =
 # WORK/calibrate/calibration.json (keyframe-export's replay takes it from the odometry's
-# config; pass 2's own calibrate re-estimates from the raw scans with pass 2's poses, and its
-# assemble-map applies that). The LiDAR-only odometry's floor spacing error is the sensor's
+# config; pass 2's calibrate takes pass 1's calibration as it is (calibrate.take_file: re-estimated
+# from pass 2's floors it came out worse), and its assemble-map applies it). The LiDAR-only odometry's floor spacing error is the sensor's
 # (issue 16: on demo32-noimu the ramps' heights 3 % off, fixed by the calibration), which no
 # ground constraint sees. With the identity calibration (calibrate disabled or refused) pass 2
 # is skipped and WORK/pass2/SKIPPED.txt says so. Pass 2's products are the run's
@@ -218,7 +218,7 @@ endif
 # Pass 2 (PASSES=2): a sub-make over WORK/pass2 (itself incremental), whose odometry
 # also depends on pass 1's calibrate (CALIBRATED_BY). Its failure is the run's, in WORK/.failed.
 P2 := $(WORK)/pass2
-P2_SET := $(SET) odometry.calibration_file=$(WORK)/calibrate/calibration.json
+P2_SET := $(SET) odometry.calibration_file=$(WORK)/calibrate/calibration.json calibrate.take_file=$(WORK)/calibrate/calibration.json
 .PHONY: pass2
 pass2: $(call done,calibrate)
 	@mkdir -p $(P2); \

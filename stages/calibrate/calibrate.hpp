@@ -48,6 +48,7 @@ namespace gs::calibrate {
 
 struct CalibrateConfig {
   bool enabled = false;                  // off by default: its σ is 2-5× too small and most of the matrix is not measured with it (README)
+  std::string take_file = "";            // a calibration taken as it is instead of estimated ("": estimate); make map PASSES=2's pass 2 takes pass 1's
   int max_scans = 300;                   // scans sampled evenly over the session at most
   int points_per_scan = 3000;            // ground points kept per scan at most (evenly over the firing order)
   double min_range_m = 1.0;              // points nearer are dropped (the vehicle), as assemble-map [m]
@@ -70,6 +71,8 @@ struct CalibrateConfig {
   template <class V>
   void visit(V& v) {
     v("enabled", enabled, "estimate the calibration (false: write the identity without reading a scan; off by default, see stages/calibrate/README.md)");
+    v("take_file", take_file,
+      "a calibration.json taken as it is instead of estimated (\"\": estimate; make map PASSES=2's pass 2 takes pass 1's, on whose scans its odometry ran)");
     v("max_scans", max_scans, "scans sampled evenly over the session at most");
     v("points_per_scan", points_per_scan, "ground points kept per scan at most (evenly over the firing order)");
     v("min_range_m", min_range_m, "points nearer are dropped (the vehicle) [m]");

@@ -103,6 +103,18 @@ void run(const CalibrateConfig& config, StageContext& ctx) {
   q["beams_from"] = beams_from;
   q["beams"] = n_beams;
   const fs::path out = ctx.out / "calibration.json";
+  if (config.enabled && !config.take_file.empty()) {
+    // Pass 2 of make map PASSES=2: re-estimated from the floors of calibrated local maps, the
+    // calibration came out worse than pass 1's (demo32: common offset −0.147° for −0.199°, the
+    // law +73 % at 80°; pass 1's −0.202°, +10 %), and the odometry ran on pass 1's.
+    cal = io::read_lidar_calibration(config.take_file);
+    ctx.qa.input(config.take_file, "calibration taken (calibrate.take_file)");
+    q["refused"] = false;
+    q["taken_from"] = config.take_file;
+    io::write_artifact(out, io::lidar_calibration_json(cal), "groundslam.lidar_calibration", 1);
+    ctx.qa.output(out);
+    return;
+  }
   if (!config.enabled) {
     q["refused"] = false;
     io::write_artifact(out, io::lidar_calibration_json(cal), "groundslam.lidar_calibration", 1);

@@ -194,6 +194,29 @@ TEST(Calibrate, StageWritesTheIdentityWhenDisabledAndValidArtifacts) {
   const auto on = gs::testing::run(gs::testing::bin("calibrate").string() + " --session " + session.string() +
                                    " --work " + work.string() + " --set calibrate.enabled=true");
   EXPECT_EQ(on.exit_code, 3) << on.out;
+
+  // take_file (pass 2 of make map PASSES=2): the calibration given, as it is, without the floors.
+  io::LidarCalibration given;
+  given.identity = false;
+  given.elevation_offset_deg = {-0.2, -0.25, -0.1};
+  given.bias_c2_m = 0.2;
+  gs::write_file_atomic(dir / "given.json", io::lidar_calibration_json(given).dump());
+  const auto taken = gs::testing::run(gs::testing::bin("calibrate").string() + " --session " + session.string() +
+                                      " --work " + work.string() + " --set calibrate.enabled=true --set take_file=" +
+                                      (dir / "given.json").string());
+  ASSERT_EQ(taken.exit_code, 0) << taken.out;
+  const io::LidarCalibration back = io::work_calibration(work);
+  EXPECT_FALSE(back.identity);
+  EXPECT_EQ(back.elevation_offset_deg, given.elevation_offset_deg);
+  EXPECT_DOUBLE_EQ(back.bias_c2_m, 0.2);
+  const auto taken_qa = nlohmann::json::parse(gs::read_file(work / "calibrate" / "qa.json"));
+  EXPECT_EQ(gs::testing::schema_errors(taken_qa, "qa.schema.json"), "");
+  EXPECT_EQ(taken_qa["quality"]["taken_from"], (dir / "given.json").string());
+  const auto missing = gs::testing::run(gs::testing::bin("calibrate").string() + " --session " + session.string() +
+                                        " --work " + work.string() + " --set calibrate.enabled=true --set take_file=" +
+                                        (dir / "nope.json").string() + " 2>&1");
+  EXPECT_EQ(missing.exit_code, 3) << missing.out;
+  EXPECT_NE(missing.out.find("nope.json"), std::string::npos) << missing.out;
 }
 
 TEST(Calibrate, CalibrationJsonRoundTripsAndMatchesItsSchema) {
