@@ -61,7 +61,7 @@ help:
 	@echo "  DEMO=DIR         make demo's folder (default demo/)"
 	@echo "  BENCH_PRESET=P   make bench's simulated preset (default garage); BENCH_SESSION=DIR a recorded one instead"
 	@echo "  BENCH=\"odometry chain threads\"  make bench's parts (default all three); BENCH_JOBS=N make -jN for the chain's floors"
-	@echo "  MATRIX_CASES=L   make matrix: the cases to run (default every case); MATRIX_OUT=DIR (default bench/); MATRIX_SET=\"s.k=v ...\" on every case"
+	@echo "  MATRIX_CASES=L   make matrix: the cases to run (default every case); MATRIX_OUT=DIR (default bench/); MATRIX_SET=\"s.k=v ...\" on every case; MATRIX_PASSES=2 make map PASSES=2"
 
 deps:
 	@scripts/install-deps
