@@ -316,7 +316,7 @@ loop-close:
 
 calibrate:
   enabled: false  # estimate the calibration (false: write the identity without reading a scan; off by default, see stages/calibrate/README.md)
-  take_file: ""  # a calibration.json taken as it is instead of estimated ("": estimate; make map PASSES=2's pass 2 takes pass 1's, on whose scans its odometry ran)
+  take_file: ""  # a calibration.json taken as it is instead of estimated, whatever enabled says ("": as enabled says; make map PASSES=2's pass 2 takes pass 1's, on whose scans its odometry ran)
   max_scans: 300  # scans sampled evenly over the session at most
   points_per_scan: 3000  # ground points kept per scan at most (evenly over the firing order)
   min_range_m: 1.0  # points nearer are dropped (the vehicle) [m]

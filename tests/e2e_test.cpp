@@ -307,6 +307,9 @@ TEST(EndToEnd, ASecondPassRunsTheChainOnCalibratedScans) {
     EXPECT_NE(qa["inputs"].dump().find(cal.string()), std::string::npos) << stage << ": " << qa["inputs"].dump();
   }
   EXPECT_TRUE(fs::exists(work / "pass2" / "report" / "index.html"));
+  // Pass 2's calibrate takes pass 1's calibration (its assemble-map applies the scans' own).
+  EXPECT_EQ(nlohmann::json::parse(gs::read_file(work / "pass2" / "calibrate" / "calibration.json"))["elevation_offset_deg"],
+            doc["elevation_offset_deg"]);
   EXPECT_EQ(fs::last_write_time(work / "odometry" / "qa.json"), pass1_odometry);  // pass 1 untouched
 
   const auto again = make_map_top(session, work, "", "PASSES=2");

@@ -72,7 +72,7 @@ struct CalibrateConfig {
   void visit(V& v) {
     v("enabled", enabled, "estimate the calibration (false: write the identity without reading a scan; off by default, see stages/calibrate/README.md)");
     v("take_file", take_file,
-      "a calibration.json taken as it is instead of estimated (\"\": estimate; make map PASSES=2's pass 2 takes pass 1's, on whose scans its odometry ran)");
+      "a calibration.json taken as it is instead of estimated, whatever enabled says (\"\": as enabled says; make map PASSES=2's pass 2 takes pass 1's, on whose scans its odometry ran)");
     v("max_scans", max_scans, "scans sampled evenly over the session at most");
     v("points_per_scan", points_per_scan, "ground points kept per scan at most (evenly over the firing order)");
     v("min_range_m", min_range_m, "points nearer are dropped (the vehicle) [m]");

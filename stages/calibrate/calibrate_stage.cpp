@@ -103,7 +103,7 @@ void run(const CalibrateConfig& config, StageContext& ctx) {
   q["beams_from"] = beams_from;
   q["beams"] = n_beams;
   const fs::path out = ctx.out / "calibration.json";
-  if (config.enabled && !config.take_file.empty()) {
+  if (!config.take_file.empty()) {
     // Pass 2 of make map PASSES=2: re-estimated from the floors of calibrated local maps, the
     // calibration came out worse than pass 1's (demo32: common offset −0.147° for −0.199°, the
     // law +73 % at 80°; pass 1's −0.202°, +10 %), and the odometry ran on pass 1's.
