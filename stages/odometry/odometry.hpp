@@ -169,7 +169,7 @@ struct OdometryConfig {
   // A twist error δ over the sweep shifts a scan compensated to its stamp
   // (the sweep's start) by about δ·T/2; in the frame at the middle of its
   // sweep the same error bends it symmetrically and, to first order, does
-  // not move it (KISS-ICP deskews so too). At constant velocity that error
+  // not move it (KISS-ICP deskewed so before v1.2). At constant velocity that error
   // fed the next twist; with deskew's motion it is the EKF's error over the
   // sweep. The stamp pose is recovered with the same motion.
   bool mid_sweep = true;                       // each raw sweep registered in the sensor frame at the middle of its sweep
