@@ -65,8 +65,9 @@ LidarCalibration work_calibration(const fs::path& work) {
 
 namespace {
 double azimuth(const Eigen::Vector3f& p) { return std::atan2(double(p.y()), double(p.x())); }
-double angle_between(const Eigen::Vector3d& a, const Eigen::Vector3d& b) {
-  return std::atan2(a.cross(b).norm(), a.dot(b));
+// The angle between a and b exceeds one whose cosine is cos_max (without an atan2 a point).
+bool bent_beyond(const Eigen::Vector3d& a, const Eigen::Vector3d& b, double cos_max) {
+  return a.dot(b) < cos_max * a.norm() * b.norm();
 }
 }  // namespace
 
@@ -87,10 +88,18 @@ std::vector<float> incidence_angles(const PointCloud& raw, const LidarCalibratio
     const Eigen::Vector3f& p = raw.xyz[i];
     elevation_sum[size_t(beam[i])] += std::atan2(double(p.z()), std::hypot(double(p.x()), double(p.y())));
   }
+  // Each point's azimuth once (an atan2 per comparison made this the odometry's bottleneck on
+  // calibrated 64-beam scans: read 20 -> 100 ms a scan).
+  std::vector<double> point_az(n);
+  for (size_t i = 0; i < n; ++i) point_az[i] = azimuth(raw.xyz[i]);
   std::vector<std::vector<double>> az(beams_n);
+  std::vector<std::pair<double, size_t>> keyed;
   for (size_t b = 0; b < rows.size(); ++b) {
-    std::sort(rows[b].begin(), rows[b].end(), [&](size_t i, size_t j) { return azimuth(raw.xyz[i]) < azimuth(raw.xyz[j]); });
-    for (size_t i : rows[b]) az[b].push_back(azimuth(raw.xyz[i]));
+    keyed.clear();
+    for (size_t i : rows[b]) keyed.emplace_back(point_az[i], i);
+    std::sort(keyed.begin(), keyed.end());  // by azimuth, then index: the order of a sort by azimuth, ties by index
+    az[b].resize(keyed.size());
+    for (size_t k = 0; k < keyed.size(); ++k) az[b][k] = keyed[k].first, rows[b][k] = keyed[k].second;
   }
   std::vector<int> order;  // beams with points, bottom up
   for (int b = 0; b < n_beams; ++b)
@@ -103,10 +112,13 @@ std::vector<float> incidence_angles(const PointCloud& raw, const LidarCalibratio
     size_t k = size_t(std::lower_bound(v.begin(), v.end(), a) - v.begin());
     if (k == v.size()) k = 0;  // wraps around
     const size_t prev = (k + v.size() - 1) % v.size();
-    auto gap = [&](size_t j) { return std::abs(std::remainder(v[j] - a, 2 * M_PI)); };
+    auto gap = [&](size_t j) {  // |v[j] − a| wrapped to [0, π] (both in [−π, π])
+      const double d = std::abs(v[j] - a);
+      return d > M_PI ? 2 * M_PI - d : d;
+    };
     return rows[size_t(b)][gap(prev) < gap(k) ? prev : k];
   };
-  constexpr double kMaxKink = 30.0 * M_PI / 180.0;  // a neighbourhood bent more than this is an edge, not a surface
+  const double cos_max_kink = std::cos(30.0 * M_PI / 180.0);  // a neighbourhood bent more than 30° is an edge, not a surface
   constexpr double kBaseline_m = 0.15;              // along-beam half baseline: the range noise (2 cm) tilts it < 10°
   for (size_t o = 0; o < order.size(); ++o) {
     const int b = order[o];
@@ -122,13 +134,13 @@ std::vector<float> incidence_angles(const PointCloud& raw, const LidarCalibratio
       const Eigen::Vector3d a1 = raw.xyz[row[(j + k) % m]].cast<double>() - p;
       const Eigen::Vector3d b1 = p - raw.xyz[row[(j + m - k) % m]].cast<double>();
       const double along_max = 4.0 * kBaseline_m + 0.05 * rho;
-      if (a1.norm() > along_max || b1.norm() > along_max || angle_between(a1, b1) > kMaxKink) continue;
-      const double a = azimuth(raw.xyz[row[j]]);
+      if (a1.norm() > along_max || b1.norm() > along_max || bent_beyond(a1, b1, cos_max_kink)) continue;
+      const double a = point_az[row[j]];
       // Across beams: both neighbours, one-sided on the outermost beams.
       const bool up = o + 1 < order.size(), down = o > 0;
       const Eigen::Vector3d a2 = up ? Eigen::Vector3d(raw.xyz[nearest(order[o + 1], a)].cast<double>() - p) : Eigen::Vector3d::Zero();
       const Eigen::Vector3d b2 = down ? Eigen::Vector3d(p - raw.xyz[nearest(order[o - 1], a)].cast<double>()) : Eigen::Vector3d::Zero();
-      if (up && down && angle_between(a2, b2) > kMaxKink) continue;
+      if (up && down && bent_beyond(a2, b2, cos_max_kink)) continue;
       const Eigen::Vector3d normal = (a1 + b1).cross(a2 + b2);
       if (normal.norm() < 1e-12) continue;
       alpha[row[j]] = float(std::acos(std::min(1.0, std::abs(normal.normalized().dot(p / rho)))));
@@ -141,16 +153,25 @@ void apply_lidar_calibration(PointCloud& raw, const LidarCalibration& c) {
   if (c.identity) return;
   const bool bias = c.bias_c1_m != 0.0 || c.bias_c2_m != 0.0;
   const std::vector<float> alpha = bias ? incidence_angles(raw, c) : std::vector<float>();
+  // Each beam's elevation offset δ as its cosine and sine, once.
+  std::vector<double> cos_d(c.elevation_offset_deg.size()), sin_d(c.elevation_offset_deg.size());
+  for (size_t b = 0; b < cos_d.size(); ++b)
+    cos_d[b] = std::cos(c.elevation_offset_deg[b] * M_PI / 180.0), sin_d[b] = std::sin(c.elevation_offset_deg[b] * M_PI / 180.0);
   for (size_t i = 0; i < raw.size(); ++i) {
     const int b = c.beam(raw, i);
     Eigen::Vector3d p = raw.xyz[i].cast<double>();
     const double rho = p.norm();
     if (rho < 1e-6) continue;
     if (bias && std::isfinite(alpha[i])) p *= std::max(0.0, rho - c.range_bias_m(alpha[i])) / rho;
-    if (b >= 0 && size_t(b) < c.elevation_offset_deg.size() && c.elevation_offset_deg[size_t(b)] != 0.0) {
-      const Eigen::Vector3d axis = Eigen::Vector3d::UnitZ().cross(p);
-      // Rotating about z × p by −δ raises p by δ towards z (io::correct_vertical_angle).
-      if (axis.norm() > 1e-9) p = Eigen::AngleAxisd(-c.elevation_offset_deg[size_t(b)] * M_PI / 180.0, axis.normalized()) * p;
+    if (b >= 0 && size_t(b) < cos_d.size() && c.elevation_offset_deg[size_t(b)] != 0.0) {
+      // Raised by δ towards z in the vertical plane through p (a rotation about z × p by −δ,
+      // as io::correct_vertical_angle): horizontal h and height z turn by δ.
+      const double h = std::hypot(p.x(), p.y());
+      if (h > 1e-9) {
+        const double h2 = h * cos_d[size_t(b)] - p.z() * sin_d[size_t(b)];
+        const double z2 = h * sin_d[size_t(b)] + p.z() * cos_d[size_t(b)];
+        p = Eigen::Vector3d(p.x() * h2 / h, p.y() * h2 / h, z2);
+      }
     }
     raw.xyz[i] = p.cast<float>();
   }
