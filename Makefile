@@ -56,7 +56,7 @@ help:
 	@echo "  BUILD_TYPE=T     CMAKE_BUILD_TYPE of a new build folder (default Release)"
 	@echo "  JOBS=N           build and test jobs (default: the cores, nproc)"
 	@echo "  THREADS=N        threads per stage (default: all cores)"
-	@echo "  PASSES=N         make map: 1 (default), or 2: a second pass of the chain on calibrated scans (WORK/pass2: the run's products)"
+	@echo "  PASSES=N         make map, make maps (ENGINE=local): 1 (default), or 2: a second pass of the chain on calibrated scans (WORK/pass2: the run's products)"
 	@echo "  LOG_LEVEL=L      the stages' log level: debug | info | warn | error | quiet (default info)"
 	@echo "  DEMO=DIR         make demo's folder (default demo/)"
 	@echo "  BENCH_PRESET=P   make bench's simulated preset (default garage); BENCH_SESSION=DIR a recorded one instead"
@@ -128,11 +128,13 @@ maps-only: maps-chain
 MAPS_EXIT = $(firstword $(file <$(abspath $(OUT))/.exit))
 maps-chain: $(if $(filter maps,$(MAKECMDGOALS)),build)
 	@test -n "$(SESSIONS)" -a -n "$(OUT)" -a \( "$(ENGINE)" = local -o "$(ENGINE)" = slurm \) || \
-	  { echo "usage: make maps SESSIONS=DIR OUT=DIR [CONFIG=FILE] [ENGINE=local|slurm]"; exit 2; }
+	  { echo "usage: make maps SESSIONS=DIR OUT=DIR [CONFIG=FILE] [ENGINE=local|slurm] [PASSES=2]"; exit 2; }
+	@test "$(ENGINE)" = local -o "$(or $(PASSES),1)" = 1 || \
+	  { echo "make maps: PASSES=2 runs with ENGINE=local only (the Slurm jobs run one pass)"; exit 2; }
 	@mkdir -p "$(OUT)"; rm -f "$(OUT)/.exit"; rc=0; \
 	  $(if $(filter slurm,$(ENGINE)),scripts/slurm-maps "$(SESSIONS)" "$(OUT)" "$(CONFIG)" "$(BIN)",\
 	  $(MAKE) --no-print-directory -f pipeline/maps.mk SESSIONS="$(SESSIONS)" OUT="$(OUT)" \
-	  $(if $(CONFIG),CONFIG="$(CONFIG)") BIN="$(BIN)") || rc=$$?; \
+	  $(if $(CONFIG),CONFIG="$(CONFIG)") $(if $(PASSES),PASSES="$(PASSES)") BIN="$(BIN)") || rc=$$?; \
 	  scripts/maps-summary "$(SESSIONS)" "$(OUT)"; \
 	  if [ $$rc -ne 0 ]; then for f in "$(OUT)"/*/.failed; do \
 	    if [ -s "$$f" ]; then read -r rc _ < "$$f"; break; fi; done; fi; echo $$rc > "$(OUT)/.exit"

@@ -1,6 +1,9 @@
 # The batch form: every session under SESSIONS mapped into OUT/<session>/.
 #
-#   make -f pipeline/maps.mk SESSIONS=DIR OUT=DIR [CONFIG=FILE] [BIN=DIR]
+#   make -f pipeline/maps.mk SESSIONS=DIR OUT=DIR [CONFIG=FILE] [BIN=DIR] [PASSES=2]
+#
+# PASSES=2: each session's chain with its second pass on calibrated scans
+# (groundslam.mk; CONFIG must turn calibrate on, or every pass 2 is skipped).
 #
 # A session is a folder holding session.yaml (native) or times.txt (KITTI
 # sequence), at any depth. Each is an independent target, so `make -j` maps
@@ -28,6 +31,7 @@ session-$(call name,$(1)):
 	+@start=$$$$(date +%s); \
 	  $(MAKE) --no-print-directory -f $(GS_ROOT)/pipeline/groundslam.mk map SESSION=$(1) \
 	    WORK=$(OUT)/$(call name,$(1)) $(if $(CONFIG),CONFIG=$(CONFIG)) $(if $(BIN),BIN=$(BIN)) \
+	    $(if $(PASSES),PASSES=$(PASSES)) \
 	    > $(OUT)/$(call name,$(1))/make.log 2>&1; rc=$$$$?; \
 	  echo "$$$$rc $$$$(( $$$$(date +%s) - start ))" > $(OUT)/$(call name,$(1))/.exit; exit $$$$rc
 endef

@@ -311,6 +311,7 @@ TEST(EndToEnd, ASecondPassRunsTheChainOnCalibratedScans) {
   EXPECT_EQ(nlohmann::json::parse(gs::read_file(work / "pass2" / "calibrate" / "calibration.json"))["elevation_offset_deg"],
             doc["elevation_offset_deg"]);
   EXPECT_EQ(fs::last_write_time(work / "odometry" / "qa.json"), pass1_odometry);  // pass 1 untouched
+  EXPECT_FALSE(fs::exists(work / "pass2" / "pass2"));  // pass 2 runs one pass, whatever PASSES the caller's make passes on
 
   const auto again = make_map_top(session, work, "", "PASSES=2");
   EXPECT_TRUE(again.ran.empty()) << again.out;
@@ -342,6 +343,20 @@ TEST(EndToEnd, MapsRunsEverySessionAndSummarizes) {
   EXPECT_NE(r.out.find("broken_box-session: FAILED"), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("expected groundslam.session"), std::string::npos) << r.out;  // the cause, in the summary
   EXPECT_TRUE(fs::exists(dir / "out" / "a_box-session" / "evaluate" / "qa.json"));
+
+  // PASSES=2 reaches every session's chain (the box's calibration is the identity: skipped, and said).
+  fs::remove_all(broken);
+  const auto two = run("make --no-print-directory -C " + gs::testing::source_dir().string() + " -k -j2 maps-only SESSIONS=" +
+                       (dir / "sessions").string() + " OUT=" + (dir / "out2").string() +
+                       " BIN=" + gs::testing::bin("x").parent_path().string() + " PASSES=2");
+  EXPECT_EQ(two.exit_code, 0) << two.out;
+  EXPECT_NE(two.out.find("a_box-session: ok"), std::string::npos) << two.out;
+  EXPECT_NE(two.out.find("pass 2 skipped"), std::string::npos) << two.out;
+  EXPECT_TRUE(fs::exists(dir / "out2" / "b_box-session" / "pass2" / "SKIPPED.txt"));
+  const auto slurm = run("make --no-print-directory -C " + gs::testing::source_dir().string() + " maps-only SESSIONS=" +
+                         (dir / "sessions").string() + " OUT=" + (dir / "out3").string() + " ENGINE=slurm PASSES=2");
+  EXPECT_NE(slurm.exit_code, 0);
+  EXPECT_NE(slurm.out.find("PASSES=2 runs with ENGINE=local only"), std::string::npos) << slurm.out;
 }
 
 }  // namespace
