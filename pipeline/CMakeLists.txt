@@ -8,7 +8,9 @@ add_library(groundslam_pipeline STATIC
   motion.cpp
   parallel.cpp
   plane.cpp
-  pose_graph.cpp
+  pose_graph_factors.cpp
+  pose_graph_io.cpp
+  pose_graph_solve.cpp
   qa.cpp
   registration.cpp
   runtime.cpp
@@ -20,7 +22,8 @@ target_link_libraries(groundslam_pipeline
 target_compile_definitions(groundslam_pipeline PRIVATE
   GROUNDSLAM_CONFIG_DIR="${PROJECT_SOURCE_DIR}/config"
   GROUNDSLAM_VERSION="${PROJECT_VERSION}")
-# Ceres (LM with SuiteSparse) for pose_graph.cpp only; its headers stay out of pose_graph.hpp.
+# Ceres (LM with SuiteSparse) for pose_graph_factors.cpp and pose_graph_solve.cpp only (through the
+# internal pose_graph_factors.hpp); its headers stay out of pose_graph.hpp.
 find_package(Ceres REQUIRED)
 target_link_libraries(groundslam_pipeline PRIVATE Ceres::ceres)
 groundslam_warnings(groundslam_pipeline)

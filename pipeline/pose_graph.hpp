@@ -11,11 +11,14 @@
 //   - loop edges (loop-close), under a robust loss.
 //
 // Shared by the optimize and loop-close stages. This header is light: Ceres
-// stays in pose_graph.cpp (DESIGN.md: heavy templates behind light headers).
+// stays in pose_graph_factors.hpp (internal: the factors) and the two .cpp
+// files that include it, pose_graph_factors.cpp and pose_graph_solve.cpp
+// (DESIGN.md: heavy templates behind light headers); the graph's JSON is
+// pose_graph_io.cpp.
 //
 // Conventions (DESIGN.md): T_a_b maps points of frame b into frame a; poses
 // are perturbed on the right, T ⊞ ξ = T · Exp(ξ), ξ = [ω, v]; the Ceres
-// manifold of a pose is exactly that (pose_graph.cpp, Se3Manifold).
+// manifold of a pose is exactly that (pose_graph_factors.hpp, Se3Manifold).
 //
 // Landmark parameterization (SolverOptions::landmark_frame; DESIGN.md, "CP is
 // singular for a plane through the origin: anchor OR reject ‖Π‖ below a
@@ -132,11 +135,11 @@ struct SolverOptions {
   double parallel_floors_sigma_deg = 0.0;
   // The ground factor of a world-form landmark: "cp", eq. (19) (the whole
   // CP, 3 dof), or "distance", the key-frame's height above the plane only
-  // (1 dof, pose_graph.cpp HeightFactor), for graphs whose tilt comes from
+  // (1 dof, pose_graph_factors.hpp HeightFactor), for graphs whose tilt comes from
   // tilt priors. Beyond the paper.
   std::string plane_residual = "cp";
   // "distance": each observation's normal also enters, as its own residual
-  // R_w_j n_j − n_w in the world (pose_graph.cpp NormalFactor), with the σ of
+  // R_w_j n_j − n_w in the world (pose_graph_factors.hpp NormalFactor), with the σ of
   // Σ_Π's tangent part: a ramp's slope then comes from its fits under the
   // tilt-referenced key-frames rather than from the odometry's height gain
   // along it. false: only a weak prior per landmark at its initial normal.
@@ -147,7 +150,7 @@ struct SolverOptions {
   double distance_normal_sigma_deg = 1.0;
   bool use_tilts = true;               // the graph's tilt priors (Graph::tilts) in the solve
   // > 0: the odometry edges' constant roll and pitch rate bias per metre
-  // (pose_graph.cpp BiasedRelativePoseFactor) is estimated with a zero-mean
+  // (pose_graph_factors.hpp BiasedRelativePoseFactor) is estimated with a zero-mean
   // prior of this 1σ, when the graph has tilt priors; the solved graph's
   // odometry edges come without it. 0: none. Beyond the paper [deg/m].
   double tilt_rate_bias_sigma_deg_per_m = 0.0;

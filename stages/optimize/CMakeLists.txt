@@ -1,4 +1,4 @@
-# groundslam-optimize: Ground-Odom (paper §IV-E); Ceres lives in pipeline/pose_graph.cpp.
+# groundslam-optimize: Ground-Odom (paper §IV-E); Ceres lives in pipeline/pose_graph_solve.cpp and pose_graph_factors.*.
 add_library(groundslam_optimize STATIC optimize.cpp)
 target_link_libraries(groundslam_optimize PUBLIC groundslam_io)
 groundslam_warnings(groundslam_optimize)
