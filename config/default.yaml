@@ -131,6 +131,7 @@ odometry:
   min_overlap: 0.3  # share of registered points matched to the map below this: flagged low_overlap
   mid_sweep: true  # each raw sweep is registered in the sensor frame at the middle of its sweep, where an error of the motion it was compensated with (the constant velocity's twist, the EKF's) bends it symmetrically instead of shifting it; trajectory and edges are brought back to the stamps with that motion
   recompensate_cv: true  # constant-velocity compensation (no deskew motion): once a scan is registered it is compensated again with its own increment's twist and registered once more; with only the previous increment's twist the errors oscillate undamped from scan to scan
+  cv_smoothing_window: 50  # constant velocity: the twist that predicts and compensates a scan is the increments' twist smoothed by a local-level Kalman filter whose noise is measured over this many accepted increments (a shake faster than the scan rate is averaged out, a smooth drive keeps gain 1); 0: the last increment alone
   min_inliers: 200  # fewer ICP inliers: flagged few_inliers
   keep_supported_unconverged: true  # without deskew's prediction: an ICP that ran out of iterations keeps its estimate when at least min_overlap of its points matched the map (flag unconverged), instead of the constant-velocity guess and a wiped map
   max_failed_share: 0.05  # share of failed scans (not converged, off the prediction) above this: the odometry is unreliable, exit 4, the chain stops (see allow_unreliable)

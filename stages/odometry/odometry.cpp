@@ -200,6 +200,7 @@ void OdometryConfig::validate() const {
   if (!(min_range_m >= 0 && min_range_m < max_range_m))
     throw ConfigError("odometry.min_range_m must be in [0, max_range_m)");
   if (icp.max_iterations < 1) throw ConfigError("odometry.icp.max_iterations must be >= 1");
+  if (cv_smoothing_window < 0) throw ConfigError("odometry.cv_smoothing_window must be >= 0");
   if (!(max_failed_share >= 0 && max_failed_share <= 1))
     throw ConfigError("odometry.max_failed_share must be in [0, 1]");
 }
@@ -241,6 +242,13 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
   Eigen::Isometry3d T_stamp_reg_prev = Eigen::Isometry3d::Identity();
   Eigen::Isometry3d T_world_prev_stamp = Eigen::Isometry3d::Identity();  // scan k-1's pose at its stamp
   Vector6d twist_prev = Vector6d::Zero();  // Log(T_{k-2,k-1}) / dt, [ω, v] [rad/s, m/s]
+  // ... smoothed, when cv_smoothing_window > 0: where its noise over half a
+  // sweep (a period) exceeds the points' own.
+  const double half_sweep_s = 0.5 * (nominal_dt > 0 ? nominal_dt : 0.1);
+  Vector6d twist_noise_floor;
+  twist_noise_floor << Eigen::Vector3d::Constant(noise.angle_sigma_rad / half_sweep_s),
+      Eigen::Vector3d::Constant(noise.range_sigma_m / half_sweep_s);
+  TwistSmoother smoother(config.cv_smoothing_window, twist_noise_floor);
   Eigen::Vector3d velocity_prev = Eigen::Vector3d::Zero();  // world frame [m/s]
   PredictionScale prediction_scale(config.prediction_gate_window);
   PredictionScale departures(50);  // the last accepted departures from constant velocity [m/s²] (hold_translation)
@@ -338,7 +346,7 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
   // contracts (roots of modulus ≈ 0.6 with the two-scan lag of reading ahead).
   auto recompensate_and_register = [&](size_t k, double dt, PreparedScan& scan, ScanStats& st,
                                        Eigen::Isometry3d& T_prev_curr, Matrix6d& cov) {
-    finish(k, dt > 0 ? Vector6d(se3_log(T_prev_curr) / dt) : Vector6d::Zero(), scan, false);
+    finish(k, dt > 0 ? smoother.peek(se3_log(T_prev_curr) / dt) : Vector6d::Zero(), scan, false);
     if (st.converged) {
       const Clock::time_point t0 = Clock::now();
       const IcpResult again = register_point_to_plane(scan.source, map.index(), T_prev_curr, config.icp, noise);
@@ -512,7 +520,8 @@ OdometryResult run_odometry(const io::Session& session, const fs::path& work,
       // The history (the constant-velocity prediction, and the prediction
       // gate's third opinion) is made of accepted registrations only: a scan
       // that kept a prediction must not vouch for that prediction.
-      if (st.converged) twist_prev = se3_log(T_prev_curr) / dt;
+      if (st.converged) twist_prev = smoother.update(se3_log(T_prev_curr) / dt);
+      st.cv_gain = smoother.gain();
     }
 
     // 4. The map into L_k (eqs. 5–6: T_{k,k-1} = T_{k-1,k}⁻¹ with the
@@ -564,6 +573,53 @@ GateVerdict judge_prediction(double d2_icp_prediction, double d2_icp_history, do
   // The ICP agrees with its history and the prediction with neither: the prediction is off.
   if (d2_icp_history <= threshold && d2_prediction_history > threshold) return GateVerdict::prediction_off;
   return GateVerdict::icp_off;
+}
+
+// The variogram of the local-level model: the lag-l differences of the
+// measured twists have variance l·q + 2r, so lags 1 and L give
+// q = (V_L - V_1) / (L - 1) and r = (L·V_1 - V_L) / (2 (L - 1)). (Lag 1's
+// covariance alone, -r, leaves q the small difference of two noisy
+// variances: on a pure shake its gain wandered up to 0.7.)
+Vector6d TwistSmoother::gain() const {
+  Vector6d K = Vector6d::Ones();
+  if (window_ <= 0 || measured_.size() < 11) return K;
+  const size_t L = std::max<size_t>(2, std::min<size_t>(10, measured_.size() / 5));
+  auto variance = [&](size_t lag, int a) {
+    double mean = 0, sq = 0;
+    const double n = double(measured_.size() - lag);
+    for (size_t i = lag; i < measured_.size(); ++i) mean += (measured_[i][a] - measured_[i - lag][a]) / n;
+    for (size_t i = lag; i < measured_.size(); ++i) {
+      const double e = measured_[i][a] - measured_[i - lag][a] - mean;
+      sq += e * e / n;
+    }
+    return sq;
+  };
+  for (int a = 0; a < 6; ++a) {
+    const double v1 = variance(1, a), vL = variance(L, a);
+    const double q = std::max(0.0, (vL - v1) / double(L - 1));
+    const double r = std::max(0.0, (double(L) * v1 - vL) / (2.0 * double(L - 1)));
+    if (!(r > 0) || std::sqrt(r) <= floor_[a]) continue;
+    const double P = 0.5 * (q + std::sqrt(q * q + 4 * q * r));
+    K[a] = P / (P + r);
+  }
+  return K;
+}
+
+Vector6d TwistSmoother::peek(const Vector6d& m) const {
+  if (window_ <= 0 || measured_.empty()) return m;
+  const Vector6d K = gain();
+  Vector6d out = m;  // gain 1: m itself, bit for bit (the odometry's outcome is sensitive to the last digit)
+  for (int a = 0; a < 6; ++a)
+    if (K[a] < 1) out[a] = estimate_[a] + K[a] * (m[a] - estimate_[a]);
+  return out;
+}
+
+Vector6d TwistSmoother::update(const Vector6d& m) {
+  if (window_ <= 0) return estimate_ = m;
+  estimate_ = peek(m);
+  measured_.push_back(m);
+  if (measured_.size() > size_t(window_) + 1) measured_.pop_front();
+  return estimate_;
 }
 
 NeesStats relative_nees(const std::vector<Edge>& edges, const io::Trajectory& truth) {

@@ -36,6 +36,7 @@
 
 #include <Eigen/Geometry>
 #include <filesystem>
+#include <deque>
 #include <string>
 #include <vector>
 
@@ -166,6 +167,9 @@ struct OdometryConfig {
   // failed so, each wipe leaving the next scans a map of a few scans.
   bool keep_supported_unconverged = true;      // no deskew: an unconverged ICP with overlap >= min_overlap keeps its estimate (flag unconverged)
   bool recompensate_cv = true;                 // constant velocity: each scan compensated again with its own increment and re-registered
+  // 50: 5 s at 10 Hz, as the gate's window: 50 differences give a variance
+  // to ~20 %, and a change of gait or floor is followed within seconds.
+  int cv_smoothing_window = 50;                // constant velocity: the twist smoothed by TwistSmoother over this many accepted increments (0: the last increment alone)
   // A twist error δ over the sweep shifts a scan compensated to its stamp
   // (the sweep's start) by about δ·T/2; in the frame at the middle of its
   // sweep the same error bends it symmetrically and, to first order, does
@@ -230,6 +234,11 @@ struct OdometryConfig {
       "constant-velocity compensation (no deskew motion): once a scan is registered it is "
       "compensated again with its own increment's twist and registered once more; with only the "
       "previous increment's twist the errors oscillate undamped from scan to scan");
+    v("cv_smoothing_window", cv_smoothing_window,
+      "constant velocity: the twist that predicts and compensates a scan is the increments' twist "
+      "smoothed by a local-level Kalman filter whose noise is measured over this many accepted "
+      "increments (a shake faster than the scan rate is averaged out, a smooth drive keeps gain "
+      "1); 0: the last increment alone");
     v("min_inliers", min_inliers, "fewer ICP inliers: flagged few_inliers");
     v("keep_supported_unconverged", keep_supported_unconverged,
       "without deskew's prediction: an ICP that ran out of iterations keeps its estimate when at "
@@ -288,6 +297,7 @@ struct ScanStats {
   double gate_d2 = -1.0;    // squared Mahalanobis distance of the ICP from deskew's prediction (-1: not tested)
   double gate_d2_nominal = -1.0;  // ... under the prediction's nominal σ (unscaled)
   double gate_scale = 1.0;  // the prediction-consistency scale the gate applied (PredictionScale)
+  Vector6d cv_gain = Vector6d::Ones();  // constant velocity: TwistSmoother's gain per axis [ω, v] after this scan (1: unsmoothed)
 };
 
 struct Edge {
@@ -334,6 +344,36 @@ class PredictionScale {
   int window_;
   std::vector<double> recent_;  // ring of the last window_ distances
   size_t next_ = 0;
+};
+
+// The constant-velocity twist as a local-level model (random walk plus
+// noise) per axis: each accepted increment's twist m_k = v_k + n_k, with
+// v_k = v_{k-1} + w_k. The differences d_k = m_k - m_{k-1} then have
+// var(d) = q + 2r and lag-1 covariance -r; the recent increments give r
+// and q (TwistSmoother::gain), and the steady-state Kalman gain K = P / (P + r), with
+// P = (q + sqrt(q^2 + 4qr)) / 2, weighs the newest increment against the
+// estimate. A platform that accelerates smoothly has r ~ 0 and K = 1 (the
+// last increment, as before); a walker's 12-25 Hz shake, aliased by a
+// 10 Hz scan rate, is noise n_k that alternates from scan to scan, and
+// is averaged out. An axis is smoothed only where that noise matters: its
+// σ = sqrt(r), over half a sweep about the registration frame at the
+// sweep's middle, bends the scan by more than the points' own noise (the
+// beam's angular σ for the rotation, the range σ for the translation),
+// i.e. sqrt(r) > floor; elsewhere a smoothed twist would only lag.
+class TwistSmoother {
+ public:
+  TwistSmoother(int window, const Vector6d& floor) : window_(window), floor_(floor) {}
+  // The estimate with the newest increment's twist m taken in (peek) and
+  // committed (update).
+  Vector6d peek(const Vector6d& m) const;
+  Vector6d update(const Vector6d& m);
+  const Vector6d& estimate() const { return estimate_; }
+  Vector6d gain() const;  // per axis, 1 until 10 differences are known
+ private:
+  int window_;
+  Vector6d floor_;  // per axis: the σ of the twist's noise below which it is not smoothed
+  Vector6d estimate_ = Vector6d::Zero();
+  std::deque<Vector6d> measured_;  // the last window_ + 1 measured twists m_k
 };
 
 // Scan-to-map odometry over a whole session. `work` holds deskew/motion.tum

@@ -346,3 +346,43 @@ TEST(Odometry, FusingThePredictionsTiltMovesOnlyRollAndPitch) {
   EXPECT_NEAR(std::sqrt(cov(0, 0)), 0.01 * kDeg / std::sqrt(2.0), 1e-12);
   EXPECT_NEAR(cov(3, 3), 1e-6, 1e-15);
 }
+
+// The constant-velocity twist smoothed as a local-level model. A walker's
+// shake aliased by the scan rate, white noise of 0.15 rad/s on a slow turn,
+// is averaged out (the estimate's error a third of the noise's or less); a
+// car's accelerating turn, a smooth ramp of the twist with noise below the
+// points' own, keeps gain 1 and follows the increments exactly; so does the
+// shake when the noise floor is above it, and window 0 always.
+TEST(Odometry, TheTwistSmootherAveragesAShakeAndFollowsASmoothRamp) {
+  using gs::Vector6d;
+  std::mt19937 rng(3);
+  std::normal_distribution<double> shake(0.0, 0.15);
+  const Vector6d floor = Vector6d::Constant(0.03);  // 0.0015 rad / 0.05 s: a beam's σ over half a sweep
+  gs::odometry::TwistSmoother walk(50, floor), ramp(50, floor), high_floor(50, Vector6d::Constant(1.0)), off(0, floor);
+  double walk_err2 = 0, noise2 = 0;
+  int n = 0;
+  for (int k = 0; k < 300; ++k) {
+    Vector6d truth = Vector6d::Zero();
+    truth[2] = 0.1;  // a slow turn [rad/s]
+    Vector6d m = truth;
+    for (int a = 0; a < 6; ++a) m[a] += shake(rng);
+    const Vector6d est = walk.update(m);
+    high_floor.update(m);
+    off.update(m);
+    if (k >= 100) {
+      walk_err2 += (est - truth).squaredNorm();
+      noise2 += (m - truth).squaredNorm();
+      ++n;
+    }
+    Vector6d smooth = Vector6d::Zero();
+    smooth[2] = 0.01 * k;  // yaw rate ramping up, 0.1 rad/s² at 10 Hz
+    smooth[3] = 2.0 + 0.02 * k;  // accelerating, 0.2 m/s²
+    smooth[2] += 1e-4 * ((k % 2) ? 1 : -1);  // ICP noise far below the floor
+    EXPECT_TRUE(ramp.update(smooth).isApprox(smooth, 1e-12)) << k;
+  }
+  EXPECT_LT(std::sqrt(walk_err2 / n), std::sqrt(noise2 / n) / 3);
+  EXPECT_LT(walk.gain().maxCoeff(), 0.3);
+  EXPECT_EQ(high_floor.gain(), Vector6d::Ones());
+  EXPECT_EQ(off.gain(), Vector6d::Ones());
+  EXPECT_EQ(ramp.gain(), Vector6d::Ones());
+}

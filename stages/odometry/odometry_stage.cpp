@@ -3,6 +3,7 @@
 #include "stages/odometry/odometry.hpp"
 
 #include <algorithm>
+#include <array>
 #include <chrono>
 #include <cmath>
 #include <map>
@@ -169,6 +170,29 @@ nlohmann::json gate_json(const std::vector<ScanStats>& scans, int window) {
 // unconverged, beyond the platform's limits, low overlap: a diverged EKF
 // gives scans that slide once the gate no longer holds them, a CV model on
 // a shaky rig scans that overshoot), and qa.json says which and why.
+// How far the constant-velocity twist was smoothed (TwistSmoother): the
+// scans on which any axis had gain < 1, and the median gain per axis.
+nlohmann::json smoothing_json(const OdometryResult& r, int window) {
+  nlohmann::json j = {{"window", window}, {"scans_smoothed", 0}, {"median_gain", nullptr}};
+  if (r.compensation != "constant_velocity" || window <= 0 || r.scans.empty()) return j;
+  std::array<std::vector<double>, 6> gains;
+  int smoothed = 0;
+  for (const ScanStats& s : r.scans) {
+    if (s.cv_gain.minCoeff() < 1) ++smoothed;
+    for (int a = 0; a < 6; ++a) gains[size_t(a)].push_back(s.cv_gain[a]);
+  }
+  nlohmann::json median = nlohmann::json::array();
+  for (auto& g : gains) {
+    std::nth_element(g.begin(), g.begin() + long(g.size() / 2), g.end());
+    median.push_back(g[g.size() / 2]);
+  }
+  j["scans_smoothed"] = smoothed;
+  j["median_gain"] = median;
+  j["note"] = "constant velocity: the twist's Kalman gain per axis [roll, pitch, yaw rate, vx, vy, vz], 1 where "
+              "the increments' noise over half a sweep is below the points' own";
+  return j;
+}
+
 OdometryResult run_with_fallback(const io::Session& session, const OdometryConfig& config, StageContext& ctx) {
   OdometryResult r = run_odometry(session, ctx.work, config);
   const size_t n = r.scans.size(), off = off_nominal_scans(r, config.prediction_gate_chi2);
@@ -299,6 +323,7 @@ void run(const OdometryConfig& config, StageContext& ctx) {
               {"residual_m_mean", summarize(residuals).mean},
               {"not_converged", not_converged}};
   q["prediction_gate"] = gate_json(r.scans, config.prediction_gate_window);
+  q["twist_smoothing"] = smoothing_json(r, config.cv_smoothing_window);
   q["flags"] = flag_counts;
   q["flagged"] = flagged_list;
   q["covariance_calibration"] = {{"scale", config.covariance.scale},
