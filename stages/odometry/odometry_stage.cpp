@@ -164,12 +164,6 @@ nlohmann::json gate_json(const std::vector<ScanStats>& scans, int window) {
                    "distances of the last `window` registrations from it over chi-square 6 dof's, when above 1"}};
 }
 
-// max_failed_share of the scans at the prediction's nominal σ (the gate,
-// widened, may have let them through), again without it
-// (lidar_only_fallback): the run with fewer doubtful scans is kept (failed,
-// unconverged, beyond the platform's limits, low overlap: a diverged EKF
-// gives scans that slide once the gate no longer holds them, a CV model on
-// a shaky rig scans that overshoot), and qa.json says which and why.
 // How far the constant-velocity twist was smoothed (TwistSmoother): the
 // scans on which any axis had gain < 1, and the median gain per axis.
 nlohmann::json smoothing_json(const OdometryResult& r, int window) {
@@ -193,6 +187,13 @@ nlohmann::json smoothing_json(const OdometryResult& r, int window) {
   return j;
 }
 
+// run_odometry, and, when more than max_failed_share of the scans are off
+// deskew's prediction at its nominal σ (the gate, widened, may have let
+// them through), again without it
+// (lidar_only_fallback): the run with fewer doubtful scans is kept (failed,
+// unconverged, beyond the platform's limits, low overlap: a diverged EKF
+// gives scans that slide once the gate no longer holds them, a CV model on
+// a shaky rig scans that overshoot), and qa.json says which and why.
 OdometryResult run_with_fallback(const io::Session& session, const OdometryConfig& config, StageContext& ctx) {
   OdometryResult r = run_odometry(session, ctx.work, config);
   const size_t n = r.scans.size(), off = off_nominal_scans(r, config.prediction_gate_chi2);
@@ -222,16 +223,9 @@ OdometryResult run_with_fallback(const io::Session& session, const OdometryConfi
 
 }  // namespace
 
-void run(const OdometryConfig& config, StageContext& ctx) {
-  config.validate();
-  const Clock::time_point t0 = Clock::now();
-  const fs::path trajectory_file = ctx.out / "trajectory.tum", edges_file = ctx.out / "edges.json",
-                 twists_file = ctx.out / "scan_motion.csv", scans_file = ctx.out / "scans.csv";
-  // A failed run must not leave the artifacts of an earlier one behind.
-  for (const fs::path& f : {trajectory_file, edges_file, twists_file, scans_file}) fs::remove(f);
-
-  const io::Session session = io::open_session(ctx.session);
-  if (session.size() < 1) throw InputError(ctx.session, "the session has no scans");
+// The session's files and deskew's that the run reads, as qa.json inputs;
+// a bad calibration file fails here, before any scan is read.
+void record_inputs(const io::Session& session, const OdometryConfig& config, StageContext& ctx) {
   if (session.kind == io::SessionKind::native) {
     ctx.qa.input(session.dir / "session.yaml", "session");
     if (fs::exists(session.dir / "lidar" / "stamps.txt"))
@@ -247,20 +241,118 @@ void run(const OdometryConfig& config, StageContext& ctx) {
     io::read_lidar_calibration(config.calibration_file);  // a missing or bad file: exit 3 before any scan
     ctx.qa.input(config.calibration_file, "LiDAR calibration");
   }
+}
+
+// How each scan was compensated, from what happened to it (not the session's
+// flags); returns the scans whose azimuth time covers under 90 % of a sweep.
+size_t count_compensation(const OdometryResult& r, StageContext& ctx) {
+  std::map<std::string, size_t> by_time;
+  size_t partial_sweeps = 0;
+  for (const ScanStats& s : r.scans) {
+    ++by_time[s.point_time];
+    if (s.point_time == "azimuth" && s.azimuth_coverage < 0.9) ++partial_sweeps;
+  }
+  for (const char* t : {"recorded", "azimuth", "none"}) ctx.qa.count(std::string("scans_time_") + t, double(by_time[t]));
+  const size_t n = r.scans.size(), timed = by_time["recorded"] + by_time["azimuth"];
+  const bool compensating = r.compensation != "none";
+  ctx.qa.count("scans_compensated", double(compensating ? timed : 0));
+  ctx.qa.count("scans_uncompensated", double(compensating ? n - timed : n));
+  ctx.qa.count("scans_partial_sweep", double(partial_sweeps));
+  return partial_sweeps;
+}
+
+// The NEES of the edges against the simulator's truth, when there is one.
+nlohmann::json nees_json(const OdometryResult& r, const io::Session& session) {
+  const io::Trajectory truth = truth_per_scan(session);
+  if (truth.empty()) return nullptr;
+  const NeesStats nees = relative_nees(r.edges, truth);
+  log::info(strf("NEES/6 of %zu edges: %.3f", nees.edges, nees.mean_per_dof));
+  return {{"edges", nees.edges},
+          {"mean", nees.mean},
+          {"mean_per_dof", nees.mean_per_dof},
+          {"median", nees.median},
+          {"note", "NEES of the frame-to-frame edges against the ground truth, e = Log(T_gt^-1 "
+                   "T_est); mean_per_dof ~ 1 when the covariance is consistent"}};
+}
+
+// The warnings of a run, and its end when it is unreliable (UnreliableError,
+// exit 4) unless allow_unreliable.
+void warn_and_check(const OdometryConfig& config, size_t n, size_t flagged, size_t not_converged,
+                    size_t partial_sweeps, const std::map<std::string, int>& flag_counts,
+                    const fs::path& scans_file, StageContext& ctx) {
+  const nlohmann::json& q = ctx.qa.quality();
+  auto count = [&](const char* f) { return flag_counts.count(f) ? flag_counts.at(f) : 0; };
+  if (flagged)
+    ctx.qa.warn(strf("%zu of %zu scans flagged (%s): see scans.csv", flagged, n,
+                     [&] {
+                       std::string s;
+                       for (const auto& [f, c] : flag_counts) s += (s.empty() ? "" : ", ") + f + " " + std::to_string(c);
+                       return s;
+                     }()
+                         .c_str()));
+  if (not_converged)
+    ctx.qa.warn(strf("ICP failed on %zu scans (not converged, or off deskew's prediction): their "
+                     "poses are the constant-velocity or deskew prediction",
+                     not_converged));
+  if (count("prediction_overruled"))
+    ctx.qa.warn(strf("deskew's prediction was off the ICP and the ICP's own recent motion on %d scans "
+                     "(kept the ICP, flagged prediction_overruled): the IMU's noise model may not fit "
+                     "it; see deskew's NIS",
+                     count("prediction_overruled")));
+  if (q["prediction_gate"]["scale_max"].get<double>() > 2.0)
+    ctx.qa.warn(strf("deskew's prediction was farther from the ICP than its sigma says (90 %% quantile of the "
+                     "squared distance up to %.1fx chi-square's over %d scans): the gate and the failed scans' "
+                     "edges widened by that on %d scans; deskew's noise model does not fit this IMU",
+                     q["prediction_gate"]["scale_max"].get<double>(), config.prediction_gate_window,
+                     q["prediction_gate"]["widened_scans"].get<int>()));
+  if (partial_sweeps)
+    ctx.qa.warn(strf("%zu scans without per-point time cover less than 90 %% of the azimuths (a sector "
+                     "sensor or a cropped scan): their azimuth time spans only part of the sweep",
+                     partial_sweeps));
+  if (n > 1 && double(not_converged) > config.max_failed_share * double(n - 1)) {
+    const std::string what =
+        strf("odometry unreliable: %zu of %zu scans failed (%.1f %%, more than odometry.max_failed_share "
+             "%.1f %%); see %s",
+             not_converged, n - 1, 100.0 * double(not_converged) / double(n - 1), 100.0 * config.max_failed_share,
+             scans_file.c_str());
+    if (!config.allow_unreliable)
+      throw UnreliableError(what + " (--set odometry.allow_unreliable=true goes on anyway)");
+    ctx.qa.warn("ODOMETRY UNRELIABLE: " + what + "; the trajectory is mostly prediction there "
+                "(odometry.allow_unreliable is set)");
+  }
+}
+
+// trajectory.tum, edges.json, scans.csv, and scan_motion.csv (the twists
+// io::ScanReader compensates with) unless deskew's motion was used.
+void write_artifacts(const OdometryResult& r, StageContext& ctx) {
+  io::write_tum(ctx.out / "trajectory.tum", r.trajectory);
+  ctx.qa.output(ctx.out / "trajectory.tum");
+  write_edges(ctx.out / "edges.json", r.edges);
+  ctx.qa.output(ctx.out / "edges.json");
+  if (r.compensation != "deskew/motion.tum") {
+    io::write_scan_twists(ctx.out / "scan_motion.csv", r.twists);
+    ctx.qa.output(ctx.out / "scan_motion.csv");
+  }
+  write_scans_csv(ctx.out / "scans.csv", r.scans);
+  ctx.qa.output(ctx.out / "scans.csv");
+}
+
+void run(const OdometryConfig& config, StageContext& ctx) {
+  config.validate();
+  const Clock::time_point t0 = Clock::now();
+  const fs::path trajectory_file = ctx.out / "trajectory.tum", edges_file = ctx.out / "edges.json",
+                 twists_file = ctx.out / "scan_motion.csv", scans_file = ctx.out / "scans.csv";
+  // A failed run must not leave the artifacts of an earlier one behind.
+  for (const fs::path& f : {trajectory_file, edges_file, twists_file, scans_file}) fs::remove(f);
+
+  const io::Session session = io::open_session(ctx.session);
+  if (session.size() < 1) throw InputError(ctx.session, "the session has no scans");
+  record_inputs(session, config, ctx);
 
   const OdometryResult r = run_with_fallback(session, config, ctx);
   const double wall_ms = ms_since(t0);
 
-  io::write_tum(trajectory_file, r.trajectory);
-  ctx.qa.output(trajectory_file);
-  write_edges(edges_file, r.edges);
-  ctx.qa.output(edges_file);
-  if (r.compensation != "deskew/motion.tum") {
-    io::write_scan_twists(twists_file, r.twists);
-    ctx.qa.output(twists_file);
-  }
-  write_scans_csv(scans_file, r.scans);
-  ctx.qa.output(scans_file);
+  write_artifacts(r, ctx);
 
   // QA: counts, the paper's Table I–II columns, flags, NEES.
   std::vector<double> map_sizes, ms, ms_read, ms_icp, ms_map, iterations, residuals;
@@ -294,19 +386,7 @@ void run(const OdometryConfig& config, StageContext& ctx) {
   ctx.qa.count("not_converged_scans", double(not_converged));  // off_prediction ones included
   ctx.qa.count("off_prediction_scans", double(flag_counts["off_prediction"]));
   ctx.qa.count("prediction_overruled_scans", double(flag_counts["prediction_overruled"]));
-  // How each scan was compensated, from what happened to it (not the session's flags).
-  std::map<std::string, size_t> by_time;
-  size_t partial_sweeps = 0;
-  for (const ScanStats& s : r.scans) {
-    ++by_time[s.point_time];
-    if (s.point_time == "azimuth" && s.azimuth_coverage < 0.9) ++partial_sweeps;
-  }
-  for (const char* t : {"recorded", "azimuth", "none"}) ctx.qa.count(std::string("scans_time_") + t, double(by_time[t]));
-  const size_t timed = by_time["recorded"] + by_time["azimuth"];
-  const bool compensating = r.compensation != "none";
-  ctx.qa.count("scans_compensated", double(compensating ? timed : 0));
-  ctx.qa.count("scans_uncompensated", double(compensating ? n - timed : n));
-  ctx.qa.count("scans_partial_sweep", double(partial_sweeps));
+  const size_t partial_sweeps = count_compensation(r, ctx);
   nlohmann::json& q = ctx.qa.quality();
   q["compensation"] = r.compensation;
   q["maintenance"] = config.sliding_map.maintenance;
@@ -330,58 +410,8 @@ void run(const OdometryConfig& config, StageContext& ctx) {
                                  {"min_sigma_translation_m", config.covariance.min_sigma_translation_m},
                                  {"min_sigma_rotation_deg", config.covariance.min_sigma_rotation_deg}};
 
-  const io::Trajectory truth = truth_per_scan(session);
-  if (!truth.empty()) {
-    const NeesStats nees = relative_nees(r.edges, truth);
-    q["nees"] = {{"edges", nees.edges},
-                 {"mean", nees.mean},
-                 {"mean_per_dof", nees.mean_per_dof},
-                 {"median", nees.median},
-                 {"note", "NEES of the frame-to-frame edges against the ground truth, e = Log(T_gt^-1 "
-                          "T_est); mean_per_dof ~ 1 when the covariance is consistent"}};
-    log::info(strf("NEES/6 of %zu edges: %.3f", nees.edges, nees.mean_per_dof));
-  } else {
-    q["nees"] = nullptr;
-  }
-
-  if (flagged)
-    ctx.qa.warn(strf("%zu of %zu scans flagged (%s): see scans.csv", flagged, n,
-                     [&] {
-                       std::string s;
-                       for (const auto& [f, c] : flag_counts) s += (s.empty() ? "" : ", ") + f + " " + std::to_string(c);
-                       return s;
-                     }()
-                         .c_str()));
-  if (not_converged)
-    ctx.qa.warn(strf("ICP failed on %zu scans (not converged, or off deskew's prediction): their "
-                     "poses are the constant-velocity or deskew prediction",
-                     not_converged));
-  if (flag_counts["prediction_overruled"])
-    ctx.qa.warn(strf("deskew's prediction was off the ICP and the ICP's own recent motion on %d scans "
-                     "(kept the ICP, flagged prediction_overruled): the IMU's noise model may not fit "
-                     "it; see deskew's NIS",
-                     flag_counts["prediction_overruled"]));
-  if (q["prediction_gate"]["scale_max"].get<double>() > 2.0)
-    ctx.qa.warn(strf("deskew's prediction was farther from the ICP than its sigma says (90 %% quantile of the "
-                     "squared distance up to %.1fx chi-square's over %d scans): the gate and the failed scans' "
-                     "edges widened by that on %d scans; deskew's noise model does not fit this IMU",
-                     q["prediction_gate"]["scale_max"].get<double>(), config.prediction_gate_window,
-                     q["prediction_gate"]["widened_scans"].get<int>()));
-  if (partial_sweeps)
-    ctx.qa.warn(strf("%zu scans without per-point time cover less than 90 %% of the azimuths (a sector "
-                     "sensor or a cropped scan): their azimuth time spans only part of the sweep",
-                     partial_sweeps));
-  if (n > 1 && double(not_converged) > config.max_failed_share * double(n - 1)) {
-    const std::string what =
-        strf("odometry unreliable: %zu of %zu scans failed (%.1f %%, more than odometry.max_failed_share "
-             "%.1f %%); see %s",
-             not_converged, n - 1, 100.0 * double(not_converged) / double(n - 1), 100.0 * config.max_failed_share,
-             scans_file.c_str());
-    if (!config.allow_unreliable)
-      throw UnreliableError(what + " (--set odometry.allow_unreliable=true goes on anyway)");
-    ctx.qa.warn("ODOMETRY UNRELIABLE: " + what + "; the trajectory is mostly prediction there "
-                "(odometry.allow_unreliable is set)");
-  }
+  q["nees"] = nees_json(r, session);
+  warn_and_check(config, n, flagged, not_converged, partial_sweeps, flag_counts, scans_file, ctx);
   log::info(strf("%zu scans, %.1f ms/scan (wall), map %.0f points mean", n,
                  n ? wall_ms / double(n) : 0.0, summarize(map_sizes).mean));
 }
