@@ -1,5 +1,5 @@
 # groundslam-odometry: scan-to-map ICP on the sensor-centric sliding map (paper §IV-B).
-add_library(groundslam_odometry STATIC odometry.cpp odometry_stage.cpp)
+add_library(groundslam_odometry STATIC odometry.cpp odometry_run.cpp odometry_stage.cpp)
 target_link_libraries(groundslam_odometry PUBLIC groundslam_io)
 groundslam_warnings(groundslam_odometry)
 
