@@ -216,25 +216,60 @@ void place_and_merge(const io::Keyframes& kfs, const AssociateConfig& config, As
     }
     return std::clamp(config.floor_merge_sigma * std::sqrt(var), config.floor_merge_min_m, config.floor_merge_max_m);
   };
+  // A landmark joins a group when its height is within tolerance of every
+  // member's and its normal within floor_merge_max_angle_deg of the group's
+  // mean normal (weighted by key-frames, as the floor's): against every
+  // member, two landmarks tilted 1° either way by a shaking sensor's poses
+  // split one floor in two (small16-walk-noimu: 2.2° apart, both 1.1° from
+  // the mean of the level's 38 key-frames).
   std::vector<std::vector<int>> groups;
+  std::vector<Eigen::Vector3d> group_normals;  // Σ key-frames × normal
   for (int id : candidates) {
     const Landmark& L = out.landmarks[size_t(id)];
+    const double w = double(L.observations.size());
     bool placed = false;
-    for (auto& g : groups) {
-      bool fits = true;
-      for (int m : g) {
+    for (size_t gi = 0; gi < groups.size() && !placed; ++gi) {
+      bool fits = std::acos(std::min(1.0, L.normal_world.dot(group_normals[gi].normalized()))) <=
+                  config.floor_merge_max_angle_deg * kDeg;
+      for (int m : groups[gi]) {
         const Landmark& M = out.landmarks[size_t(m)];
-        if (std::abs(L.height_m - M.height_m) > tolerance(L, M) ||
-            std::acos(std::min(1.0, L.normal_world.dot(M.normal_world))) > config.floor_merge_max_angle_deg * kDeg)
-          fits = false;
+        if (std::abs(L.height_m - M.height_m) > tolerance(L, M)) fits = false;
       }
       if (fits) {
-        g.push_back(id);
+        groups[gi].push_back(id);
+        group_normals[gi] += w * L.normal_world;
         placed = true;
-        break;
       }
     }
-    if (!placed) groups.push_back({id});
+    if (!placed) {
+      groups.push_back({id});
+      group_normals.push_back(w * L.normal_world);
+    }
+  }
+  // Groups formed before their common mean was known (the order is by
+  // height) merge by the same test: every height pair, and the mean normals.
+  auto compatible = [&](size_t i, size_t j) {
+    if (std::acos(std::min(1.0, group_normals[i].normalized().dot(group_normals[j].normalized()))) >
+        config.floor_merge_max_angle_deg * kDeg)
+      return false;
+    for (int a : groups[i])
+      for (int b : groups[j]) {
+        const Landmark &A = out.landmarks[size_t(a)], &B = out.landmarks[size_t(b)];
+        if (std::abs(A.height_m - B.height_m) > tolerance(A, B)) return false;
+      }
+    return true;
+  };
+  for (bool merged = true; merged;) {
+    merged = false;
+    for (size_t i = 0; i < groups.size() && !merged; ++i)
+      for (size_t j = i + 1; j < groups.size() && !merged; ++j)
+        if (compatible(i, j)) {
+          groups[i].insert(groups[i].end(), groups[j].begin(), groups[j].end());
+          group_normals[i] += group_normals[j];
+          groups.erase(groups.begin() + long(j));
+          group_normals.erase(group_normals.begin() + long(j));
+          merged = true;
+        }
   }
   for (const auto& g : groups) {
     Floor f;

@@ -22,7 +22,11 @@
 // world height under the key-frames solved with the landmarks' ground
 // factors (level_with_ground; else under the odometry), within floor_merge_sigma of the
 // drift-grown uncertainty (clamped to [floor_merge_min_m, floor_merge_max_m]),
-// and by normal angle. Under poses the ground has levelled, the odometry
+// and by normal angle: every pair's heights, and the normal against the
+// floor's key-frame-weighted mean normal (floor_merge_max_angle_deg), so
+// landmarks tilted either way of one level by a shaking sensor's poses are
+// one floor; groups formed before their mean was known merge by the same
+// test. Under poses the ground has levelled, the odometry
 // edges' vertical residuals where a landmark observes both key-frames give
 // an a-posteriori variance factor of the odometry's vertical drift (vᵀPv/n,
 // as in least-squares adjustment); a chain whose covariance claims less

@@ -313,6 +313,28 @@ TEST(Associate, DriftTheGroundShowsWidensTheMerge) {
   EXPECT_EQ(unscaled.floors.size(), 2u);
 }
 
+// A shaking sensor's poses tilt a level's landmarks about 1.1° either way of
+// the level (small16-walk-noimu): three visits of one flat floor, observed
+// tilted +1.1°, 0° and -1.1°. The first and last are 2.2° apart, beyond
+// floor_merge_max_angle_deg (2°) against each other, but each is 1.1° from
+// the floor's mean normal: one floor, whatever the order of their heights.
+// With a 0.5° bound they are three.
+TEST(Associate, LandmarksTiltedEitherWayOfTheirMeanAreOneFloor) {
+  Profile flat{[](double) { return 0.0; }, [](double) { return 0.0; }};
+  Chain c = make_chain(flat, 0, 44, 1.0, 6);
+  for (Observation& o : c.obs) {
+    const double tilt_deg = o.keyframe < 15 ? 1.1 : o.keyframe < 30 ? 0.0 : -1.1;
+    o.cp_kf = Eigen::AngleAxisd(tilt_deg * kDeg, Eigen::Vector3d::UnitY()) * o.cp_kf;
+  }
+  const Association a = associate(c.kfs, c.obs, kUp, AssociateConfig{});
+  ASSERT_GE(a.landmarks.size(), 3u);
+  EXPECT_EQ(a.floors.size(), 1u) << a.landmarks.size() << " landmarks";
+  AssociateConfig tight;
+  tight.floor_merge_max_angle_deg = 0.5;
+  EXPECT_EQ(associate(c.kfs, c.obs, kUp, tight).floors.size(), 3u);
+}
+
+
 TEST(Associate, StageWritesValidArtifacts) {
   gs::testing::TempDir dir;
   const auto work = dir.path() / "work";
@@ -648,3 +670,4 @@ TEST(TiltCheck, PriorsOfAnEkfTheOdometryRejectedAreLeftToTheCheck) {
 
 }  // namespace
 }  // namespace gs::associate
+
