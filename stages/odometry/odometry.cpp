@@ -118,13 +118,26 @@ Vector6d TwistSmoother::gain() const {
     }
     return sq;
   };
+  // Noise is only taken for noise where it shows: the differences' lag-1
+  // autocorrelation (-r / V_1 in the model) below -2/sqrt(n), twice its
+  // standard error when there is none. Otherwise a twist that wanders (a car
+  // in and out of turns) reads a chance r > 0 off the variogram and lags
+  // (gain 0.4 for a gain of 0.99). The gain never falls below 2 / (window
+  // + 1), an exponential average as long as the window.
+  const double n1 = double(measured_.size() - 1), K_min = 2.0 / double(window_ + 1);
   for (int a = 0; a < 6; ++a) {
     const double v1 = variance(1, a), vL = variance(L, a);
+    if (!(v1 > 1e-12)) continue;  // no noise at all (rad²/s², m²/s²): the increments as they are
+    double mean = 0, cov1 = 0;
+    for (size_t i = 1; i < measured_.size(); ++i) mean += (measured_[i][a] - measured_[i - 1][a]) / n1;
+    for (size_t i = 2; i < measured_.size(); ++i)
+      cov1 += (measured_[i][a] - measured_[i - 1][a] - mean) * (measured_[i - 1][a] - measured_[i - 2][a] - mean) / (n1 - 1);
+    if (!(cov1 / v1 < -2.0 / std::sqrt(n1))) continue;
     const double q = std::max(0.0, (vL - v1) / double(L - 1));
     const double r = std::max(0.0, (double(L) * v1 - vL) / (2.0 * double(L - 1)));
-    if (!(r > 0) || std::sqrt(r) <= floor_[a]) continue;
+    if (!(r > 0)) continue;
     const double P = 0.5 * (q + std::sqrt(q * q + 4 * q * r));
-    K[a] = P / (P + r);
+    K[a] = std::max(K_min, P / (P + r));
   }
   return K;
 }

@@ -237,8 +237,8 @@ struct OdometryConfig {
     v("cv_smoothing_window", cv_smoothing_window,
       "constant velocity: the twist that predicts and compensates a scan is the increments' twist "
       "smoothed by a local-level Kalman filter whose noise is measured over this many accepted "
-      "increments (a shake faster than the scan rate is averaged out, a smooth drive keeps gain "
-      "1); 0: the last increment alone");
+      "increments (a shake faster than the scan rate is averaged out, a twist that wanders more "
+      "than its noise keeps gain ~1); 0: the last increment alone");
     v("min_inliers", min_inliers, "fewer ICP inliers: flagged few_inliers");
     v("keep_supported_unconverged", keep_supported_unconverged,
       "without deskew's prediction: an ICP that ran out of iterations keeps its estimate when at "
@@ -352,17 +352,14 @@ class PredictionScale {
 // var(d) = q + 2r and lag-1 covariance -r; the recent increments give r
 // and q (TwistSmoother::gain), and the steady-state Kalman gain K = P / (P + r), with
 // P = (q + sqrt(q^2 + 4qr)) / 2, weighs the newest increment against the
-// estimate. A platform that accelerates smoothly has r ~ 0 and K = 1 (the
-// last increment, as before); a walker's 12-25 Hz shake, aliased by a
-// 10 Hz scan rate, is noise n_k that alternates from scan to scan, and
-// is averaged out. An axis is smoothed only where that noise matters: its
-// σ = sqrt(r), over half a sweep about the registration frame at the
-// sweep's middle, bends the scan by more than the points' own noise (the
-// beam's angular σ for the rotation, the range σ for the translation),
-// i.e. sqrt(r) > floor; elsewhere a smoothed twist would only lag.
+// estimate. A platform whose twist wanders more than its noise keeps K
+// near 1 (the last increment, as before); a walker's 12-25 Hz shake,
+// aliased by a 10 Hz scan rate, is noise n_k that alternates from scan to
+// scan, and is averaged out. Noise is taken only where the differences'
+// lag-1 autocorrelation shows it, and K >= 2 / (window + 1).
 class TwistSmoother {
  public:
-  TwistSmoother(int window, const Vector6d& floor) : window_(window), floor_(floor) {}
+  explicit TwistSmoother(int window) : window_(window) {}
   // The estimate with the newest increment's twist m taken in (peek) and
   // committed (update).
   Vector6d peek(const Vector6d& m) const;
@@ -371,7 +368,6 @@ class TwistSmoother {
   Vector6d gain() const;  // per axis, 1 until 10 differences are known
  private:
   int window_;
-  Vector6d floor_;  // per axis: the σ of the twist's noise below which it is not smoothed
   Vector6d estimate_ = Vector6d::Zero();
   std::deque<Vector6d> measured_;  // the last window_ + 1 measured twists m_k
 };

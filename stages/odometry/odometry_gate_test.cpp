@@ -350,24 +350,24 @@ TEST(Odometry, FusingThePredictionsTiltMovesOnlyRollAndPitch) {
 // The constant-velocity twist smoothed as a local-level model. A walker's
 // shake aliased by the scan rate, white noise of 0.15 rad/s on a slow turn,
 // is averaged out (the estimate's error a third of the noise's or less); a
-// car's accelerating turn, a smooth ramp of the twist with noise below the
-// points' own, keeps gain 1 and follows the increments exactly; so does the
-// shake when the noise floor is above it, and window 0 always.
-TEST(Odometry, TheTwistSmootherAveragesAShakeAndFollowsASmoothRamp) {
+// car's accelerating turn without noise keeps gain 1 and follows the
+// increments exactly; a twist that wanders much more than its noise (a
+// random walk of 0.2 per scan against noise of 0.01) keeps a gain near 1;
+// window 0 is always the last increment.
+TEST(Odometry, TheTwistSmootherAveragesAShakeAndFollowsASmoothDrive) {
   using gs::Vector6d;
   std::mt19937 rng(3);
-  std::normal_distribution<double> shake(0.0, 0.15);
-  const Vector6d floor = Vector6d::Constant(0.03);  // 0.0015 rad / 0.05 s: a beam's σ over half a sweep
-  gs::odometry::TwistSmoother walk(50, floor), ramp(50, floor), high_floor(50, Vector6d::Constant(1.0)), off(0, floor);
+  std::normal_distribution<double> unit(0.0, 1.0);
+  gs::odometry::TwistSmoother walk(50), ramp(50), wander(50), off(0);
   double walk_err2 = 0, noise2 = 0;
   int n = 0;
+  Vector6d wandering = Vector6d::Zero();
   for (int k = 0; k < 300; ++k) {
     Vector6d truth = Vector6d::Zero();
     truth[2] = 0.1;  // a slow turn [rad/s]
     Vector6d m = truth;
-    for (int a = 0; a < 6; ++a) m[a] += shake(rng);
+    for (int a = 0; a < 6; ++a) m[a] += 0.15 * unit(rng);
     const Vector6d est = walk.update(m);
-    high_floor.update(m);
     off.update(m);
     if (k >= 100) {
       walk_err2 += (est - truth).squaredNorm();
@@ -375,14 +375,19 @@ TEST(Odometry, TheTwistSmootherAveragesAShakeAndFollowsASmoothRamp) {
       ++n;
     }
     Vector6d smooth = Vector6d::Zero();
-    smooth[2] = 0.01 * k;  // yaw rate ramping up, 0.1 rad/s² at 10 Hz
+    smooth[2] = 0.01 * k;        // yaw rate ramping up, 0.1 rad/s² at 10 Hz
     smooth[3] = 2.0 + 0.02 * k;  // accelerating, 0.2 m/s²
-    smooth[2] += 1e-4 * ((k % 2) ? 1 : -1);  // ICP noise far below the floor
     EXPECT_TRUE(ramp.update(smooth).isApprox(smooth, 1e-12)) << k;
+    Vector6d seen = wandering;
+    for (int a = 0; a < 6; ++a) {
+      wandering[a] += 0.2 * unit(rng);
+      seen[a] = wandering[a] + 0.01 * unit(rng);
+    }
+    wander.update(seen);
   }
   EXPECT_LT(std::sqrt(walk_err2 / n), std::sqrt(noise2 / n) / 3);
   EXPECT_LT(walk.gain().maxCoeff(), 0.3);
-  EXPECT_EQ(high_floor.gain(), Vector6d::Ones());
+  EXPECT_GT(wander.gain().minCoeff(), 0.8);
   EXPECT_EQ(off.gain(), Vector6d::Ones());
   EXPECT_EQ(ramp.gain(), Vector6d::Ones());
 }

@@ -197,16 +197,6 @@ RunSetup set_up(const io::Session& session, const fs::path& work, const Odometry
   return s;
 }
 
-// The constant-velocity twist is smoothed, when cv_smoothing_window > 0,
-// where its noise over half a sweep (a period) exceeds the points' own.
-Vector6d twist_noise_floor(const PointNoise& noise, double nominal_dt) {
-  const double half_sweep_s = 0.5 * (nominal_dt > 0 ? nominal_dt : 0.1);
-  Vector6d noise_floor;
-  noise_floor << Eigen::Vector3d::Constant(noise.angle_sigma_rad / half_sweep_s),
-      Eigen::Vector3d::Constant(noise.range_sigma_m / half_sweep_s);
-  return noise_floor;
-}
-
 // T_{k-1,k} between registration frames and its covariance (right
 // perturbation, [ω, v]), as the registration step leaves it.
 struct Increment {
@@ -261,7 +251,7 @@ class OdometryRun {
   Eigen::Isometry3d T_stamp_reg_prev_ = Eigen::Isometry3d::Identity();
   Eigen::Isometry3d T_world_prev_stamp_ = Eigen::Isometry3d::Identity();  // scan k-1's pose at its stamp
   Vector6d twist_prev_ = Vector6d::Zero();  // Log(T_{k-2,k-1}) / dt, [ω, v] [rad/s, m/s]
-  TwistSmoother smoother_;                  // ... smoothed (twist_noise_floor)
+  TwistSmoother smoother_;                  // ... smoothed (cv_smoothing_window)
   Eigen::Vector3d velocity_prev_ = Eigen::Vector3d::Zero();  // world frame [m/s]
   PredictionScale prediction_scale_;
   PredictionScale departures_;  // the last accepted departures from constant velocity [m/s²] (hold_translation)
@@ -288,7 +278,7 @@ OdometryRun::OdometryRun(const io::Session& session, const OdometryConfig& confi
       nominal_dt_(setup.nominal_dt),
       calibration_(std::move(setup.calibration)),
       map_(config.sliding_map),
-      smoother_(config.cv_smoothing_window, twist_noise_floor(noise_, nominal_dt_)),
+      smoother_(config.cv_smoothing_window),
       prediction_scale_(config.prediction_gate_window),
       departures_(50),
       progress_("odometry", n_),
