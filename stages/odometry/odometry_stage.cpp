@@ -182,8 +182,8 @@ nlohmann::json smoothing_json(const OdometryResult& r, int window) {
   }
   j["scans_smoothed"] = smoothed;
   j["median_gain"] = median;
-  j["note"] = "constant velocity: the twist's Kalman gain per axis [roll, pitch, yaw rate, vx, vy, vz], 1 where "
-              "the increments' noise over half a sweep is below the points' own";
+  j["note"] = "constant velocity: the twist's Kalman gain per axis [roll, pitch, yaw rate, vx, vy, vz] "
+              "(TwistSmoother), 1 where the increments show no noise";
   return j;
 }
 
