@@ -35,8 +35,8 @@
 #pragma once
 
 #include <Eigen/Geometry>
-#include <filesystem>
 #include <deque>
+#include <filesystem>
 #include <string>
 #include <vector>
 
