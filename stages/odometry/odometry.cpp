@@ -32,6 +32,23 @@ void fuse_prediction_tilt(const Eigen::Isometry3d& T_pred, double sigma_rad, Eig
   *cov = 0.5 * (fused + fused.transpose());
 }
 
+bool fuse_open_directions(const Eigen::Isometry3d& T_pred, double sigma_m, const Matrix6d& cov,
+                          Eigen::Isometry3d* T_est) {
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(cov.bottomRightCorner<3, 3>());
+  const Eigen::Vector3d delta = T_est->translation() - T_pred.translation();
+  Eigen::Vector3d t = T_est->translation();
+  bool fused = false;
+  for (int i = 0; i < 3; ++i) {
+    const double lambda = eig.eigenvalues()[i];
+    if (!(lambda > sigma_m * sigma_m)) continue;
+    const Eigen::Vector3d v = eig.eigenvectors().col(i);
+    t -= v * v.dot(delta) * lambda / (lambda + sigma_m * sigma_m);
+    fused = true;
+  }
+  if (fused) T_est->translation() = t;
+  return fused;
+}
+
 Matrix6d failure_covariance(const OdometryConfig& c, bool deskew_prediction, double gap) {
   Vector6d var;
   const double sr = (deskew_prediction ? c.failure_sigma_deskew_rotation_deg : c.failure_sigma_rotation_deg) * kDeg;
@@ -63,6 +80,7 @@ void OdometryConfig::validate() const {
   if (!(min_range_m >= 0 && min_range_m < max_range_m))
     throw ConfigError("odometry.min_range_m must be in [0, max_range_m)");
   if (icp.max_iterations < 1) throw ConfigError("odometry.icp.max_iterations must be >= 1");
+  if (!(cv_prediction_sigma_m >= 0)) throw ConfigError("odometry.cv_prediction_sigma_m must be >= 0");
   if (cv_smoothing_window < 0) throw ConfigError("odometry.cv_smoothing_window must be >= 0");
   if (!(max_failed_share >= 0 && max_failed_share <= 1))
     throw ConfigError("odometry.max_failed_share must be in [0, 1]");

@@ -167,6 +167,12 @@ struct OdometryConfig {
   // failed so, each wipe leaving the next scans a map of a few scans.
   bool keep_supported_unconverged = true;      // no deskew: an unconverged ICP with overlap >= min_overlap keeps its estimate (flag unconverged)
   bool recompensate_cv = true;                 // constant velocity: each scan compensated again with its own increment and re-registered
+  // In a ramp's tunnel the ICP cannot fix the motion along the axis: its
+  // covariance says so (σ 2-3 cm there against 5 mm), and its estimate
+  // slid or oscillated 0.1 m a scan (demo64 LiDAR-only, demo64-noimu).
+  // 0.01 m: the constant-velocity prediction's error a·dt² at 1 m/s² and
+  // 10 Hz, a car's or walker's typical acceleration.
+  double cv_prediction_sigma_m = 0.01;         // constant velocity: along covariance directions with σ beyond this, the translation fused with the prediction (flag prediction_fused; 0: off) [m]
   // 50: 5 s at 10 Hz, as the gate's window: 50 differences give a variance
   // to ~20 %, and a change of gait or floor is followed within seconds.
   int cv_smoothing_window = 50;                // constant velocity: the twist smoothed by TwistSmoother over this many accepted increments (0: the last increment alone)
@@ -234,6 +240,11 @@ struct OdometryConfig {
       "constant-velocity compensation (no deskew motion): once a scan is registered it is "
       "compensated again with its own increment's twist and registered once more; with only the "
       "previous increment's twist the errors oscillate undamped from scan to scan");
+    v("cv_prediction_sigma_m", cv_prediction_sigma_m,
+      "constant velocity: along each eigen-direction of the registration's translation covariance "
+      "whose sigma exceeds this, the translation is fused with the constant-velocity prediction of "
+      "this sigma (a direction the scene does not fix, a ramp's tunnel; flag prediction_fused); "
+      "0: off [m]");
     v("cv_smoothing_window", cv_smoothing_window,
       "constant velocity: the twist that predicts and compensates a scan is the increments' twist "
       "smoothed by a local-level Kalman filter whose noise is measured over this many accepted "
@@ -273,6 +284,14 @@ Matrix6d failure_covariance(const OdometryConfig& config, bool deskew_prediction
 // Log(T_pred⁻¹ T_est) held to 0 with σ): information form in the
 // prediction's tangent space; yaw and translation are the ICP's alone.
 void fuse_prediction_tilt(const Eigen::Isometry3d& T_pred, double sigma_rad, Eigen::Isometry3d* T_est, Matrix6d* cov);
+
+// Along each eigen-direction v of the estimate's translation covariance
+// (right perturbation [ω, v], cov's lower block) whose σ² = λ exceeds the
+// prediction's sigma_m², the translation moves towards the prediction's by
+// the Kalman weight: t -= v vᵀ(t - t_pred) λ / (λ + sigma_m²). Directions
+// the scene fixes (λ <= sigma_m²) keep the estimate. True when any moved.
+bool fuse_open_directions(const Eigen::Isometry3d& T_pred, double sigma_m, const Matrix6d& cov,
+                          Eigen::Isometry3d* T_est);
 
 // One scan's statistics (a row of scans.csv).
 struct ScanStats {

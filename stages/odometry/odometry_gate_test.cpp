@@ -391,3 +391,30 @@ TEST(Odometry, TheTwistSmootherAveragesAShakeAndFollowsASmoothDrive) {
   EXPECT_EQ(off.gain(), Vector6d::Ones());
   EXPECT_EQ(ramp.gain(), Vector6d::Ones());
 }
+
+// A registration in a ramp's tunnel: its translation σ is 3 cm along the
+// axis (x, turned 30° in the plane) and 3 mm across. Fused with a
+// constant-velocity prediction of 1 cm σ, the estimate moves towards the
+// prediction along the axis by the Kalman weight 9 / (9 + 1) and not at all
+// across it; where every σ is below the prediction's nothing moves.
+TEST(Odometry, TheTranslationFusesWithThePredictionOnlyAlongOpenDirections) {
+  const Eigen::Vector3d axis(std::cos(0.5236), std::sin(0.5236), 0.0), across(-axis.y(), axis.x(), 0.0);
+  gs::Matrix6d cov = gs::Matrix6d::Identity() * 1e-8;
+  cov.bottomRightCorner<3, 3>() = 0.03 * 0.03 * axis * axis.transpose() +
+                                  0.003 * 0.003 * (Eigen::Matrix3d::Identity() - axis * axis.transpose());
+  Eigen::Isometry3d T_pred = Eigen::Isometry3d::Identity();
+  T_pred.translation() = Eigen::Vector3d(0.30, 0.0, 0.0);
+  Eigen::Isometry3d T_est = T_pred;
+  T_est.translation() += 0.12 * axis + 0.004 * across;  // slid 12 cm along the tunnel
+  const Eigen::Isometry3d T_icp = T_est;
+  ASSERT_TRUE(gs::odometry::fuse_open_directions(T_pred, 0.01, cov, &T_est));
+  const Eigen::Vector3d moved = T_est.translation() - T_icp.translation();
+  EXPECT_NEAR(moved.dot(axis), -0.12 * 0.9, 1e-9);
+  EXPECT_NEAR(moved.dot(across), 0.0, 1e-9);
+  EXPECT_NEAR(moved.z(), 0.0, 1e-9);
+  EXPECT_TRUE(T_est.linear().isApprox(T_icp.linear()));
+  gs::Matrix6d fixed = gs::Matrix6d::Identity() * 0.005 * 0.005;  // every direction fixed by the scene
+  Eigen::Isometry3d T_fixed = T_icp;
+  EXPECT_FALSE(gs::odometry::fuse_open_directions(T_pred, 0.01, fixed, &T_fixed));
+  EXPECT_TRUE(T_fixed.isApprox(T_icp, 0.0));
+}

@@ -225,6 +225,8 @@ class OdometryRun {
   void hold_translation(size_t k, double dt, const Eigen::Isometry3d& T_prev_curr_guess, bool final_pass,
                         Increment& inc, ScanStats& st);
   void recompensate_and_register(size_t k, double dt, PreparedScan& scan, ScanStats& st, Increment& inc);
+  void fuse_along_open_directions(size_t k, const Eigen::Isometry3d& T_prev_curr_guess, Increment& inc,
+                                  ScanStats& st) const;
   // Step 4 and the bookkeeping.
   void record_first(PreparedScan& scan, ScanStats& st, Clock::time_point t0);
   void record(size_t k, double dt, const PreparedScan& scan, const Increment& inc, ScanStats& st,
@@ -449,10 +451,22 @@ Increment OdometryRun::register_scan(size_t k, double dt, double gap, PreparedSc
     recompensate_and_register(k, dt, scan, st, inc);
     hold_translation(k, dt, T_prev_curr_guess, true, inc, st);
   }
+  fuse_along_open_directions(k, T_prev_curr_guess, inc, st);
   if (icp.settled) add_flag(st.flag, "settled");
   if (st.inliers < config_.min_inliers) add_flag(st.flag, "few_inliers");
   if (st.overlap < config_.min_overlap) add_flag(st.flag, "low_overlap");
   return inc;
+}
+
+// Without deskew: the translation fused with the constant-velocity
+// prediction along the directions the scene does not fix
+// (fuse_open_directions; the covariance is left as it is: the prediction
+// comes from the same registrations).
+void OdometryRun::fuse_along_open_directions(size_t k, const Eigen::Isometry3d& T_prev_curr_guess, Increment& inc,
+                                             ScanStats& st) const {
+  const double s = config_.cv_prediction_sigma_m;
+  if (deskew_.present() || !(s > 0) || k < 2 || !st.converged) return;
+  if (fuse_open_directions(T_prev_curr_guess, s, inc.cov, &inc.T_prev_curr)) add_flag(st.flag, "prediction_fused");
 }
 
 // The prediction gate (deskew's prediction): true when it rules the ICP's
